@@ -1,0 +1,49 @@
+"""The abstract range-only backend every estimator implements."""
+
+from __future__ import annotations
+
+import math
+from abc import ABC, abstractmethod
+from collections.abc import Iterable
+
+from mono_ssl.errors import MeasurementError
+from mono_ssl.registry import Configurable
+from mono_ssl.types import Estimate, LandmarkId, RangeMeasurement
+
+
+class Backend(Configurable, ABC):
+    """Fuses range measurements from known (or odometry-linked) robot poses into landmark positions.
+
+    Subclasses implement :meth:`_update`, :meth:`estimate` and :meth:`landmarks`; :meth:`update`
+    checks the measurement first, so a rejected measurement leaves the state untouched.
+    """
+
+    def __init__(self) -> None:
+        self._last_time = -math.inf
+
+    def update(self, measurement: RangeMeasurement) -> Estimate:
+        """Fuse one measurement; return the estimate of that measurement's landmark."""
+        if not isinstance(measurement, RangeMeasurement):
+            raise MeasurementError(f"expected a RangeMeasurement, got {type(measurement).__name__}")
+        if measurement.time < self._last_time:
+            raise MeasurementError(f"time went backwards: measurement at t={measurement.time:.6f} s after "
+                                   f"t={self._last_time:.6f} s; the state is unchanged")
+        estimate = self._update(measurement)
+        self._last_time = measurement.time
+        return estimate
+
+    def update_many(self, measurements: Iterable[RangeMeasurement]) -> list[Estimate]:
+        """Fuse measurements in order; one estimate per measurement."""
+        return [self.update(m) for m in measurements]
+
+    @abstractmethod
+    def _update(self, measurement: RangeMeasurement) -> Estimate:
+        """Fuse a checked measurement (time is not before the previous one)."""
+
+    @abstractmethod
+    def estimate(self, landmark: LandmarkId = 0) -> Estimate:
+        """The current estimate of ``landmark``; UnknownLandmarkError if never measured."""
+
+    @abstractmethod
+    def landmarks(self) -> list[LandmarkId]:
+        """The landmark ids seen so far, in order of first appearance."""

@@ -1,0 +1,46 @@
+"""mono-ssl: single-microphone sound-source localisation and range-only estimation.
+
+Core API: the measurement types, the config loader and the registry. Heavy modules (gtsam, torch)
+load only when a component that needs them is built.
+"""
+
+from .config import ConfigMap, Param, load_config
+from .errors import (
+    ConfigError,
+    EstimationError,
+    MeasurementError,
+    MonoSSLError,
+    UnknownLandmarkError,
+    UserError,
+)
+from .registry import build_backend, build_frontend, register
+from .types import Estimate, RangeEstimate, RangeMeasurement
+
+__version__ = "0.1.0"
+
+__all__ = [
+    "ConfigError",
+    "ConfigMap",
+    "Estimate",
+    "EstimationError",
+    "MeasurementError",
+    "MonoSSLError",
+    "OnlineLocalizer",
+    "Param",
+    "RangeEstimate",
+    "RangeMeasurement",
+    "UnknownLandmarkError",
+    "UserError",
+    "build_backend",
+    "build_frontend",
+    "load_config",
+    "register",
+]
+
+
+def __getattr__(name: str):  # lazy: the pipeline pulls in numpy-heavy code only when used
+    if name == "OnlineLocalizer":
+        from .pipeline import OnlineLocalizer
+
+        return OnlineLocalizer
+    raise AttributeError(f"module 'mono_ssl' has no attribute {name!r}")

@@ -1,0 +1,36 @@
+"""Where shipped configs live, in a source checkout or an installed package."""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+
+from .errors import ConfigError
+
+_CANDIDATES = (
+    Path(__file__).resolve().parent.parent / "configs",  # source checkout / editable install
+    Path(sys.prefix) / "share" / "mono-ssl" / "configs",  # wheel install (data-files)
+)
+
+
+def configs_dir() -> Path:
+    """The directory of shipped YAML configs."""
+    for candidate in _CANDIDATES:
+        if candidate.is_dir():
+            return candidate
+    raise ConfigError("cannot find the shipped configs directory; looked in "
+                      + ", ".join(str(c) for c in _CANDIDATES))
+
+
+def find_config(name_or_path: str | Path, subdir: str = "") -> Path:
+    """A config path: an existing file as given, else ``configs/<subdir>/<name>.yaml`` shipped with mono-ssl."""
+    path = Path(name_or_path)
+    if path.is_file():
+        return path
+    base = configs_dir() / subdir if subdir else configs_dir()
+    for candidate in (base / path, base / f"{path}.yaml"):
+        if candidate.is_file():
+            return candidate
+    shipped = sorted(p.stem for p in base.glob("*.yaml")) if base.is_dir() else []
+    raise ConfigError(f"config {str(name_or_path)!r} not found (not a file, and not one of the shipped "
+                      f"{subdir or 'top-level'} configs: {', '.join(shipped) or 'none'})")

@@ -1,0 +1,138 @@
+"""The small immutable types passed between front-ends, backends and the pipeline.
+
+Units: metres, seconds, radians. Poses are ``(x, y, theta)`` of the robot in the global frame.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from .errors import MeasurementError
+
+LandmarkId = int | str
+
+
+def _finite_tuple(name: str, value: Any, length: int) -> tuple[float, ...]:
+    try:
+        values = tuple(float(v) for v in value)
+    except (TypeError, ValueError):
+        raise MeasurementError(f"{name} must be a sequence of {length} numbers, got {value!r}") from None
+    if len(values) != length:
+        raise MeasurementError(f"{name} must have {length} elements, got {len(values)}: {value!r}")
+    if not all(math.isfinite(v) for v in values):
+        raise MeasurementError(f"{name} must be finite, got {values!r}")
+    return values
+
+
+def _finite_float(name: str, value: Any) -> float:
+    try:
+        out = float(value)
+    except (TypeError, ValueError):
+        raise MeasurementError(f"{name} must be a number, got {value!r}") from None
+    if not math.isfinite(out):
+        raise MeasurementError(f"{name} must be finite, got {out!r}")
+    return out
+
+
+def _check_landmark(value: Any) -> LandmarkId:
+    if isinstance(value, bool) or not isinstance(value, (int, str, np.integer)):
+        raise MeasurementError(f"landmark must be an int or a str, got {value!r}")
+    return int(value) if isinstance(value, np.integer) else value
+
+
+def _frozen_array(value: Any, shape: tuple[int, ...]) -> np.ndarray:
+    arr = np.array(value, dtype=float)  # a copy: callers cannot mutate it afterwards
+    if arr.shape != shape:
+        raise ValueError(f"expected shape {shape}, got {arr.shape}")
+    arr.setflags(write=False)
+    return arr
+
+
+@dataclass(frozen=True)
+class RangeMeasurement:
+    """One range from a robot-mounted sensor to a landmark.
+
+    ``robot_pose`` is the robot's ``(x, y, theta)`` in the global frame at ``time`` (s, m, rad);
+    ``sensor_offset`` is the sensor's ``(x, y)`` in the robot frame (the paper's p_M, eq. 2);
+    ``range`` and ``sigma`` (its standard deviation) are in metres.
+    """
+
+    time: float
+    robot_pose: tuple[float, float, float]
+    range: float
+    sigma: float
+    sensor_offset: tuple[float, float] = (0.0, 0.0)
+    landmark: LandmarkId = 0
+
+    def __post_init__(self) -> None:
+        set_ = object.__setattr__
+        set_(self, "time", _finite_float("time", self.time))
+        set_(self, "robot_pose", _finite_tuple("robot_pose", self.robot_pose, 3))
+        set_(self, "sensor_offset", _finite_tuple("sensor_offset", self.sensor_offset, 2))
+        rng = _finite_float("range", self.range)
+        if rng < 0.0:
+            raise MeasurementError(f"range must be >= 0 m, got {rng!r}")
+        set_(self, "range", rng)
+        try:
+            sigma = float(self.sigma)
+        except (TypeError, ValueError):
+            raise MeasurementError(f"sigma must be a number, got {self.sigma!r}") from None
+        if not (math.isfinite(sigma) and sigma > 0.0):
+            raise MeasurementError(f"sigma must be finite and > 0 m, got {sigma!r}")
+        set_(self, "sigma", sigma)
+        set_(self, "landmark", _check_landmark(self.landmark))
+
+    @property
+    def sensor_position(self) -> np.ndarray:
+        """The sensor's global ``(x, y)``: R(theta) p_M + p (paper eq. 2), metres."""
+        x, y, theta = self.robot_pose
+        ox, oy = self.sensor_offset
+        c, s = math.cos(theta), math.sin(theta)
+        return np.array([x + c * ox - s * oy, y + s * ox + c * oy])
+
+
+@dataclass(frozen=True)
+class Estimate:
+    """A landmark's position estimate: ``position`` (2,) in metres, ``covariance`` (2, 2) in m².
+
+    ``info`` carries backend-specific extras (for example calibration estimates and their sigmas).
+    """
+
+    position: np.ndarray
+    covariance: np.ndarray
+    time: float
+    landmark: LandmarkId = 0
+    info: Mapping[str, Any] = field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "position", _frozen_array(self.position, (2,)))
+        object.__setattr__(self, "covariance", _frozen_array(self.covariance, (2, 2)))
+        object.__setattr__(self, "time", float(self.time))
+        object.__setattr__(self, "info", dict(self.info))
+
+    def error_to(self, truth: Any) -> float:
+        """Euclidean distance from the estimate to a true ``(x, y)``, metres."""
+        return float(np.hypot(*(self.position - np.asarray(truth, dtype=float)[:2])))
+
+
+@dataclass(frozen=True)
+class RangeEstimate:
+    """A front-end's output for one audio segment: ``range`` and its standard deviation ``sigma`` (m)."""
+
+    range: float
+    sigma: float
+
+    def __post_init__(self) -> None:
+        rng = _finite_float("range", self.range)
+        if rng < 0.0:
+            raise MeasurementError(f"range must be >= 0 m, got {rng!r}")
+        sigma = _finite_float("sigma", self.sigma)
+        if sigma <= 0.0:
+            raise MeasurementError(f"sigma must be > 0 m, got {sigma!r}")
+        object.__setattr__(self, "range", rng)
+        object.__setattr__(self, "sigma", sigma)
