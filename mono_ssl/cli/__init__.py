@@ -39,7 +39,9 @@ def _load(name: str):
 def build_parser() -> argparse.ArgumentParser:
     from mono_ssl import __version__
 
-    parser = argparse.ArgumentParser(prog="mono-ssl", description="Single-microphone sound-source localisation and range-only estimation.")
+    parser = argparse.ArgumentParser(
+        prog="mono-ssl", description="Single-microphone sound-source localisation and range-only estimation."
+    )
     parser.add_argument("--version", action="version", version=f"mono-ssl {__version__}")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
     for name, (_, help_text) in COMMANDS.items():
