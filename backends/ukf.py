@@ -1,0 +1,254 @@
+"""An unscented Kalman filter for static range-only landmarks, on filterpy's ``UnscentedKalmanFilter``.
+
+Same model, defaults and interface as :mod:`backends.ekf` (paper Sec. III-C), with the range
+``||s - m_k||`` (eq. 8) propagated through Merwe scaled sigma points instead of the Jacobian of eq. 10.
+
+Sigma-point defaults (``alpha = 1``, ``beta = 0``, ``kappa = 1``): for the 2-D state ``n + kappa = 3``
+matches the Gaussian's fourth moment (Julier's rule) and puts the points ``sqrt(3)`` standard deviations
+out, so they see the curvature of the range over the prior's extent (the paper's prior is 1 m wide, as
+wide as the distances). Every weight is then positive (``Wm = Wc = 1/3, 1/6 x 4``), so the predicted
+range variance can never come out negative. ``beta = 2`` (optimal for the prior's own covariance) adds
+``2 (h(x) - ẑ)²``, the squared curvature bias, to the innovation variance and makes the first update
+with the paper's prior stop well short of the exact linear-MMSE one (Monte Carlo, 1 m prior, 1.8 m
+innovation: exact moves 1.34 m, ``beta = 0`` 1.59 m, ``beta = 2`` 0.90 m, the EKF 1.78 m). filterpy's usual
+``alpha = 1e-3`` gives a centre weight of about ``-1e6``: the points hug the mean and ``P`` becomes a
+difference of numbers a million times larger than itself, the cancellation behind filterpy users'
+"not positive definite" errors.
+
+Known limitation (measured, tests/test_backends.py): from the paper's prior the UKF's linear-MMSE
+update pulls the mean inside the range ring early on and accumulates information there, so on one lap
+of the paper's circle with exact ranges it ends about 6.5 cm off where the EKF ends within 2 mm.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from filterpy.kalman import MerweScaledSigmaPoints, UnscentedKalmanFilter
+
+from mono_ssl.config import Param, non_negative
+from mono_ssl.errors import MeasurementError
+from mono_ssl.types import Estimate, LandmarkId, RangeMeasurement
+
+from .base import Backend
+from .ekf import FILTER_PARAMS, gate_threshold, unknown_landmark
+
+#: Eigenvalue floor (relative to the largest) when a covariance has to be repaired, and the absolute floor (m²).
+_EIG_FLOOR_REL = 1e-9
+_EIG_FLOOR_ABS = 1e-12
+
+
+class NotPositiveDefiniteError(np.linalg.LinAlgError):
+    """Raised by the 2x2 Cholesky factor when its argument is not positive definite."""
+
+
+def cholesky_2x2_upper(a: np.ndarray) -> np.ndarray:
+    """Upper Cholesky factor ``U`` (``Uᵀ U = a``) of a symmetric 2x2 matrix, in plain floats.
+
+    Same contract as ``scipy.linalg.cholesky`` (filterpy's default ``sqrt_method``), several times
+    cheaper for 2x2; raises :class:`NotPositiveDefiniteError` instead of returning NaN.
+    """
+    a00, a01, a11 = float(a[0, 0]), 0.5 * float(a[0, 1] + a[1, 0]), float(a[1, 1])
+    if not a00 > 0.0:
+        raise NotPositiveDefiniteError(f"matrix is not positive definite: leading entry {a00!r}")
+    u00 = math.sqrt(a00)
+    u01 = a01 / u00
+    rest = a11 - u01 * u01
+    if not rest > 0.0:
+        raise NotPositiveDefiniteError(f"matrix is not positive definite: Schur complement {rest!r}")
+    return np.array(((u00, u01), (0.0, math.sqrt(rest))))
+
+
+def repair_covariance(P: np.ndarray) -> tuple[np.ndarray, bool]:
+    """Symmetrise ``P`` and, if it is not positive definite, clip its eigenvalues to a small floor.
+
+    Returns the (possibly new) matrix and whether eigenvalue clipping was needed. Non-finite input is
+    returned unchanged with ``False``; callers treat it as a failed update.
+    """
+    p00, p01, p11 = float(P[0, 0]), 0.5 * float(P[0, 1] + P[1, 0]), float(P[1, 1])
+    sym = np.array(((p00, p01), (p01, p11)))
+    if p00 > 0.0 and p00 * p11 - p01 * p01 > 0.0:
+        return sym, False
+    if not (math.isfinite(p00) and math.isfinite(p01) and math.isfinite(p11)):
+        return sym, False
+    w, v = np.linalg.eigh(sym)
+    floor = max(_EIG_FLOOR_REL * float(np.max(np.abs(w))), _EIG_FLOOR_ABS)
+    w = np.maximum(w, floor)
+    fixed = (v * w) @ v.T
+    return 0.5 * (fixed + fixed.T), True
+
+
+def _identity(x: np.ndarray, dt: float) -> np.ndarray:
+    """State transition of a static source (eq. 6)."""
+    return x
+
+
+def _range(s: np.ndarray, sensor: tuple[float, float]) -> tuple[float]:
+    """Measurement function d(m_k, s) = ||s - m_k|| (eq. 8), as a 1-vector (m)."""
+    return (math.hypot(s[0] - sensor[0], s[1] - sensor[1]),)
+
+
+class _LandmarkFilter:
+    """One landmark's filterpy UKF with its last time (s) and counters."""
+
+    __slots__ = ("ukf", "time", "measurements", "gated", "repairs")
+
+    def __init__(self, ukf: UnscentedKalmanFilter, time: float) -> None:
+        self.ukf = ukf
+        self.time = time
+        self.measurements = 0
+        self.gated = 0
+        self.repairs = 0
+
+
+def _sigma_ok(alpha: float) -> bool:
+    return 0.0 < alpha <= 1.0
+
+
+class UnscentedKalmanBackend(Backend):
+    """UKF for static landmarks on filterpy's ``UnscentedKalmanFilter`` + ``MerweScaledSigmaPoints``.
+
+    The static model's prediction (eq. 6) is the identity, for which filterpy's ``predict()`` reduces
+    exactly to ``P += Q`` followed by redrawing the sigma points; that is done directly (``Q = q dt I``),
+    then ``update(z, R=sigma², hx=..., sensor=m_k)`` is filterpy's. ``P`` is symmetrised after every
+    update; if it is not positive definite (or the sigma-point Cholesky factor fails) its eigenvalues
+    are clipped to a small floor and the repair counted in ``Estimate.info["repairs"]``. Gated
+    measurements are rolled back and counted in ``info["gated"]``.
+
+    The last updated landmark's filterpy attributes are mirrored here: ``x``, ``P``, ``y``, ``S``, ``K``;
+    :meth:`filter` returns a landmark's ``UnscentedKalmanFilter`` itself.
+    """
+
+    type_name = "ukf"
+    params = {
+        **FILTER_PARAMS,
+        "alpha": Param(1.0, "float", "Merwe sigma-point spread alpha (0 < alpha <= 1)", check=_sigma_ok,
+                       check_doc="in (0, 1]"),
+        "beta": Param(0.0, "float", "Merwe centre covariance weight beta (0: see the module docstring)",
+                      check=non_negative, check_doc=">= 0"),
+        "kappa": Param(1.0, "float", "Merwe secondary scaling kappa (n + kappa = 3 for the 2-D state)",
+                       check=lambda k: k > -2.0, check_doc="> -2 (so that n + kappa > 0 for the 2-D state)"),
+    }
+
+    def __init__(self, initial_position: tuple[float, float] = (1.0, 1.0),
+                 initial_covariance: tuple[tuple[float, float], tuple[float, float]] = ((1.0, 0.0), (0.0, 1.0)),
+                 process_noise: float = 0.0, gate: float | None = None, alpha: float = 1.0, beta: float = 0.0,
+                 kappa: float = 1.0) -> None:
+        super().__init__()
+        self.initial_position = np.array(initial_position, dtype=float)
+        self.initial_covariance = np.array(initial_covariance, dtype=float)
+        self.process_noise = float(process_noise)
+        self.gate = gate
+        self._gate_threshold = gate_threshold(gate)
+        self.alpha, self.beta, self.kappa = float(alpha), float(beta), float(kappa)
+        self.points = MerweScaledSigmaPoints(2, alpha=alpha, beta=beta, kappa=kappa, sqrt_method=cholesky_2x2_upper)
+        self._filters: dict[LandmarkId, _LandmarkFilter] = {}
+        self._last: _LandmarkFilter | None = None
+
+    # -- filterpy-style inspection -------------------------------------------------------------
+    def filter(self, landmark: LandmarkId = 0) -> UnscentedKalmanFilter:
+        """The filterpy ``UnscentedKalmanFilter`` of ``landmark`` (for inspection)."""
+        lf = self._filters.get(landmark)
+        if lf is None:
+            raise unknown_landmark(landmark, self.landmarks())
+        return lf.ukf
+
+    @property
+    def x(self) -> np.ndarray:
+        """Position (2,) of the landmark updated last (the prior mean before any update), m."""
+        return self.initial_position.copy() if self._last is None else self._last.ukf.x.copy()
+
+    @property
+    def P(self) -> np.ndarray:
+        """Covariance (2, 2) of the landmark updated last (the prior before any update), m²."""
+        return self.initial_covariance.copy() if self._last is None else self._last.ukf.P.copy()
+
+    @property
+    def y(self) -> float:
+        """Last innovation z - ẑ, m."""
+        return 0.0 if self._last is None else float(self._last.ukf.y[0])
+
+    @property
+    def S(self) -> float:
+        """Last innovation variance, m²."""
+        return 0.0 if self._last is None else float(self._last.ukf.S[0, 0])
+
+    @property
+    def K(self) -> np.ndarray:
+        """Last Kalman gain, shape (2,)."""
+        return np.zeros(2) if self._last is None else self._last.ukf.K[:, 0].copy()
+
+    # -- Backend interface ----------------------------------------------------------------------
+    def _new_filter(self, time: float) -> _LandmarkFilter:
+        ukf = UnscentedKalmanFilter(dim_x=2, dim_z=1, dt=0.0, hx=_range, fx=_identity, points=self.points)
+        ukf.x = self.initial_position.copy()
+        ukf.P = self.initial_covariance.copy()
+        ukf.Q = np.zeros((2, 2))
+        return _LandmarkFilter(ukf, time)
+
+    def _draw_sigmas(self, lf: _LandmarkFilter) -> None:
+        """The end of filterpy's predict(): sigma points of (x, P), repairing P if Cholesky fails."""
+        ukf = lf.ukf
+        try:
+            ukf.sigmas_f = self.points.sigma_points(ukf.x, ukf.P)
+        except np.linalg.LinAlgError:
+            ukf.P, _ = repair_covariance(ukf.P)
+            lf.repairs += 1
+            ukf.sigmas_f = self.points.sigma_points(ukf.x, ukf.P)
+
+    def _update(self, measurement: RangeMeasurement) -> Estimate:
+        m = measurement
+        lf = self._filters.get(m.landmark)
+        new = lf is None
+        if lf is None:
+            lf = self._new_filter(m.time)
+        ukf = lf.ukf
+        x_before, P_before, repairs_before = ukf.x.copy(), ukf.P.copy(), lf.repairs
+        if self.process_noise > 0.0:  # prediction (eq. 6) with an optional random walk
+            ukf.P = ukf.P + (self.process_noise * (m.time - lf.time)) * np.eye(2)
+        px, py, th = m.robot_pose
+        ox, oy = m.sensor_offset
+        c, s = math.cos(th), math.sin(th)
+        sensor = (px + c * ox - s * oy, py + s * ox + c * oy)  # eq. 2
+        try:
+            self._draw_sigmas(lf)
+            x_prior, P_prior = ukf.x, ukf.P
+            ukf.update(m.range, R=m.sigma * m.sigma, sensor=sensor)
+            innov, innov_var = float(ukf.y[0]), float(ukf.S[0, 0])
+            if innov * innov > self._gate_threshold * innov_var:  # causal gate: undo this correction
+                ukf.x, ukf.P = x_prior, P_prior
+                lf.gated += 1
+            else:
+                ukf.P, repaired = repair_covariance(ukf.P)
+                lf.repairs += repaired
+            if not (np.all(np.isfinite(ukf.x)) and np.all(np.isfinite(ukf.P))):
+                raise MeasurementError(f"range {m.range!r} m from pose {m.robot_pose!r} made the UKF state "
+                                       f"non-finite; the measurement was not fused and the state is unchanged")
+        except (MeasurementError, np.linalg.LinAlgError) as exc:
+            ukf.x, ukf.P, lf.repairs = x_before, P_before, repairs_before
+            if isinstance(exc, MeasurementError):
+                raise
+            raise MeasurementError(f"the UKF could not fuse range {m.range!r} m from pose {m.robot_pose!r}: "
+                                   f"{exc}; the state is unchanged") from exc
+        lf.time = m.time
+        lf.measurements += 1
+        if new:
+            self._filters[m.landmark] = lf
+        self._last = lf
+        return self._estimate(m.landmark, lf)
+
+    def _estimate(self, landmark: LandmarkId, lf: _LandmarkFilter) -> Estimate:
+        return Estimate(position=lf.ukf.x, covariance=lf.ukf.P, time=lf.time, landmark=landmark,
+                        info={"measurements": lf.measurements, "gated": lf.gated, "repairs": lf.repairs})
+
+    def estimate(self, landmark: LandmarkId = 0) -> Estimate:
+        """The current position (m) and covariance (m²) of ``landmark``; UnknownLandmarkError if never measured."""
+        lf = self._filters.get(landmark)
+        if lf is None:
+            raise unknown_landmark(landmark, self.landmarks())
+        return self._estimate(landmark, lf)
+
+    def landmarks(self) -> list[LandmarkId]:
+        """Landmark ids in order of first measurement."""
+        return list(self._filters)

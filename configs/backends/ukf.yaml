@@ -1,0 +1,13 @@
+# Unscented Kalman filter (filterpy UnscentedKalmanFilter + MerweScaledSigmaPoints) for static
+# range-only landmarks; same model and defaults as ekf.yaml. Units: metres, seconds.
+type: ukf
+initial_position: [1.0, 1.0]          # prior mean (x, y) of each new landmark, m
+initial_covariance: [[1.0, 0.0],      # prior covariance, m² (symmetric positive definite)
+                     [0.0, 1.0]]
+process_noise: 0.0                    # random-walk rate, m²/s (0: static source, eq. 6)
+gate: null                            # chi-square probability of a causal innovation gate, e.g. 0.997; null = off
+# Sigma points: n + kappa = 3 for the 2-D state (Gaussian fourth moment), all weights positive;
+# see backends/ukf.py for why not beta = 2 or filterpy's usual alpha = 1e-3.
+alpha: 1.0
+beta: 0.0
+kappa: 1.0

@@ -1,0 +1,20 @@
+# `mono-ssl localize --audio REC.wav --poses POSES.csv --config localize.yaml`: a real recording.
+audio:
+  channel: 0                    # channel of a multichannel file (the paper used the array's first microphone)
+  start_time: 0.0               # time of the first sample on the poses' clock, s
+poses:
+  format: auto                  # csv (header time,x,y,theta), tum, or auto
+microphone:
+  offset: [0.0, 0.0]            # microphone (x, y) in the robot frame, m
+pipeline:
+  window: 0.2                   # s
+  hop: 0.1                      # s
+  chunk: null                   # s; null: the hop
+frontend:
+  type: neural
+backends:                       # swap the estimator here: one line per backend
+  ekf: ekf
+  isam2: isam2
+truth: null                     # the true source (x, y), m, if known: errors are then reported
+scoring:
+  radius: 0.5                   # m

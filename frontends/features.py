@@ -1,0 +1,80 @@
+"""STFT input features of the Filter-Attention network (paper Section III-B) and of SeldNet.
+
+Both take raw 16 kHz audio ``(batch, samples)`` and return ``(batch, channels, bins, frames)``
+tensors; a frame is one STFT hop (8 ms for the Filter-Attention network).
+"""
+
+from __future__ import annotations
+
+import torch
+from torch import Tensor
+
+#: Samples below this peak amplitude are treated as silence by :func:`peak_normalise`.
+PEAK_EPS = 1e-8
+
+
+def peak_normalise(audio: Tensor, eps: float = PEAK_EPS) -> Tensor:
+    """Scale each row of ``audio`` (batch, samples) to a peak absolute amplitude of 1.
+
+    Rows whose peak is below ``eps`` are divided by ``eps`` instead (they stay near zero rather
+    than turning into NaN); the front-ends reject such segments before they reach the model.
+    """
+    peak = audio.abs().amax(dim=-1, keepdim=True).clamp_min(eps)
+    return audio / peak
+
+
+def check_audio_tensor(audio: Tensor, n_fft: int) -> Tensor:
+    """``audio`` as a float (batch, samples) tensor; ValueError if it is shorter than one STFT frame."""
+    if audio.dim() == 1:
+        audio = audio.unsqueeze(0)
+    if audio.dim() != 2:
+        raise ValueError(f"audio must be (samples,) or (batch, samples), got shape {tuple(audio.shape)}")
+    if audio.shape[-1] < n_fft:
+        raise ValueError(f"audio must have at least n_fft={n_fft} samples (one STFT frame), "
+                         f"got {audio.shape[-1]}")
+    return audio.float() if not audio.is_floating_point() else audio
+
+
+def complex_stft(audio: Tensor, window: Tensor, n_fft: int, hop: int, n_bins: int) -> Tensor:
+    """Centred STFT of (batch, samples) audio: complex (batch, n_bins, frames), frames = 1 + samples // hop.
+
+    The Nyquist bin (and any above ``n_bins``) is dropped.
+    """
+    spec = torch.stft(audio, n_fft=n_fft, hop_length=hop, window=window, center=True, pad_mode="reflect",
+                      return_complex=True)
+    return spec[:, :n_bins]
+
+
+def filter_attention_features(audio: Tensor, window: Tensor, *, n_fft: int = 512, hop: int = 128,
+                              n_bins: int = 256, power: float = 0.5) -> Tensor:
+    """The paper's input features X_in = [Re, Im, sin(phase), cos(phase)]: (batch, 4, n_bins, frames).
+
+    The audio is peak-normalised, the magnitude compressed as |X|^power with the phase kept, so
+    Re and Im are those of |X|^power e^{j phase}. Bins of zero magnitude get phase 0 (sin 0, cos 1).
+    """
+    spec = complex_stft(peak_normalise(audio), window, n_fft, hop, n_bins)
+    re, im = spec.real, spec.imag
+    mag = torch.sqrt(re * re + im * im)
+    nonzero = mag > 0
+    inv = torch.where(nonzero, 1.0 / mag.clamp_min(torch.finfo(mag.dtype).tiny), torch.zeros_like(mag))
+    cos = torch.where(nonzero, re * inv, torch.ones_like(mag))
+    sin = im * inv
+    compressed = mag.pow(power)
+    return torch.stack((compressed * cos, compressed * sin, sin, cos), dim=1)
+
+
+def seldnet_features(audio: Tensor, window: Tensor, *, n_fft: int = 512, hop: int = 256, n_bins: int = 256,
+                     log_eps: float = 1e-7) -> Tensor:
+    """SeldNet's features [log power, cos(phase), sin(phase)]: (batch, 3, n_bins, frames).
+
+    Each feature map is standardised over frequency and time per segment and channel, as Neri et
+    al. do before the convolutions, so the segment's level does not matter.
+    """
+    spec = complex_stft(audio, window, n_fft, hop, n_bins)
+    re, im = spec.real, spec.imag
+    power = re * re + im * im
+    phase = torch.atan2(im, re)
+    x = torch.stack((torch.log(power + log_eps), torch.cos(phase), torch.sin(phase)), dim=1)
+    mean = x.mean(dim=(2, 3), keepdim=True)
+    std = x.std(dim=(2, 3), unbiased=False, keepdim=True).clamp_min(1e-6)
+    return (x - mean) / std

@@ -1,0 +1,295 @@
+"""The paper's Filter-Attention distance network (Section III-B, Table "Model Implementation Parameters").
+
+Raw 16 kHz audio of any length -> STFT features [Re, Im, sin, cos] (4 x 256 x T) -> 16 subbands of
+16 bins stacked as 64 x 16 x T -> 1x1 conv to C = 32, BN, PReLU -> 4 Filter-Attention blocks ->
+1x1 conv to one channel -> a 16-dim vector per frame -> GRU(32) -> linear -> ReLU: a distance per
+frame (m); the segment's distance is the mean over frames.
+
+With the defaults the network has 42,911 trainable parameters:
+
+=====================================  ======
+input 1x1 conv 64->32 + BN + PReLU      2,145
+per FA block: Filter Process            5,538
+  (1x1 conv 1,056, BN 64, PReLU 1, depth-wise 1x3/3x7/7x15 4,224, grouped fusion 128, BN 64, PReLU 1)
+per FA block: Self-Attention            3,373
+  (Q, K: 4 heads x (conv 132 + PReLU 1 + norm 8); V: 4 x (264 + 1 + 16); projection 1,056 + 1 + 64)
+per FA block: channel norm                 64
+output conv 33, GRU 4,800, linear 33    4,866
+total: 2,145 + 4 x 8,975 + 4,866       42,911
+=====================================  ======
+
+Every normalisation has one gain and one bias per channel. Two forward paths compute the same
+function: the *literal* one runs each operation as the paper describes it (used to count MACs and
+as the reference in tests); the default *fast* one, for training, folds the three depth-wise
+branches and their grouped fusion (all linear) into one 7x15 depth-wise convolution built from the
+same parameters at every step, runs the four heads' Q/K/V convolutions as one, and uses
+``F.scaled_dot_product_attention``. Both have the same parameters and gradients.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import torch
+import torch.nn.functional as F
+from torch import Tensor, nn
+
+from .features import check_audio_tensor, filter_attention_features
+
+
+class GroupFrameNorm(nn.Module):
+    """Normalise each group of ``channels_per_group`` channels over (channels, frequency) per frame.
+
+    Input (batch, groups * channels_per_group, F, T); mean and (biased) variance over the group's
+    channels and F, separately for every frame; then one gain and bias per channel.
+    """
+
+    def __init__(self, groups: int, channels_per_group: int, eps: float = 1e-5) -> None:
+        super().__init__()
+        self.groups = groups
+        self.channels_per_group = channels_per_group
+        self.eps = eps
+        channels = groups * channels_per_group
+        self.weight = nn.Parameter(torch.ones(channels))
+        self.bias = nn.Parameter(torch.zeros(channels))
+
+    def forward(self, x: Tensor) -> Tensor:
+        b, c, f, t = x.shape
+        g = x.view(b, self.groups, self.channels_per_group * f, t)
+        var, mean = torch.var_mean(g, dim=2, unbiased=False, keepdim=True)
+        g = (g - mean) * torch.rsqrt(var + self.eps)
+        return g.view(b, c, f, t) * self.weight.view(1, c, 1, 1) + self.bias.view(1, c, 1, 1)
+
+
+class ChannelNorm(nn.Module):
+    """Normalise over channels at every (frequency, frame) bin, then a gain and bias per channel."""
+
+    def __init__(self, channels: int, eps: float = 1e-5) -> None:
+        super().__init__()
+        self.eps = eps
+        self.weight = nn.Parameter(torch.ones(channels))
+        self.bias = nn.Parameter(torch.zeros(channels))
+
+    def forward(self, x: Tensor) -> Tensor:
+        var, mean = torch.var_mean(x, dim=1, unbiased=False, keepdim=True)
+        c = x.shape[1]
+        return (x - mean) * torch.rsqrt(var + self.eps) * self.weight.view(1, c, 1, 1) + self.bias.view(1, c, 1, 1)
+
+
+class HeadPReLU(nn.Module):
+    """A PReLU with one slope per group of channels (a head), as a per-head ``nn.PReLU()`` would have."""
+
+    def __init__(self, groups: int, channels_per_group: int, init: float = 0.25) -> None:
+        super().__init__()
+        self.channels_per_group = channels_per_group
+        self.weight = nn.Parameter(torch.full((groups,), init))
+
+    def per_channel(self) -> Tensor:
+        return self.weight.repeat_interleave(self.channels_per_group)
+
+    def forward(self, x: Tensor) -> Tensor:
+        return F.prelu(x, self.per_channel())
+
+
+def _same_padding(kernel: Sequence[int]) -> tuple[int, int]:
+    return kernel[0] // 2, kernel[1] // 2
+
+
+class FilterProcess(nn.Module):
+    """Filter Process (paper Fig. 2b): 1x1 conv + BN + PReLU; depth-wise 1x3, 3x7, 7x15 convs; grouped
+    1x1 fusion of each channel's three outputs + BN + PReLU; residual connection."""
+
+    def __init__(self, channels: int, kernels: Sequence[Sequence[int]]) -> None:
+        super().__init__()
+        self.kernels = [tuple(int(v) for v in k) for k in kernels]
+        for k in self.kernels:
+            if len(k) != 2 or k[0] % 2 == 0 or k[1] % 2 == 0:
+                raise ValueError(f"depth-wise kernels must be (odd, odd) pairs, got {k}")
+        self.pointwise = nn.Conv2d(channels, channels, 1)
+        self.pointwise_bn = nn.BatchNorm2d(channels)
+        self.pointwise_act = nn.PReLU()
+        self.branches = nn.ModuleList(
+            nn.Conv2d(channels, channels, k, padding=_same_padding(k), groups=channels) for k in self.kernels)
+        n = len(self.kernels)
+        self.fusion = nn.Conv2d(n * channels, channels, 1, groups=channels)
+        self.fusion_bn = nn.BatchNorm2d(channels)
+        self.fusion_act = nn.PReLU()
+        self.big_kernel = (max(k[0] for k in self.kernels), max(k[1] for k in self.kernels))
+
+    def folded_depthwise(self) -> tuple[Tensor, Tensor]:
+        """The one depth-wise conv equal to the branches followed by the grouped fusion (both linear).
+
+        Returns (weight (C, 1, kh, kw), bias (C,)) with kh x kw the largest kernel; each branch's
+        kernel is zero-padded to that size, centred, and weighted by its fusion coefficient.
+        """
+        c = self.fusion.out_channels
+        n = len(self.kernels)
+        mix = self.fusion.weight.view(c, n)
+        kh, kw = self.big_kernel
+        weight = None
+        bias = self.fusion.bias
+        for i, branch in enumerate(self.branches):
+            bh, bw = branch.kernel_size
+            ph, pw = (kh - bh) // 2, (kw - bw) // 2
+            w = F.pad(branch.weight * mix[:, i].view(c, 1, 1, 1), (pw, pw, ph, ph))
+            weight = w if weight is None else weight + w
+            bias = bias + mix[:, i] * branch.bias
+        return weight, bias
+
+    def forward(self, x: Tensor, literal: bool = False) -> Tensor:
+        y = self.pointwise_act(self.pointwise_bn(self.pointwise(x)))
+        if literal:
+            b, c, f, t = y.shape
+            stacked = torch.stack([branch(y) for branch in self.branches], dim=2)  # (B, C, 3, F, T)
+            z = self.fusion(stacked.reshape(b, c * len(self.branches), f, t))  # group c sees its 3 outputs
+        else:
+            weight, bias = self.folded_depthwise()
+            z = F.conv2d(y, weight, bias, padding=_same_padding(self.big_kernel), groups=y.shape[1])
+        return x + self.fusion_act(self.fusion_bn(z))
+
+
+class TimeSelfAttention(nn.Module):
+    """Multi-head self-attention along time (paper Fig. 2c and its attention equation).
+
+    Per head h: Q_h, K_h (``att_channels`` x F x T) and V_h (C / heads x F x T) from 1x1 convs, each
+    followed by PReLU and a normalisation over channels and frequency; Q_h and K_h are read as
+    (att_channels * F)-dim vectors per frame and softmax(Q_h K_h^T / sqrt(att_channels * F)) V_h is
+    taken over frames; the heads are concatenated, projected by a 1x1 conv + PReLU + the same
+    normalisation over all channels, and added to the input.
+    """
+
+    def __init__(self, channels: int, n_heads: int, att_channels: int, eps: float) -> None:
+        super().__init__()
+        if channels % n_heads:
+            raise ValueError(f"channels ({channels}) must be divisible by n_heads ({n_heads})")
+        self.n_heads = n_heads
+        self.att_channels = att_channels
+        self.value_channels = channels // n_heads
+        qk = n_heads * att_channels
+        self.query = nn.Conv2d(channels, qk, 1)
+        self.query_act = HeadPReLU(n_heads, att_channels)
+        self.query_norm = GroupFrameNorm(n_heads, att_channels, eps)
+        self.key = nn.Conv2d(channels, qk, 1)
+        self.key_act = HeadPReLU(n_heads, att_channels)
+        self.key_norm = GroupFrameNorm(n_heads, att_channels, eps)
+        self.value = nn.Conv2d(channels, channels, 1)
+        self.value_act = HeadPReLU(n_heads, self.value_channels)
+        self.value_norm = GroupFrameNorm(n_heads, self.value_channels, eps)
+        self.project = nn.Conv2d(channels, channels, 1)
+        self.project_act = nn.PReLU()
+        self.project_norm = GroupFrameNorm(1, channels, eps)
+
+    def _heads(self, x: Tensor) -> Tensor:
+        """(B, H * c, F, T) -> (B, H, T, c * F): one (c * F)-dim vector per head and frame."""
+        b, _, f, t = x.shape
+        return x.view(b, self.n_heads, -1, t).transpose(2, 3)
+
+    def forward(self, x: Tensor, literal: bool = False) -> Tensor:
+        b, c, f, t = x.shape
+        if literal:
+            q = self._heads(self.query_norm(self.query_act(self.query(x))))
+            k = self._heads(self.key_norm(self.key_act(self.key(x))))
+            v = self._heads(self.value_norm(self.value_act(self.value(x))))
+            scores = torch.matmul(q, k.transpose(-1, -2)) / (q.shape[-1] ** 0.5)
+            att = torch.matmul(torch.softmax(scores, dim=-1), v)
+        else:
+            # One conv for every head's Q, K and V; Q and K share a normalisation shape.
+            weight = torch.cat((self.query.weight, self.key.weight, self.value.weight))
+            bias = torch.cat((self.query.bias, self.key.bias, self.value.bias))
+            slopes = torch.cat((self.query_act.per_channel(), self.key_act.per_channel(),
+                                self.value_act.per_channel()))
+            qkv = F.prelu(F.conv2d(x, weight, bias), slopes)
+            nqk = self.query.out_channels
+            qk = qkv[:, : 2 * nqk].reshape(b, 2 * self.n_heads, self.att_channels * f, t)
+            var, mean = torch.var_mean(qk, dim=2, unbiased=False, keepdim=True)
+            qk = ((qk - mean) * torch.rsqrt(var + self.query_norm.eps)).view(b, 2 * nqk, f, t)
+            gain = torch.cat((self.query_norm.weight, self.key_norm.weight)).view(1, -1, 1, 1)
+            shift = torch.cat((self.query_norm.bias, self.key_norm.bias)).view(1, -1, 1, 1)
+            qk = qk * gain + shift
+            q = self._heads(qk[:, :nqk])
+            k = self._heads(qk[:, nqk:])
+            v = self._heads(self.value_norm(qkv[:, 2 * nqk:]))
+            att = F.scaled_dot_product_attention(q, k, v)
+        att = att.transpose(2, 3).reshape(b, c, f, t)  # concatenate the heads (channel = h * C/H + c)
+        return x + self.project_norm(self.project_act(self.project(att)))
+
+
+class FilterAttentionBlock(nn.Module):
+    """One FA block: Filter Process, Self-Attention, then a channel normalisation."""
+
+    def __init__(self, channels: int, n_heads: int, att_channels: int, kernels: Sequence[Sequence[int]],
+                 eps: float) -> None:
+        super().__init__()
+        self.filter = FilterProcess(channels, kernels)
+        self.attention = TimeSelfAttention(channels, n_heads, att_channels, eps)
+        self.norm = ChannelNorm(channels, eps)
+
+    def forward(self, x: Tensor, literal: bool = False) -> Tensor:
+        return self.norm(self.attention(self.filter(x, literal), literal))
+
+
+class FilterAttentionNet(nn.Module):
+    """The paper's 43k-parameter distance network; see the module docstring for the layout.
+
+    ``forward(audio)`` takes raw audio (batch, samples) or (samples,) at 16 kHz, at least ``n_fft``
+    samples long, and returns the distance per segment in metres, shape (batch,). Every constructor
+    argument is a keyword with the paper's value as default, so a checkpoint can rebuild the model.
+    Set ``literal = True`` on an instance to run every operation exactly as the paper lists them
+    (slower; same function).
+    """
+
+    def __init__(self, *, n_fft: int = 512, hop: int = 128, n_bins: int = 256, power: float = 0.5,
+                 n_subbands: int = 16, channels: int = 32, n_blocks: int = 4, n_heads: int = 4,
+                 att_channels: int = 4, kernels: Sequence[Sequence[int]] = ((1, 3), (3, 7), (7, 15)),
+                 gru_hidden: int = 32, eps: float = 1e-5) -> None:
+        super().__init__()
+        self.init_args = {"n_fft": n_fft, "hop": hop, "n_bins": n_bins, "power": power, "n_subbands": n_subbands,
+                          "channels": channels, "n_blocks": n_blocks, "n_heads": n_heads,
+                          "att_channels": att_channels, "kernels": [list(k) for k in kernels],
+                          "gru_hidden": gru_hidden, "eps": eps}
+        if n_bins % n_subbands:
+            raise ValueError(f"n_bins ({n_bins}) must be divisible by n_subbands ({n_subbands})")
+        if n_bins > n_fft // 2:
+            raise ValueError(f"n_bins ({n_bins}) must be at most n_fft // 2 ({n_fft // 2})")
+        self.n_fft, self.hop, self.n_bins, self.power = n_fft, hop, n_bins, power
+        self.n_subbands = n_subbands
+        self.subband_bins = n_bins // n_subbands
+        self.literal = False
+        self.register_buffer("window", torch.hann_window(n_fft), persistent=False)
+        self.input_conv = nn.Conv2d(4 * n_subbands, channels, 1)
+        self.input_bn = nn.BatchNorm2d(channels)
+        self.input_act = nn.PReLU()
+        self.blocks = nn.ModuleList(
+            FilterAttentionBlock(channels, n_heads, att_channels, kernels, eps) for _ in range(n_blocks))
+        self.output_conv = nn.Conv2d(channels, 1, 1)
+        self.gru = nn.GRU(self.subband_bins, gru_hidden, batch_first=True)
+        self.regressor = nn.Linear(gru_hidden, 1)
+
+    def features(self, audio: Tensor) -> Tensor:
+        """Raw audio (batch, samples) -> the stacked subband features (batch, 4 * N, F / N, T).
+
+        Channel ``k * N + n`` holds feature k (Re, Im, sin, cos) of subband n, so the stacking is a view.
+        """
+        x = filter_attention_features(audio, self.window, n_fft=self.n_fft, hop=self.hop, n_bins=self.n_bins,
+                                      power=self.power)
+        b, _, _, t = x.shape
+        return x.reshape(b, 4 * self.n_subbands, self.subband_bins, t)
+
+    def frame_distances(self, audio: Tensor) -> Tensor:
+        """Distance per STFT frame (batch, frames) in metres, frames = 1 + samples // hop."""
+        audio = check_audio_tensor(audio, self.n_fft)
+        x = self.input_act(self.input_bn(self.input_conv(self.features(audio))))
+        for block in self.blocks:
+            x = block(x, self.literal)
+        y = self.output_conv(x).squeeze(1).transpose(1, 2)  # (B, T, F/N): one vector per frame
+        h, _ = self.gru(y)
+        return F.relu(self.regressor(h)).squeeze(-1)
+
+    def forward(self, audio: Tensor) -> Tensor:
+        """Distance per segment (batch,) in metres: the mean of the frame distances."""
+        return self.frame_distances(audio).mean(dim=-1)
+
+
+def count_parameters(model: nn.Module) -> int:
+    """Number of trainable parameters."""
+    return sum(p.numel() for p in model.parameters() if p.requires_grad)

@@ -1,0 +1,37 @@
+"""``mono-ssl train``: train a neural range front-end from a training config (paper Section III-B).
+
+Run it under ``torchrun --nproc_per_node N -m mono_ssl train ...`` for DistributedDataParallel training.
+"""
+
+from __future__ import annotations
+
+import argparse
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--config", required=True,
+                        help="training config: a YAML path or a shipped name (paper, cpu, shipped, tiny)")
+    parser.add_argument("--out", default=None, help="run directory for checkpoints (default: runs/<config name>)")
+    parser.add_argument("--resume", action="store_true", help="continue from OUT/last.pt")
+    parser.add_argument("--device", default="auto", help="cpu, cuda, cuda:N or auto (default)")
+    parser.add_argument("--epochs", type=int, default=None, help="total epochs (overrides the config)")
+    parser.add_argument("--no-finalize", action="store_true",
+                        help="skip the sigma calibration and test metrics after training")
+    parser.add_argument("--quiet", action="store_true", help="no progress bar")
+
+
+def run(args: argparse.Namespace) -> int:
+    from pathlib import Path
+
+    from mono_ssl.paths import find_config
+    from mono_ssl.training import load_train_config, train
+
+    path = find_config(args.config, "train")
+    cfg = load_train_config(path)
+    out = Path(args.out) if args.out else Path("runs") / path.stem
+    result = train(cfg, out, resume=args.resume, device=args.device, epochs=args.epochs,
+                   progress=not args.quiet, finalize_after=not args.no_finalize)
+    if result.history:
+        best = min(result.history, key=lambda h: h["val_mae"])
+        print(f"best validation MAE {best['val_mae']:.4f} m at epoch {best['epoch']}; checkpoints in {out}")
+    return 0

@@ -1,0 +1,479 @@
+"""The online pipeline: a live audio stream and robot poses in, position estimates out.
+
+Two layers:
+
+* :class:`RangeStream` cuts the audio into overlapping segments (``window`` seconds every ``hop``
+  seconds), waits until the robot pose at each segment's centre time can be interpolated, runs the
+  front-end and returns :class:`~mono_ssl.types.RangeMeasurement` objects, in time order.
+* :class:`OnlineLocalizer` is a :class:`RangeStream` feeding one backend; it returns
+  :class:`~mono_ssl.types.Estimate` objects.
+
+:func:`localize_recording` runs one front-end pass over a whole recording and feeds several backends
+side by side (what the demo and the comparison do), timing every backend update.
+
+Times are seconds on the poses' clock, positions metres, angles radians.
+"""
+
+from __future__ import annotations
+
+import bisect
+import math
+import time as _time
+from collections import deque
+from collections.abc import Iterator, Mapping, Sequence
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from .errors import MeasurementError, MonoSSLError
+from .types import Estimate, LandmarkId, RangeMeasurement
+
+
+@dataclass
+class StreamStats:
+    """Counters of a :class:`RangeStream` (all counts are segments unless named otherwise)."""
+
+    segments: int = 0  #: full windows cut from the audio
+    measured: int = 0  #: turned into range measurements
+    rejected: int = 0  #: the front-end returned None (no usable signal); skipped, never fed as zero
+    without_pose: int = 0  #: dropped because no pose could be interpolated at their centre time
+    audio_gaps: int = 0  #: chunks that started later than the previous chunk's end (buffer restarted)
+    frontend_seconds: float = 0.0  #: wall time spent in the front-end, s
+
+    def as_dict(self) -> dict[str, Any]:
+        return {"segments": self.segments, "measured": self.measured, "rejected": self.rejected,
+                "without_pose": self.without_pose, "audio_gaps": self.audio_gaps,
+                "frontend_seconds": self.frontend_seconds}
+
+
+@dataclass(frozen=True)
+class StreamReport:
+    """What :meth:`RangeStream.close` reports: the counters and the centre times (s) of the segments
+    that never got a pose (waiting when the stream ended, or before the first pose)."""
+
+    stats: StreamStats
+    unposed_times: tuple[float, ...]
+
+    @property
+    def complete(self) -> bool:
+        """True when every segment got a pose."""
+        return not self.unposed_times
+
+    def summary(self) -> str:
+        s = self.stats
+        text = (f"{s.segments} segments: {s.measured} measured, {s.rejected} rejected by the front-end, "
+                f"{s.without_pose} without a pose")
+        if self.unposed_times:
+            text += (f" (centre times {self.unposed_times[0]:.3f}..{self.unposed_times[-1]:.3f} s)")
+        return text
+
+
+@dataclass(frozen=True)
+class _Segment:
+    centre: float
+    audio: np.ndarray
+
+
+def _check_positive(name: str, value: Any) -> float:
+    try:
+        out = float(value)
+    except (TypeError, ValueError):
+        raise MeasurementError(f"{name} must be a number of seconds, got {value!r}") from None
+    if not (math.isfinite(out) and out > 0):
+        raise MeasurementError(f"{name} must be finite and > 0 s, got {value!r}")
+    return out
+
+
+class RangeStream:
+    """Audio chunks + timestamped poses -> range measurements, online.
+
+    ``fs`` is the audio sampling rate (Hz); ``window`` and ``hop`` are the segment length and the
+    spacing of segment starts (s); ``sensor_offset`` is the microphone's ``(x, y)`` in the robot frame
+    (m); ``landmark`` is the id the measurements carry. The first audio chunk's ``start_time`` anchors
+    the sample clock: sample ``n`` is at ``t0 + n / fs``. A chunk starting within ``time_tolerance``
+    seconds of the previous chunk's end continues the clock (time stamps jitter); a later one is a gap
+    (the buffer restarts there); an earlier one is an error. ``max_wait`` (s, None: unbounded) drops
+    segments that have waited for their pose longer than that much newer audio.
+    """
+
+    def __init__(self, frontend: Any, fs: int = 16000, window: float = 0.2, hop: float = 0.1,
+                 sensor_offset: Sequence[float] = (0.0, 0.0), landmark: LandmarkId = 0,
+                 time_tolerance: float = 0.02, max_wait: float | None = None) -> None:
+        if not hasattr(frontend, "estimate"):
+            raise MeasurementError(f"frontend must have an estimate(audio, fs, context) method, "
+                                   f"got {type(frontend).__name__}")
+        if isinstance(fs, bool) or not isinstance(fs, (int, np.integer)) or fs <= 0:
+            raise MeasurementError(f"fs must be a positive integer in Hz, got {fs!r}")
+        self.frontend = frontend
+        self.fs = int(fs)
+        self.window = _check_positive("window", window)
+        self.hop = _check_positive("hop", hop)
+        self._win_n = int(round(self.window * self.fs))
+        self._hop_n = int(round(self.hop * self.fs))
+        if self._win_n < 1 or self._hop_n < 1:
+            raise MeasurementError(f"window ({window} s) and hop ({hop} s) must each span at least one sample "
+                                   f"at fs={fs} Hz")
+        offset = np.asarray(sensor_offset, dtype=float)
+        if offset.shape != (2,) or not np.all(np.isfinite(offset)):
+            raise MeasurementError(f"sensor_offset must be two finite numbers (m), got {sensor_offset!r}")
+        self.sensor_offset = (float(offset[0]), float(offset[1]))
+        # A RangeMeasurement validates the landmark id; build one now so a bad id fails here.
+        self.landmark = RangeMeasurement(0.0, (0.0, 0.0, 0.0), 0.0, 1.0, landmark=landmark).landmark
+        self.time_tolerance = float(time_tolerance)
+        self.max_wait = None if max_wait is None else _check_positive("max_wait", max_wait)
+        self.stats = StreamStats()
+        self._closed = False
+        # audio: buffer[0] is sample number self._buf_start on the clock anchored at self._t0
+        self._t0: float | None = None
+        self._buf = np.zeros(0)
+        self._buf_start = 0
+        self._next_start = 0  # sample number of the next segment's first sample
+        self._pending: deque[_Segment] = deque()
+        self._unposed: list[float] = []
+        # poses: parallel lists, times strictly increasing
+        self._pose_times: list[float] = []
+        self._poses: list[tuple[float, float, float]] = []
+
+    # ----------------------------------------------------------------- input
+    @property
+    def audio_end_time(self) -> float | None:
+        """Time (s) just after the last audio sample received; None before any audio."""
+        if self._t0 is None:
+            return None
+        return self._t0 + (self._buf_start + len(self._buf)) / self.fs
+
+    @property
+    def waiting(self) -> int:
+        """Segments cut from the audio that are waiting for their pose."""
+        return len(self._pending)
+
+    def feed_audio(self, chunk: Any, start_time: float) -> list[RangeMeasurement]:
+        """Append a mono chunk (any length) whose first sample is at ``start_time`` (s).
+
+        Returns the measurements that became ready. A malformed chunk raises MeasurementError and
+        leaves the stream unchanged.
+        """
+        self._check_open()
+        audio = np.asarray(chunk, dtype=float)
+        if audio.ndim != 1:
+            raise MeasurementError(f"audio chunk must be 1-D (mono), got shape {audio.shape}; "
+                                   f"select a channel first")
+        if not np.all(np.isfinite(audio)):
+            bad = int(np.argmax(~np.isfinite(audio)))
+            raise MeasurementError(f"audio chunk has a non-finite sample at index {bad} ({audio[bad]!r}); "
+                                   f"the stream is unchanged")
+        try:
+            start = float(start_time)
+        except (TypeError, ValueError):
+            raise MeasurementError(f"start_time must be a number of seconds, got {start_time!r}") from None
+        if not math.isfinite(start):
+            raise MeasurementError(f"start_time must be finite, got {start_time!r}")
+        end = self.audio_end_time
+        if end is not None and start < end - self.time_tolerance:
+            raise MeasurementError(f"audio chunk starts at t={start:.6f} s, before the end of the previous chunk "
+                                   f"(t={end:.6f} s); the stream is unchanged")
+        if end is None or start > end + self.time_tolerance:
+            if end is not None:
+                # A gap: segments spanning it would mix unrelated audio, so restart the buffer there.
+                self.stats.audio_gaps += 1
+            self._t0 = start
+            self._buf = np.zeros(0)
+            self._buf_start = 0
+            self._next_start = 0
+        if len(audio) == 0:
+            return []
+        self._buf = np.concatenate([self._buf, audio]) if len(self._buf) else audio.copy()
+        buf_end = self._buf_start + len(self._buf)
+        assert self._t0 is not None
+        while self._next_start + self._win_n <= buf_end:
+            i0 = self._next_start - self._buf_start
+            seg = self._buf[i0:i0 + self._win_n].copy()
+            centre = self._t0 + (self._next_start + 0.5 * self._win_n) / self.fs
+            self._pending.append(_Segment(centre, seg))
+            self.stats.segments += 1
+            self._next_start += self._hop_n
+        keep_from = min(self._next_start, buf_end) - self._buf_start
+        if keep_from > 0:
+            self._buf = self._buf[keep_from:]
+            self._buf_start += keep_from
+        if self.max_wait is not None:
+            newest = self.audio_end_time
+            while self._pending and newest - self._pending[0].centre > self.max_wait + 0.5 * self.window:
+                self._drop_head()
+        return self._drain()
+
+    def feed_pose(self, time: float, pose: Sequence[float]) -> list[RangeMeasurement]:
+        """Add the robot pose ``(x, y, theta)`` (m, m, rad) at ``time`` (s); times must increase strictly.
+
+        Returns the measurements that became ready. A bad pose raises MeasurementError and leaves
+        the stream unchanged.
+        """
+        self._check_open()
+        try:
+            t = float(time)
+        except (TypeError, ValueError):
+            raise MeasurementError(f"pose time must be a number of seconds, got {time!r}") from None
+        if not math.isfinite(t):
+            raise MeasurementError(f"pose time must be finite, got {time!r}")
+        try:
+            p = tuple(float(v) for v in pose)
+        except (TypeError, ValueError):
+            raise MeasurementError(f"pose must be (x, y, theta) numbers, got {pose!r}") from None
+        if len(p) != 3:
+            raise MeasurementError(f"pose must have 3 elements (x, y, theta), got {len(p)}: {pose!r}")
+        if not all(math.isfinite(v) for v in p):
+            raise MeasurementError(f"pose at t={t:.6f} s must be finite, got {p!r}")
+        if self._pose_times and t <= self._pose_times[-1]:
+            raise MeasurementError(f"pose time went backwards or repeated: t={t:.6f} s after "
+                                   f"t={self._pose_times[-1]:.6f} s; the stream is unchanged")
+        self._pose_times.append(t)
+        self._poses.append(p)  # type: ignore[arg-type]
+        return self._drain()
+
+    def close(self) -> StreamReport:
+        """End the stream: segments still waiting for a pose are reported, never measured."""
+        if not self._closed:
+            while self._pending:
+                self._drop_head()
+            self._closed = True
+        return StreamReport(self.stats, tuple(self._unposed))
+
+    # -------------------------------------------------------------- internals
+    def _check_open(self) -> None:
+        if self._closed:
+            raise MeasurementError("the stream is closed; make a new one")
+
+    def _drop_head(self) -> None:
+        seg = self._pending.popleft()
+        self._unposed.append(seg.centre)
+        self.stats.without_pose += 1
+
+    def _drain(self) -> list[RangeMeasurement]:
+        from frontends.base import SegmentContext
+
+        out: list[RangeMeasurement] = []
+        times = self._pose_times
+        while self._pending:
+            seg = self._pending[0]
+            if not times or times[-1] < seg.centre:
+                break  # its pose has not arrived yet: wait
+            self._pending.popleft()
+            if seg.centre < times[0]:
+                # No pose before this segment will ever arrive (times increase): it cannot be posed.
+                self._unposed.append(seg.centre)
+                self.stats.without_pose += 1
+                continue
+            pose = self._pose_at(seg.centre)
+            x, y, theta = pose
+            ox, oy = self.sensor_offset
+            c, s = math.cos(theta), math.sin(theta)
+            context = SegmentContext(seg.centre, (x + c * ox - s * oy, y + s * ox + c * oy))  # eq. 2
+            tic = _time.perf_counter()
+            result = self.frontend.estimate(seg.audio, self.fs, context)
+            self.stats.frontend_seconds += _time.perf_counter() - tic
+            if result is None:
+                self.stats.rejected += 1
+                continue
+            if not (hasattr(result, "range") and hasattr(result, "sigma")):
+                raise MeasurementError(f"the front-end returned {type(result).__name__}; expected a "
+                                       f"RangeEstimate or None")
+            out.append(RangeMeasurement(seg.centre, pose, result.range, result.sigma,
+                                        sensor_offset=self.sensor_offset, landmark=self.landmark))
+            self.stats.measured += 1
+        self._trim_poses()
+        return out
+
+    def _pose_at(self, t: float) -> tuple[float, float, float]:
+        """The pose at ``t`` (within the stamped span), linear in position and in heading on the circle.
+
+        The same interpolation as :func:`mono_ssl.geometry.interpolate_poses` on the two bracketing poses,
+        written out in floats: called once per hop, numpy's per-call overhead would dominate.
+        """
+        times = self._pose_times
+        i = bisect.bisect_right(times, t)
+        if i >= len(times):
+            return self._poses[-1]
+        t0, t1 = times[i - 1], times[i]
+        (x0, y0, th0), (x1, y1, th1) = self._poses[i - 1], self._poses[i]
+        f = (t - t0) / (t1 - t0)
+        dth = (th1 - th0 + math.pi) % (2.0 * math.pi) - math.pi
+        theta = (th0 + f * dth + math.pi) % (2.0 * math.pi) - math.pi
+        return (x0 + f * (x1 - x0), y0 + f * (y1 - y0), theta)
+
+    def _trim_poses(self) -> None:
+        # Keep the pose just before the next centre time still to come; older ones are never needed.
+        if len(self._pose_times) < 256:
+            return
+        if self._pending:
+            next_centre = self._pending[0].centre
+        elif self._t0 is not None:
+            next_centre = self._t0 + (self._next_start + 0.5 * self._win_n) / self.fs
+        else:
+            return
+        i = bisect.bisect_right(self._pose_times, next_centre) - 1
+        if i > 0:
+            del self._pose_times[:i]
+            del self._poses[:i]
+
+
+def replay(stream: RangeStream | OnlineLocalizer, audio: np.ndarray, pose_times: np.ndarray, poses: np.ndarray,
+           start_time: float = 0.0, chunk_seconds: float | None = None) -> Iterator[Any]:
+    """Feed a whole recording to ``stream`` as a live system would, yielding what it returns.
+
+    The audio (mono, at the stream's rate, first sample at ``start_time`` s) goes in chunks of
+    ``chunk_seconds`` (default: the hop); before each chunk, every pose stamped up to that chunk's end
+    is fed. Remaining poses are fed at the end; the stream is not closed.
+    """
+    audio = np.asarray(audio, dtype=float)
+    pose_times = np.asarray(pose_times, dtype=float)
+    poses = np.asarray(poses, dtype=float)
+    if pose_times.ndim != 1 or poses.shape != (len(pose_times), 3):
+        raise MeasurementError(f"poses must have shape ({len(pose_times)}, 3) to match pose_times, got {poses.shape}")
+    fs = stream.fs
+    n = max(1, int(round((chunk_seconds if chunk_seconds is not None else stream.hop) * fs)))
+    k = 0
+    for i0 in range(0, len(audio), n):
+        chunk = audio[i0:i0 + n]
+        chunk_end = start_time + (i0 + len(chunk)) / fs
+        while k < len(pose_times) and pose_times[k] <= chunk_end:
+            yield from stream.feed_pose(pose_times[k], poses[k])
+            k += 1
+        yield from stream.feed_audio(chunk, start_time + i0 / fs)
+    while k < len(pose_times):
+        yield from stream.feed_pose(pose_times[k], poses[k])
+        k += 1
+
+
+class OnlineLocalizer:
+    """Online sound-source localisation: a front-end and one backend behind a :class:`RangeStream`.
+
+    ``feed_audio(chunk, start_time)`` and ``feed_pose(time, pose)`` return the new
+    :class:`~mono_ssl.types.Estimate` objects (one per measurement the backend fused);
+    :meth:`run` replays a whole recording; :meth:`close` reports segments that never got a pose.
+    ``history`` keeps every measurement and estimate when ``keep_history`` is true.
+    """
+
+    def __init__(self, frontend: Any, backend: Any, window: float = 0.2, hop: float = 0.1,
+                 sensor_offset: Sequence[float] = (0.0, 0.0), landmark: LandmarkId = 0, fs: int = 16000,
+                 time_tolerance: float = 0.02, max_wait: float | None = None, keep_history: bool = True) -> None:
+        if not hasattr(backend, "update"):
+            raise MeasurementError(f"backend must have an update(measurement) method, got {type(backend).__name__}")
+        self.stream = RangeStream(frontend, fs=fs, window=window, hop=hop, sensor_offset=sensor_offset,
+                                  landmark=landmark, time_tolerance=time_tolerance, max_wait=max_wait)
+        self.backend = backend
+        self.keep_history = keep_history
+        self.measurements: list[RangeMeasurement] = []
+        self.estimates: list[Estimate] = []
+        self.backend_seconds = 0.0
+
+    @property
+    def fs(self) -> int:
+        return self.stream.fs
+
+    @property
+    def hop(self) -> float:
+        return self.stream.hop
+
+    @property
+    def window(self) -> float:
+        return self.stream.window
+
+    @property
+    def stats(self) -> StreamStats:
+        return self.stream.stats
+
+    def feed_audio(self, chunk: Any, start_time: float) -> list[Estimate]:
+        """Append a mono audio chunk starting at ``start_time`` (s); return the new estimates."""
+        return self._fuse(self.stream.feed_audio(chunk, start_time))
+
+    def feed_pose(self, time: float, pose: Sequence[float]) -> list[Estimate]:
+        """Add the robot pose ``(x, y, theta)`` at ``time`` (s); return the new estimates."""
+        return self._fuse(self.stream.feed_pose(time, pose))
+
+    def run(self, audio: np.ndarray, pose_times: np.ndarray, poses: np.ndarray, start_time: float = 0.0,
+            chunk_seconds: float | None = None) -> list[Estimate]:
+        """Replay a whole recording (see :func:`replay`) and close the stream; every estimate in order."""
+        out = list(replay(self, audio, pose_times, poses, start_time=start_time, chunk_seconds=chunk_seconds))
+        self.close()
+        return out
+
+    def close(self) -> StreamReport:
+        """End the stream; the report lists segments that never got a pose."""
+        return self.stream.close()
+
+    def _fuse(self, measurements: list[RangeMeasurement]) -> list[Estimate]:
+        out = []
+        for m in measurements:
+            tic = _time.perf_counter()
+            est = self.backend.update(m)
+            self.backend_seconds += _time.perf_counter() - tic
+            out.append(est)
+            if self.keep_history:
+                self.measurements.append(m)
+                self.estimates.append(est)
+        return out
+
+
+@dataclass
+class BackendTrace:
+    """One backend's run: estimate ``times`` (s), ``positions`` (N, 2) m, ``covariances`` (N, 2, 2) m²,
+    wall time of each ``update`` (s), and the failures (measurements it raised on, skipped)."""
+
+    name: str
+    times: list[float] = field(default_factory=list)
+    positions: list[np.ndarray] = field(default_factory=list)
+    covariances: list[np.ndarray] = field(default_factory=list)
+    update_seconds: list[float] = field(default_factory=list)
+    failures: int = 0
+    last_error: str | None = None
+    final_info: dict[str, Any] = field(default_factory=dict)
+
+    def arrays(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """``(times (N,), positions (N, 2), covariances (N, 2, 2))`` as numpy arrays."""
+        n = len(self.times)
+        return (np.asarray(self.times, dtype=float), np.asarray(self.positions, dtype=float).reshape(n, 2),
+                np.asarray(self.covariances, dtype=float).reshape(n, 2, 2))
+
+
+@dataclass
+class RecordingResult:
+    """What :func:`localize_recording` returns: one trace per backend, the measurements and the stream report."""
+
+    traces: dict[str, BackendTrace]
+    measurements: list[RangeMeasurement]
+    report: StreamReport
+    audio_seconds: float
+
+
+def localize_recording(frontend: Any, backends: Mapping[str, Any], audio: np.ndarray, fs: int,
+                       pose_times: np.ndarray, poses: np.ndarray, window: float = 0.2, hop: float = 0.1,
+                       sensor_offset: Sequence[float] = (0.0, 0.0), landmark: LandmarkId = 0,
+                       start_time: float = 0.0, chunk_seconds: float | None = None) -> RecordingResult:
+    """Run the front-end once over a recording, online, and feed every backend each measurement.
+
+    The backends see the same measurement sequence side by side, as each would online; a backend
+    that raises a mono-ssl error on a measurement keeps its state, the failure is counted in its
+    trace and the run goes on.
+    """
+    stream = RangeStream(frontend, fs=fs, window=window, hop=hop, sensor_offset=sensor_offset, landmark=landmark)
+    traces = {name: BackendTrace(name) for name in backends}
+    measurements: list[RangeMeasurement] = []
+    for m in replay(stream, audio, pose_times, poses, start_time=start_time, chunk_seconds=chunk_seconds):
+        measurements.append(m)
+        for name, backend in backends.items():
+            trace = traces[name]
+            tic = _time.perf_counter()
+            try:
+                est = backend.update(m)
+            except MonoSSLError as exc:
+                trace.failures += 1
+                trace.last_error = str(exc)
+                continue
+            trace.update_seconds.append(_time.perf_counter() - tic)
+            trace.times.append(est.time)
+            trace.positions.append(np.array(est.position))
+            trace.covariances.append(np.array(est.covariance))
+            trace.final_info = dict(est.info)
+    report = stream.close()
+    return RecordingResult(traces, measurements, report, len(audio) / fs)

@@ -1,0 +1,125 @@
+"""Figures of a localisation run (matplotlib, Agg canvas: no display, no global pyplot state).
+
+Positions in metres in the global frame, times in seconds.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping, Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+# One colour per backend, stable across figures.
+_COLOURS = ("tab:blue", "tab:orange", "tab:green", "tab:red", "tab:purple", "tab:brown", "tab:pink", "tab:olive")
+
+
+def _figure(width: float = 6.4, height: float = 4.8) -> Any:
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
+
+    fig = Figure(figsize=(width, height), dpi=110)
+    FigureCanvasAgg(fig)
+    return fig
+
+
+def _save(fig: Any, path: str | Path) -> Path:
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, bbox_inches="tight")
+    return path
+
+
+def ellipse_points(mean: Any, cov: Any, n_sigma: float = 2.0, n: int = 100) -> np.ndarray:
+    """``n`` points (n, 2) on the ``n_sigma`` contour of a 2-D Gaussian (metres)."""
+    vals, vecs = np.linalg.eigh(np.asarray(cov, dtype=float))
+    vals = np.clip(vals, 0.0, None)
+    phi = np.linspace(0.0, 2.0 * np.pi, n)
+    circle = np.stack([np.cos(phi), np.sin(phi)])
+    return (np.asarray(mean, dtype=float)[:, None] + n_sigma * vecs @ (np.sqrt(vals)[:, None] * circle)).T
+
+
+def plot_trajectory(path: str | Path, robot_xy: Any, estimates: Mapping[str, tuple[Any, Any]],
+                    truth: Any = None, tracks: Mapping[str, Any] | None = None, title: str = "") -> Path:
+    """Robot path ``robot_xy`` (N, 2), the true source, and per backend its final estimate
+    ``(position (2,), covariance (2, 2))`` with the 2-sigma ellipse; ``tracks`` optionally maps a backend
+    to its estimate history (M, 2), drawn thin. Writes a PNG and returns its path."""
+    fig = _figure(6.4, 6.0)
+    ax = fig.add_subplot(1, 1, 1)
+    robot = np.asarray(robot_xy, dtype=float).reshape(-1, 2)
+    ax.plot(robot[:, 0], robot[:, 1], color="0.4", lw=1.5, label="robot path")
+    ax.plot(robot[0, 0], robot[0, 1], marker="o", color="0.4", ls="none", ms=5)
+    for i, (name, (pos, cov)) in enumerate(estimates.items()):
+        colour = _COLOURS[i % len(_COLOURS)]
+        if tracks is not None and name in tracks and len(tracks[name]):
+            tr = np.asarray(tracks[name], dtype=float).reshape(-1, 2)
+            ax.plot(tr[:, 0], tr[:, 1], color=colour, lw=0.7, alpha=0.5)
+        pos = np.asarray(pos, dtype=float)
+        ax.plot(pos[0], pos[1], marker="x", color=colour, ms=9, mew=2, ls="none", label=f"{name} estimate")
+        if cov is not None and np.all(np.isfinite(cov)):
+            ring = ellipse_points(pos, cov, 2.0)
+            ax.plot(ring[:, 0], ring[:, 1], color=colour, lw=1.0, ls="--")
+    if truth is not None:
+        ax.plot(truth[0], truth[1], marker="*", color="black", ms=14, ls="none", label="true source")
+    ax.set_aspect("equal", adjustable="datalim")
+    ax.set_xlabel("x (m)")
+    ax.set_ylabel("y (m)")
+    ax.grid(True, alpha=0.3)
+    ax.set_title(title or "Robot path, source estimates and 2-sigma ellipses")
+    ax.legend(loc="best", fontsize=8)
+    return _save(fig, path)
+
+
+def plot_error_vs_time(path: str | Path, series: Mapping[str, tuple[Any, Any]], radius: float | None = 0.5,
+                       title: str = "") -> Path:
+    """Localisation error (m) against time (s), one line per backend: ``series[name] = (times, errors)``;
+    a dotted line at the convergence ``radius``. Writes a PNG and returns its path."""
+    fig = _figure(7.0, 4.0)
+    ax = fig.add_subplot(1, 1, 1)
+    for i, (name, (times, errors)) in enumerate(series.items()):
+        ax.plot(np.asarray(times, dtype=float), np.asarray(errors, dtype=float), color=_COLOURS[i % len(_COLOURS)],
+                lw=1.2, label=name)
+    if radius is not None:
+        ax.axhline(radius, color="0.3", ls=":", lw=1.0, label=f"{radius:g} m")
+    ax.set_xlabel("time (s)")
+    ax.set_ylabel("localisation error (m)")
+    ax.set_ylim(bottom=0.0)
+    ax.grid(True, alpha=0.3)
+    ax.set_title(title or "Error versus time")
+    ax.legend(loc="best", fontsize=8)
+    return _save(fig, path)
+
+
+def plot_boxes(path: str | Path, groups: Mapping[str, Mapping[str, Sequence[float]]], ylabel: str = "final error (m)",
+               title: str = "") -> Path:
+    """Box plots: ``groups[group][series] = values``; one cluster of boxes per group (e.g. window length)
+    and one colour per series (e.g. backend). Writes a PNG and returns its path."""
+    fig = _figure(max(6.0, 1.6 * len(groups) + 2.0), 4.2)
+    ax = fig.add_subplot(1, 1, 1)
+    series_names: list[str] = []
+    for g in groups.values():
+        series_names += [s for s in g if s not in series_names]
+    width = 0.8 / max(len(series_names), 1)
+    for j, s in enumerate(series_names):
+        data, positions = [], []
+        for i, g in enumerate(groups.values()):
+            values = [v for v in g.get(s, []) if np.isfinite(v)]
+            if values:
+                data.append(values)
+                positions.append(i + (j - (len(series_names) - 1) / 2) * width)
+        if not data:
+            continue
+        colour = _COLOURS[j % len(_COLOURS)]
+        ax.boxplot(data, positions=positions, widths=width * 0.9, patch_artist=True, manage_ticks=False,
+                   boxprops={"facecolor": colour, "alpha": 0.6}, medianprops={"color": "black"},
+                   flierprops={"markersize": 3})
+        ax.plot([], [], color=colour, lw=6, alpha=0.6, label=s)
+    ax.set_xticks(range(len(groups)))
+    ax.set_xticklabels(list(groups))
+    ax.set_ylabel(ylabel)
+    ax.set_ylim(bottom=0.0)
+    ax.grid(True, axis="y", alpha=0.3)
+    ax.set_title(title)
+    ax.legend(loc="best", fontsize=8)
+    return _save(fig, path)

@@ -1,0 +1,350 @@
+"""The distance-estimation data sets Sim1-Sim4 (the paper's Table I), generated on the fly.
+
+A data set is a set of rooms (drawn from the data-set seed), a grid of microphones per room and a
+number of sources per microphone. Sample ``(room, mic, source)`` is the steady-state reverberant chirp
+at the microphone, a random crop of ``segment_seconds``, labelled with the horizontal (2-D)
+source-microphone distance in metres. Everything is derived from explicit seeds, never from a global
+random state, so a sample is a pure function of (data-set seed, split, index[, epoch]): 500,000 samples
+need no disk, DataLoader worker processes produce exactly what the main process would, and test sets are
+fixed by their seed.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+from torch.utils.data import Dataset
+
+from mono_ssl.config import Param, load_config, parse_params, where
+from mono_ssl.errors import ConfigError
+from mono_ssl.paths import find_config
+
+from . import validate
+from .fram import HIGHPASS_HZ, as_rng, direct_delay_samples, draw_images, highpass_response, render
+from .signals import chirp, periodic_response, set_rms_dbfs
+
+SPLITS = ("train", "val", "test")
+_SPLIT_CODE = {name: i for i, name in enumerate(SPLITS)}
+# stream tags: each random quantity has its own seed stream so changing one never shifts another
+_ROOM, _SAMPLE, _CROP, _MIC_SPLIT, _ROOM_SPLIT, _DRAW = range(6)
+
+
+def _ordered_pair(x: Any) -> bool:
+    return x[0] <= x[1]
+
+
+def _t60_mode(x: Any) -> bool:
+    return x is True or x is False or x == "mix"
+
+
+_SIGNAL_PARAMS: dict[str, Param] = {
+    "f0": Param(0.0, "float", "chirp start frequency (Hz)", check=lambda x: x >= 0, check_doc=">= 0"),
+    "f1": Param(8000.0, "float", "chirp end frequency (Hz)", check=lambda x: x >= 0, check_doc=">= 0"),
+    "period": Param(0.1, "float", "chirp period (s)", check=lambda x: x > 0, check_doc="> 0"),
+    "level_dbfs": Param((-25.0, -20.0), "vector", "RMS level range of a sample (dBFS)", length=2,
+                        check=_ordered_pair, check_doc="[low, high] with low <= high"),
+}
+
+SPEC_PARAMS: dict[str, Param] = {
+    "name": Param(kind="str", doc="data-set name"),
+    "seed": Param(kind="int", doc="data-set seed: rooms, positions, RIRs, crops and splits derive from it"),
+    "fs": Param(16000, "int", "sampling rate (Hz)", check=lambda x: x > 0, check_doc="> 0"),
+    "rooms": Param(kind="int", doc="number of rooms", check=lambda x: x > 0, check_doc="> 0"),
+    "room_min": Param(kind="vector", length=3, doc="smallest room (Lx, Ly, Lz) in metres",
+                      check=lambda v: min(v) > 0, check_doc="positive lengths"),
+    "room_max": Param(kind="vector", length=3, doc="largest room (Lx, Ly, Lz) in metres",
+                      check=lambda v: min(v) > 0, check_doc="positive lengths"),
+    "rt60": Param(kind="vector", length=2, doc="T60 range (s), drawn uniformly per room",
+                  check=lambda v: 0 < v[0] <= v[1], check_doc="[low, high] with 0 < low <= high"),
+    "mic_grid": Param(kind="vector", length=2, doc="microphones per room as an (nx, ny) grid",
+                      check=lambda v: all(x >= 1 and x == int(x) for x in v), check_doc="two positive integers"),
+    "mic_wall_margin": Param(0.5, "float", "grid distance from the walls (m)", check=lambda x: x > 0,
+                             check_doc="> 0"),
+    "mic_height": Param(1.5, "float", "microphone height (m)", check=lambda x: x > 0, check_doc="> 0"),
+    "sources_per_mic": Param(kind="int", doc="sources per microphone", check=lambda x: x > 0, check_doc="> 0"),
+    "source_height": Param((0.5, 2.0), "vector", "source height range (m)", length=2,
+                           check=lambda v: 0 < v[0] <= v[1], check_doc="[low, high] with 0 < low <= high"),
+    "source_distance": Param((0.1, 6.0), "vector", "horizontal source distance range (m)", length=2,
+                             check=lambda v: 0 < v[0] <= v[1], check_doc="[low, high] with 0 < low <= high"),
+    "source_wall_margin": Param(0.1, "float", "closest a source comes to a wall (m)", check=lambda x: x > 0,
+                                check_doc="> 0"),
+    "split_by": Param("mic", "str", "split unit: microphone positions within rooms, or whole rooms",
+                      choices=("mic", "room")),
+    "split_fractions": Param((0.8, 0.05, 0.15), "vector", "train / val / test fractions", length=3,
+                             check=lambda v: min(v) >= 0 and abs(sum(v) - 1) < 1e-9,
+                             check_doc="three non-negative fractions summing to 1"),
+    "segment_seconds": Param(0.2, "float", "length of a sample (s)", check=lambda x: x > 0, check_doc="> 0"),
+    "calibrate_t60": Param(False, "any", "RIR mode: false (published FRAM-RIR), true (calibrated T60) or mix",
+                           check=_t60_mode, check_doc="true, false or 'mix'"),
+    "method": Param("fram", "str", "RIR simulator", choices=("fram", "ism")),
+    "signal": Param({}, "mapping", "the source chirp: f0, f1, period, level_dbfs"),
+}
+
+
+@dataclass(frozen=True)
+class DatasetSpec:
+    """A data set's declaration (see ``configs/sim/*.yaml``; units metres, seconds, hertz)."""
+
+    name: str
+    seed: int
+    fs: int
+    rooms: int
+    room_min: tuple[float, float, float]
+    room_max: tuple[float, float, float]
+    rt60: tuple[float, float]
+    mic_grid: tuple[int, int]
+    mic_wall_margin: float
+    mic_height: float
+    sources_per_mic: int
+    source_height: tuple[float, float]
+    source_distance: tuple[float, float]
+    source_wall_margin: float
+    split_by: str
+    split_fractions: tuple[float, float, float]
+    segment_seconds: float
+    calibrate_t60: bool | str
+    method: str
+    f0: float
+    f1: float
+    period: float
+    level_dbfs: tuple[float, float]
+
+    @classmethod
+    def from_mapping(cls, config: Mapping[str, Any]) -> DatasetSpec:
+        """Build a spec from a mapping (a loaded YAML); ConfigError naming the bad key and where it is."""
+        values = parse_params(SPEC_PARAMS, config, owner="data-set spec", ignore=())
+        signal = parse_params(_SIGNAL_PARAMS, values.pop("signal"), owner="data-set spec 'signal'", ignore=())
+        values["mic_grid"] = tuple(int(v) for v in values["mic_grid"])
+        if any(lo > hi for lo, hi in zip(values["room_min"], values["room_max"])):
+            raise ConfigError(f"{where(config, 'room_max')}: room_max {values['room_max']!r} must be >= room_min "
+                              f"{values['room_min']!r} in every dimension")
+        spec = cls(**values, **signal)
+        spec._check(config)
+        return spec
+
+    def _check(self, config: Mapping[str, Any]) -> None:
+        smallest = np.asarray(self.room_min)
+        if self.rt60[0] < validate.min_rt60(np.asarray(self.room_max)):
+            raise ConfigError(f"{where(config, 'rt60')}: rt60 {self.rt60!r} is shorter than the largest room "
+                              f"{self.room_max!r} allows ({validate.min_rt60(np.asarray(self.room_max)):.3f} s)")
+        if 2 * self.mic_wall_margin >= min(smallest[:2]) or not 0 < self.mic_height < smallest[2]:
+            raise ConfigError(f"{where(config, 'mic_wall_margin')}: microphones (margin {self.mic_wall_margin!r} m, "
+                              f"height {self.mic_height!r} m) do not fit the smallest room {self.room_min!r}")
+        if self.source_height[0] >= smallest[2] - self.source_wall_margin or \
+                2 * self.source_wall_margin >= min(smallest[:2]):
+            raise ConfigError(f"{where(config, 'source_height')}: sources (height {self.source_height!r} m, margin "
+                              f"{self.source_wall_margin!r} m) do not fit the smallest room {self.room_min!r}")
+        chirp(self.fs, self.f0, self.f1, self.period)  # raises on a bad band or period
+
+    @property
+    def n_mics(self) -> int:
+        return self.mic_grid[0] * self.mic_grid[1]
+
+    @property
+    def n_samples(self) -> int:
+        """Samples over all splits."""
+        return self.rooms * self.n_mics * self.sources_per_mic
+
+    def room(self, index: int) -> tuple[np.ndarray, float]:
+        """Room ``index``'s dimensions (3,) in metres and T60 in seconds."""
+        rng = np.random.default_rng([self.seed, _ROOM, index])
+        dims = rng.uniform(self.room_min, self.room_max)
+        return dims, float(rng.uniform(*self.rt60))
+
+    def mic_position(self, dims: np.ndarray, mic: int) -> np.ndarray:
+        """Microphone ``mic`` of the room's grid: (x, y, z) in metres."""
+        nx, ny = self.mic_grid
+        ix, iy = divmod(mic, ny)
+        m = self.mic_wall_margin
+
+        def axis(n: int, length: float, i: int) -> float:
+            return length / 2 if n == 1 else m + (length - 2 * m) * i / (n - 1)
+
+        return np.array([axis(nx, dims[0], ix), axis(ny, dims[1], iy), self.mic_height])
+
+    def split_units(self, split: str) -> np.ndarray:
+        """The (room, mic) pairs (n, 2) of ``split``, in a fixed order."""
+        if split not in SPLITS:
+            raise ConfigError(f"split must be one of {', '.join(SPLITS)}; got {split!r}")
+        k = _SPLIT_CODE[split]
+        if self.split_by == "room":
+            order = np.random.default_rng([self.seed, _ROOM_SPLIT]).permutation(self.rooms)
+            lo, hi = _bounds(self.rooms, self.split_fractions, k)
+            rooms = np.sort(order[lo:hi])
+            return np.array([(r, m) for r in rooms for m in range(self.n_mics)], dtype=np.int64).reshape(-1, 2)
+        units = []
+        lo, hi = _bounds(self.n_mics, self.split_fractions, k)
+        for r in range(self.rooms):
+            order = np.random.default_rng([self.seed, _MIC_SPLIT, r]).permutation(self.n_mics)
+            units.extend((r, int(m)) for m in np.sort(order[lo:hi]))
+        return np.array(units, dtype=np.int64).reshape(-1, 2)
+
+
+def _bounds(n: int, fractions: tuple[float, float, float], k: int) -> tuple[int, int]:
+    """Start and end of part ``k`` when ``n`` items are cut by ``fractions`` (rounded cumulatively)."""
+    cum = np.concatenate([[0.0], np.cumsum(fractions)])
+    edges = np.rint(cum * n).astype(int)
+    edges[-1] = n
+    return int(edges[k]), int(edges[k + 1])
+
+
+def load_dataset_spec(name_or_path: str | Path) -> DatasetSpec:
+    """A data-set spec from a YAML file, or a shipped name ``sim1`` .. ``sim4`` (``configs/sim/``)."""
+    return DatasetSpec.from_mapping(load_config(find_config(name_or_path, "sim")))
+
+
+def place_source(rng: np.random.Generator, spec: DatasetSpec, dims: np.ndarray, mic: np.ndarray) -> np.ndarray:
+    """A source (x, y, z) at a horizontal distance uniform in the feasible part of ``source_distance``.
+
+    The distance is capped at the farthest point the room allows (its inset rectangle's farthest
+    corner); the azimuth is uniform among the directions that keep the source inside.
+    """
+    m = spec.source_wall_margin
+    lo_xy, hi_xy = np.array([m, m]), dims[:2] - m
+    corners = np.array([[x, y] for x in (lo_xy[0], hi_xy[0]) for y in (lo_xy[1], hi_xy[1])])
+    far = float(np.max(np.linalg.norm(corners - mic[:2], axis=1)))
+    d_lo, d_hi = spec.source_distance
+    d_hi = min(d_hi, far)
+    d_lo = min(d_lo, d_hi)
+    d = rng.uniform(d_lo, d_hi)
+    az = rng.uniform(-np.pi, np.pi, 64)
+    xy = mic[:2] + d * np.column_stack([np.cos(az), np.sin(az)])
+    ok = np.all((xy >= lo_xy) & (xy <= hi_xy), axis=1)
+    if np.any(ok):
+        point = xy[int(np.argmax(ok))]
+    else:  # a narrow feasible arc: go towards the farthest corner, which the convex rectangle contains
+        corner = corners[int(np.argmax(np.linalg.norm(corners - mic[:2], axis=1)))]
+        point = mic[:2] + d * (corner - mic[:2]) / np.linalg.norm(corner - mic[:2])
+    z_hi = min(spec.source_height[1], dims[2] - m)
+    z = rng.uniform(spec.source_height[0], z_hi)
+    return np.array([point[0], point[1], z])
+
+
+class DistanceDataset(Dataset):
+    """A ``torch.utils.data.Dataset`` of (audio, horizontal distance) pairs generated on the fly.
+
+    ``spec`` a :class:`DatasetSpec` or a name/path for :func:`load_dataset_spec`; ``split`` one of
+    train / val / test; ``segment_seconds`` overrides the spec's sample length; ``length`` sets the
+    number of samples per epoch, each drawn at random (with the epoch, see :meth:`set_epoch`) from the
+    whole split; ``calibrate_t60`` overrides the spec's RIR mode (``False``, ``True`` or ``"mix"``: the
+    mode drawn per sample, fixed for that sample).
+
+    ``__getitem__(i)`` returns ``(audio, distance)``: a float32 tensor (n,) at ``spec.fs`` with an RMS
+    drawn in ``spec.level_dbfs`` and a float32 0-d tensor in metres. The RIR of a sample depends on the
+    data-set seed and its (room, mic, source) only; the crop offset and level also on the index and
+    epoch. With ``persistent_workers=False`` (the default) a DataLoader re-sends the dataset to its
+    workers every epoch, so :meth:`set_epoch` in the main process reaches them.
+    """
+
+    def __init__(self, spec: DatasetSpec | str | Path, split: str = "train", segment_seconds: float | None = None,
+                 length: int | None = None, calibrate_t60: bool | str | None = None) -> None:
+        self.spec = spec if isinstance(spec, DatasetSpec) else load_dataset_spec(spec)
+        if split not in SPLITS:
+            raise ConfigError(f"split must be one of {', '.join(SPLITS)}; got {split!r}")
+        self.split = split
+        seconds = self.spec.segment_seconds if segment_seconds is None else segment_seconds
+        if isinstance(seconds, bool) or not isinstance(seconds, (int, float)) or not seconds > 0:
+            raise ConfigError(f"segment_seconds must be > 0 s, got {segment_seconds!r}")
+        self.segment_samples = int(round(seconds * self.spec.fs))
+        if self.segment_samples < 1:
+            raise ConfigError(f"segment_seconds={segment_seconds!r} gives no samples at fs={self.spec.fs}")
+        mode = self.spec.calibrate_t60 if calibrate_t60 is None else calibrate_t60
+        if not _t60_mode(mode):
+            raise ConfigError(f"calibrate_t60 must be True, False, 'mix' or None, got {calibrate_t60!r}")
+        self.calibrate_t60 = mode
+        self.units = self.spec.split_units(split)
+        self.n_split = len(self.units) * self.spec.sources_per_mic
+        if length is not None and (isinstance(length, bool) or not isinstance(length, int) or length <= 0):
+            raise ConfigError(f"length must be a positive integer or None, got {length!r}")
+        self.length = length
+        self.epoch = 0
+        self._chirp = chirp(self.spec.fs, self.spec.f0, self.spec.f1, self.spec.period)
+        self._highpass = highpass_response(self.spec.fs, len(self._chirp))
+        self._rooms: dict[int, tuple[np.ndarray, float]] = {}
+
+    def __len__(self) -> int:
+        return self.n_split if self.length is None else self.length
+
+    def set_epoch(self, epoch: int) -> None:
+        """Draw new crops (and, with ``length``, new samples) for ``epoch``."""
+        self.epoch = int(epoch)
+
+    def _room(self, r: int) -> tuple[np.ndarray, float]:
+        if r not in self._rooms:
+            self._rooms[r] = self.spec.room(r)
+        return self._rooms[r]
+
+    def sample_id(self, index: int) -> int:
+        """The split-wide sample number behind ``index`` (the identity unless ``length`` is set)."""
+        if not 0 <= index < len(self):
+            raise IndexError(f"index {index} out of range for a {self.split} split of {len(self)} samples")
+        if self.length is None:
+            return int(index)
+        rng = np.random.default_rng([self.spec.seed, _DRAW, _SPLIT_CODE[self.split], self.epoch, index])
+        return int(rng.integers(self.n_split))
+
+    def geometry(self, sample: int) -> dict[str, Any]:
+        """Room, positions and RIR mode of split-wide sample ``sample`` (no audio)."""
+        s = self.spec
+        unit, src = divmod(sample, s.sources_per_mic)
+        room, mic = (int(v) for v in self.units[unit])
+        dims, rt60 = self._room(room)
+        mic_xyz = s.mic_position(dims, mic)
+        rng = np.random.default_rng([s.seed, _SAMPLE, room, mic, src])
+        mode_draw = rng.random()
+        calibrated = bool(mode_draw < 0.5) if self.calibrate_t60 == "mix" else bool(self.calibrate_t60)
+        source_xyz = place_source(rng, s, dims, mic_xyz)
+        return {"room": room, "mic": mic, "source": src, "room_dim": dims, "rt60": rt60, "mic_xyz": mic_xyz,
+                "source_xyz": source_xyz, "calibrate_t60": calibrated,
+                "distance": float(np.hypot(*(source_xyz[:2] - mic_xyz[:2]))), "_rng": rng}
+
+    def rir(self, info: Mapping[str, Any], highpass: bool = True) -> np.ndarray:
+        """The RIR (n,) of a sample described by :meth:`geometry`; ``highpass=False`` leaves out
+        FRAM-RIR's 80 Hz high-pass (the steady-state path applies it in the frequency domain)."""
+        s = self.spec
+        if s.method == "ism":
+            from .ism import ism_rir
+
+            return ism_rir(info["room_dim"], info["rt60"], info["source_xyz"], info["mic_xyz"][None], fs=s.fs)[0]
+        src, mic = info["source_xyz"][None], info["mic_xyz"][None]
+        draws = draw_images(as_rng(info["_rng"]), 1)
+        return render(info["room_dim"], info["rt60"], src, mic, np.zeros(1, dtype=np.intp), mic, draws, s.fs,
+                      info["calibrate_t60"], highpass_hz=HIGHPASS_HZ if highpass else None)[0]
+
+    def item(self, index: int) -> tuple[np.ndarray, dict[str, Any]]:
+        """Sample ``index`` as float32 numpy audio and a dict of its ground truth (JSON-friendly values)."""
+        sample = self.sample_id(index)
+        info = self.geometry(sample)
+        if self.spec.method == "fram":
+            period = periodic_response(self.rir(info, highpass=False), self._chirp, self._highpass)
+        else:
+            period = periodic_response(self.rir(info), self._chirp)
+        crop = np.random.default_rng([self.spec.seed, _CROP, _SPLIT_CODE[self.split], self.epoch, index])
+        offset = int(crop.integers(len(period)))
+        level = float(crop.uniform(*self.spec.level_dbfs))
+        audio = period[(offset + np.arange(self.segment_samples)) % len(period)]
+        audio = set_rms_dbfs(audio, level).astype(np.float32)
+        info.pop("_rng")
+        info.update(index=int(index), sample=sample, offset=offset, level_dbfs=level,
+                    direct_delay=float(direct_delay_samples(info["source_xyz"], info["mic_xyz"], self.spec.fs)[0]))
+        for key in ("room_dim", "mic_xyz", "source_xyz"):
+            info[key] = [float(v) for v in info[key]]
+        return audio, info
+
+    def __getitem__(self, index: int) -> tuple[torch.Tensor, torch.Tensor]:
+        audio, info = self.item(int(index))
+        return torch.from_numpy(audio), torch.tensor(info["distance"], dtype=torch.float32)
+
+
+def describe(spec: DatasetSpec) -> dict[str, Any]:
+    """JSON-friendly summary of a spec: every field plus per-split sample counts."""
+    out: dict[str, Any] = {k: (list(v) if isinstance(v, tuple) else v) for k, v in spec.__dict__.items()}
+    for split in SPLITS:
+        out[f"n_{split}"] = int(len(spec.split_units(split)) * spec.sources_per_mic)
+    return out
+

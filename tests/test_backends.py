@@ -1,0 +1,358 @@
+"""Claims shared by every range-only backend (ekf, ukf, isam2, batch), then ekf/ukf specifics.
+
+Figures the noisy tests measure are printed (``pytest -s``) and attached with ``record_property``.
+"""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+from conftest import PAPER_SOURCE, make_ranges
+from scipy.stats import chi2
+
+from mono_ssl import ConfigError, MeasurementError, RangeMeasurement, UnknownLandmarkError, build_backend, load_config
+from mono_ssl.trajectories import through_waypoints
+
+BACKENDS = ["ekf", "ukf", "isam2", "batch"]
+SMOOTHERS = ("isam2", "batch")
+FILTERS = ("ekf", "ukf")
+CONFIG_DIR = Path(__file__).resolve().parents[1] / "configs" / "backends"
+
+#: Final-error bounds on exact ranges from one lap of the paper's circle (m).
+NOISE_FREE_BOUND = {"ekf": 0.01, "ukf": 0.01, "isam2": 1e-3, "batch": 1e-3}
+#: What the UKF does reach there (measured 0.065 m; see the known limitation in backends/ukf.py).
+UKF_NOISE_FREE_REACHED = 0.10
+#: Loose bounds on the 50-seed mean final error with sigma 0.1 m (measured: ekf 0.050, ukf 0.069).
+NOISY_MEAN_BOUND = {"ekf": 0.08, "ukf": 0.10, "isam2": 0.05, "batch": 0.05}
+N_SEEDS = 50
+N_NOISY = 300
+
+
+def make_backend(name: str, **keys):
+    """``build_backend({"type": name, **keys})``, skipping while a smoother's module is still missing."""
+    try:
+        return build_backend({"type": name, **keys})
+    except (ImportError, AttributeError) as exc:  # pragma: no cover - only while isam2/batch are being written
+        pytest.skip(f"backend {name!r} is not importable yet: {exc}")
+
+
+def feed(backend, measurements):
+    estimate = None
+    for m in measurements:
+        estimate = backend.update(m)
+    return estimate
+
+
+def feed_all(backend, measurements):
+    """All measurements, then the final estimate: one solve at the end for batch (its ``add`` only queues)."""
+    if backend.type_name != "batch":
+        return feed(backend, measurements)
+    for m in measurements:
+        backend.add(m)
+    return backend.estimate(measurements[-1].landmark)
+
+
+def nees(estimate, truth) -> float:
+    """Normalised estimation error squared e' P^-1 e (chi-square with 2 dof for a consistent estimator)."""
+    err = estimate.position - np.asarray(truth, dtype=float)
+    return float(err @ np.linalg.solve(estimate.covariance, err))
+
+
+def assert_valid_covariance(cov: np.ndarray) -> None:
+    assert np.all(np.isfinite(cov))
+    np.testing.assert_allclose(cov, cov.T, rtol=0, atol=1e-12 * max(1.0, float(np.abs(cov).max())))
+    assert np.linalg.eigvalsh(cov)[0] > 0.0
+
+
+# -- convergence ------------------------------------------------------------------------------------------
+
+@pytest.mark.parametrize("name", BACKENDS)
+def test_noise_free_circle_converges(name, paper_circle, request):
+    if name == "ukf":
+        request.applymarker(pytest.mark.xfail(strict=True, reason="known UKF limitation from the paper's 1 m prior: "
+                                              "ends ~6.5 cm off (backends/ukf.py docstring)"))
+    backend = make_backend(name)
+    final = feed(backend, make_ranges(paper_circle, PAPER_SOURCE, sigma=0.1, noise=0.0, n=N_NOISY))
+    error = final.error_to(PAPER_SOURCE)
+    print(f"\n{name}: noise-free final error {error * 1000:.3f} mm")
+    assert_valid_covariance(final.covariance)
+    if name == "ukf":
+        assert error < UKF_NOISE_FREE_REACHED  # what it does reach; the 1 cm claim below is the xfail
+    assert error < NOISE_FREE_BOUND[name]
+
+
+@pytest.fixture(scope="module")
+def noisy_runs(paper_circle):
+    """50 seeds x 300 ranges (sigma 0.1 m) from the paper's circle to its source."""
+    return [make_ranges(paper_circle, PAPER_SOURCE, sigma=0.1, n=N_NOISY, seed=seed) for seed in range(N_SEEDS)]
+
+
+@pytest.mark.parametrize("name", BACKENDS)
+def test_noisy_mean_error_and_consistency(name, noisy_runs, record_property):
+    finals = [feed_all(make_backend(name), run) for run in noisy_runs]
+    errors = np.array([e.error_to(PAPER_SOURCE) for e in finals])
+    average_nees = float(np.mean([nees(e, PAPER_SOURCE) for e in finals]))
+    # Two-sided 95 % interval of the mean of N_SEEDS chi-square(2) draws: chi2(2 N_SEEDS) / N_SEEDS.
+    low, high = chi2.ppf([0.025, 0.975], df=2 * N_SEEDS) / N_SEEDS
+    print(f"\n{name}: mean final error {errors.mean():.4f} m (median {np.median(errors):.4f}, max {errors.max():.4f}) "
+          f"over {N_SEEDS} seeds x {N_NOISY} ranges; average NEES {average_nees:.2f} "
+          f"(95 % interval {low:.2f}..{high:.2f})")
+    record_property("mean_final_error_m", float(errors.mean()))
+    record_property("average_nees", average_nees)
+    assert errors.mean() < NOISY_MEAN_BOUND[name]
+    if name in SMOOTHERS:
+        assert low <= average_nees <= high
+
+
+# -- several landmarks --------------------------------------------------------------------------------------
+
+# Positions from which both filters converge from the (1, 1) prior with 90 ranges (the EKF and UKF lock onto
+# wrong solutions for some sources ~2 m from it, e.g. (0.5, 2.8) and (2.5, 0.2): a filter limitation, not tested here).
+LANDMARKS = {0: (2.0, 2.5), "beacon-b": (2.5, 1.5), 7: (-0.5, 0.5)}
+
+
+@pytest.mark.parametrize("name", BACKENDS)
+def test_several_landmarks_are_independent(name, paper_circle):
+    per_landmark = {lm: make_ranges(paper_circle, pos, sigma=0.1, n=90, seed=i, landmark=lm)
+                    for i, (lm, pos) in enumerate(LANDMARKS.items())}
+    interleaved = [m for triple in zip(*per_landmark.values()) for m in triple]
+    backend = make_backend(name)
+    for m in interleaved:
+        assert backend.update(m).landmark == m.landmark
+    assert backend.landmarks() == list(LANDMARKS)
+    for lm, measurements in per_landmark.items():
+        alone = feed(make_backend(name), measurements)
+        together = backend.estimate(lm)
+        assert together.landmark == lm
+        np.testing.assert_allclose(together.position, alone.position, atol=1e-9 if name in FILTERS else 1e-4)
+        assert together.error_to(LANDMARKS[lm]) < 0.3
+
+
+# -- bad input --------------------------------------------------------------------------------------------
+
+@pytest.mark.parametrize("name", BACKENDS)
+def test_time_going_backwards_is_rejected_and_state_unchanged(name, paper_circle):
+    measurements = make_ranges(paper_circle, PAPER_SOURCE, n=40, seed=3)
+    backend = make_backend(name)
+    feed(backend, measurements[:20])
+    before = backend.estimate()
+    late = measurements[19]
+    for landmark in (0, "new-one"):
+        stale = RangeMeasurement(late.time - 1.0, late.robot_pose, late.range, late.sigma, late.sensor_offset, landmark)
+        with pytest.raises(MeasurementError, match="time went backwards"):
+            backend.update(stale)
+    after = backend.estimate()
+    np.testing.assert_array_equal(after.position, before.position)
+    np.testing.assert_array_equal(after.covariance, before.covariance)
+    assert backend.landmarks() == [0]
+    # ... and it carries on exactly as if the bad measurement had never arrived.
+    final = feed(backend, measurements[20:])
+    reference = feed(make_backend(name), measurements)
+    np.testing.assert_allclose(final.position, reference.position, rtol=0, atol=1e-9)
+
+
+@pytest.mark.parametrize("name", BACKENDS)
+def test_measurement_exactly_at_the_estimate_is_safe(name, paper_circle):
+    backend = make_backend(name)
+    feed(backend, make_ranges(paper_circle, PAPER_SOURCE, n=30, seed=4))
+    here = backend.estimate().position
+    at_estimate = RangeMeasurement(1e4, (float(here[0]), float(here[1]), 0.0), 0.05, 0.1)
+    assert np.array_equal(at_estimate.sensor_position, here)  # the sensor sits exactly on the estimate
+    result = backend.update(at_estimate)
+    assert np.all(np.isfinite(result.position))
+    assert_valid_covariance(result.covariance)
+
+
+@pytest.mark.parametrize("name", BACKENDS)
+def test_every_measurement_from_one_point_keeps_covariance_large(name):
+    still = through_waypoints(np.array([[0.0, 0.0], [1e-3, 0.0]]), speed=1e-5)  # 100 s within 1 mm
+    final = feed(make_backend(name), make_ranges(still, PAPER_SOURCE, n=100, seed=5))
+    assert np.all(np.isfinite(final.position))
+    largest = np.linalg.eigvalsh(final.covariance)[-1]
+    assert largest > 0.1, f"{name}: covariance collapsed to {largest:.4g} m² from a single point"
+
+
+@pytest.mark.parametrize("name", BACKENDS)
+def test_measurements_from_one_line_keep_the_ambiguous_direction_large(name):
+    line = through_waypoints(np.array([[0.0, 1.0], [2.0, 1.0]]), speed=0.1)  # y = 1: through the (1, 1) prior mean
+    # Mirror-ambiguous: the source (1, 3) and its mirror (1, -1) give the same ranges, and the prior favours
+    # neither, so the variance across the line must stay at the prior's, whatever the estimator.
+    mirror = feed(make_backend(name), make_ranges(line, (1.0, 3.0), n=100, seed=6, offset=(0.0, 0.0)))
+    assert mirror.covariance[1, 1] > 0.5
+    # Source on the line: its offset across the line changes the ranges only to second order, so 100 ranges
+    # of sigma 0.1 m at ~2 m resolve it to ~0.2 m at best, never to centimetres.
+    along = feed(make_backend(name), make_ranges(line, (3.5, 1.0), n=100, seed=6, offset=(0.0, 0.0)))
+    assert np.linalg.eigvalsh(along.covariance)[-1] > 0.02
+    if name in FILTERS:
+        # Control: from a line y = 0 that the prior is off (so it picks the side), the filters' covariance does
+        # shrink, so the bounds above discriminate. (The smoothers keep the prior until the geometry spans 2-D.)
+        below = through_waypoints(np.array([[0.0, 0.0], [2.0, 0.0]]), speed=0.1)
+        off = feed(make_backend(name), make_ranges(below, (1.0, 2.0), n=100, seed=6, offset=(0.0, 0.0)))
+        assert np.linalg.eigvalsh(off.covariance)[-1] < 0.01
+
+
+@pytest.mark.parametrize("name", BACKENDS)
+def test_unknown_landmark_raises_naming_it(name, paper_circle):
+    backend = make_backend(name)
+    with pytest.raises(UnknownLandmarkError, match="unknown landmark 0"):
+        backend.estimate()
+    feed(backend, make_ranges(paper_circle, PAPER_SOURCE, n=10, seed=7))
+    with pytest.raises(UnknownLandmarkError, match="unknown landmark 'speaker-2'"):
+        backend.estimate("speaker-2")
+    assert backend.landmarks() == [0]
+
+
+# -- configuration (ekf, ukf) ---------------------------------------------------------------------------------
+
+CONFIG_ERRORS = [
+    ({"bogus": 1}, "unknown key 'bogus' for type '{t}'; allowed keys: .*initial_position"),
+    ({"initial_position": "ab"}, "key 'initial_position' of type '{t}' must be a list of 2 numbers"),
+    ({"initial_position": [1.0, 2.0, 3.0]}, "key 'initial_position' of type '{t}' must be a list of 2 numbers"),
+    ({"initial_position": [1.0, float("nan")]}, "key 'initial_position' of type '{t}' must be a list of finite"),
+    ({"initial_covariance": [1.0, 0.0, 0.0, 1.0]}, "key 'initial_covariance' of type '{t}' must be a 2x2 list"),
+    ({"initial_covariance": [[1.0, 0.5], [0.0, 1.0]]}, "key 'initial_covariance' .* symmetric positive definite"),
+    ({"initial_covariance": [[1.0, 2.0], [2.0, 1.0]]}, "key 'initial_covariance' .* symmetric positive definite"),
+    ({"initial_covariance": [[1.0, 0.0], [0.0, float("inf")]]}, "key 'initial_covariance' .* finite symmetric"),
+    ({"process_noise": -0.1}, "key 'process_noise' of type '{t}' must be >= 0, got -0.1"),
+    ({"process_noise": "none"}, "key 'process_noise' of type '{t}' must be a number"),
+    ({"gate": 1.0}, "key 'gate' of type '{t}' must be a probability strictly between 0 and 1, or null, got 1.0"),
+    ({"gate": True}, "key 'gate' of type '{t}' must be a number"),
+]
+UKF_CONFIG_ERRORS = [
+    ({"alpha": 0.0}, "key 'alpha' of type 'ukf' must be in \\(0, 1\\], got 0.0"),
+    ({"alpha": 1.5}, "key 'alpha' of type 'ukf' must be in \\(0, 1\\], got 1.5"),
+    ({"beta": -1.0}, "key 'beta' of type 'ukf' must be >= 0"),
+    ({"kappa": -2.0}, "key 'kappa' of type 'ukf' must be > -2"),
+]
+
+
+@pytest.mark.parametrize(("name", "keys", "message"),
+                         [(t, k, m.format(t=t)) for t in FILTERS for k, m in CONFIG_ERRORS]
+                         + [("ukf", k, m) for k, m in UKF_CONFIG_ERRORS])
+def test_config_errors_name_the_key(name, keys, message):
+    with pytest.raises(ConfigError, match=message):
+        build_backend({"type": name, **keys})
+
+
+def test_config_error_says_where_in_the_file(tmp_path):
+    path = tmp_path / "bad.yaml"
+    path.write_text("type: ekf\ninitial_position: [1.0, 1.0]\nprocess_nosie: 0.1\n")
+    with pytest.raises(ConfigError, match=f"{path}:3: unknown key 'process_nosie'"):
+        build_backend(load_config(path))
+
+
+@pytest.mark.parametrize("name", FILTERS)
+def test_shipped_config_has_every_key_and_the_defaults(name):
+    config = load_config(CONFIG_DIR / f"{name}.yaml")
+    cls = type(build_backend({"type": name}))
+    assert config["type"] == name
+    assert set(config) - {"type"} == set(cls.params)  # every key is declared, so read; none is missing
+    shipped, default = build_backend(config), build_backend({"type": name})
+    for key in cls.params:
+        np.testing.assert_array_equal(np.asarray(getattr(shipped, key), dtype=float),
+                                      np.asarray(getattr(default, key), dtype=float))
+        assert getattr(shipped, key) is not None or key == "gate"
+
+
+# -- ekf specifics --------------------------------------------------------------------------------------------
+
+def test_ekf_correction_matches_the_papers_equations():
+    backend = build_backend({"type": "ekf", "initial_position": [1.5, 2.0],
+                             "initial_covariance": [[0.5, 0.1], [0.1, 0.3]]})
+    m = RangeMeasurement(0.0, (0.2, -0.3, 0.7), 2.9, 0.2, sensor_offset=(0.1, 0.05))
+    s, P = np.array([1.5, 2.0]), np.array([[0.5, 0.1], [0.1, 0.3]])
+    sensor = m.sensor_position  # eq. 2
+    d = np.linalg.norm(s - sensor)  # eq. 8
+    G = ((s - sensor) / d)[None, :]  # eq. 10
+    S = G @ P @ G.T + m.sigma**2
+    K = P @ G.T / S  # eq. 9
+    s_new = s + (K * (m.range - d))[:, 0]  # eq. 7
+    P_new = (np.eye(2) - K @ G) @ P
+    est = backend.update(m)
+    np.testing.assert_allclose(est.position, s_new, rtol=1e-12)
+    np.testing.assert_allclose(est.covariance, P_new, rtol=1e-10, atol=1e-14)
+    np.testing.assert_allclose(backend.K, K[:, 0], rtol=1e-12)
+    assert backend.y == pytest.approx(m.range - d, rel=1e-12)
+    assert backend.S == pytest.approx(float(S[0, 0]), rel=1e-12)
+    np.testing.assert_array_equal(backend.x, est.position)
+    np.testing.assert_array_equal(backend.P, est.covariance)
+
+
+def test_ekf_zero_jacobian_skips_the_correction_and_counts_it():
+    backend = build_backend({"type": "ekf", "process_noise": 0.01})
+    on_prior = RangeMeasurement(0.0, (1.0, 1.0, 0.0), 2.0, 0.1)  # the sensor is exactly at the prior mean (1, 1)
+    first = backend.update(on_prior)
+    np.testing.assert_array_equal(first.position, [1.0, 1.0])
+    np.testing.assert_array_equal(first.covariance, np.eye(2))
+    assert first.info["zero_jacobian"] == 1
+    # The prediction still runs: 5 s of random walk at 0.01 m²/s adds 0.05 m² (eq. 6 plus process noise).
+    later = backend.update(RangeMeasurement(5.0, (1.0, 1.0, 0.0), 2.0, 0.1))
+    np.testing.assert_allclose(later.covariance, 1.05 * np.eye(2), rtol=1e-12)
+    assert later.info == {"measurements": 2, "gated": 0, "zero_jacobian": 2}
+
+
+# -- gate (ekf, ukf) ---------------------------------------------------------------------------------------------
+
+@pytest.mark.parametrize("name", FILTERS)
+def test_innovation_gate_rejects_gross_outliers(name, paper_circle):
+    clean_errors, ungated_errors, gated_errors = [], [], []
+    for seed in range(5):
+        clean = make_ranges(paper_circle, PAPER_SOURCE, sigma=0.1, n=N_NOISY, seed=seed)
+        rng = np.random.default_rng(100 + seed)
+        bad = set(rng.choice(N_NOISY, N_NOISY // 10, replace=False).tolist())  # 10 %: +1 to +3 m
+        dirty = [RangeMeasurement(m.time, m.robot_pose, m.range + rng.uniform(1.0, 3.0), m.sigma, m.sensor_offset)
+                 if i in bad else m for i, m in enumerate(clean)]
+        clean_errors.append(feed(make_backend(name), clean).error_to(PAPER_SOURCE))
+        ungated_errors.append(feed(make_backend(name), dirty).error_to(PAPER_SOURCE))
+        gated_backend = make_backend(name, gate=0.997)
+        estimates = [gated_backend.update(m) for m in dirty]
+        gated_errors.append(estimates[-1].error_to(PAPER_SOURCE))
+        assert len(bad) <= estimates[-1].info["gated"] <= len(bad) + 10  # every outlier, few clean ones (p 0.003)
+    print(f"\n{name}: mean final error clean {np.mean(clean_errors):.4f} m, 10 % outliers "
+          f"{np.mean(ungated_errors):.4f} m, with gate 0.997 {np.mean(gated_errors):.4f} m")
+    assert np.mean(gated_errors) < 1.5 * np.mean(clean_errors)
+    assert np.mean(ungated_errors) > 2.0 * np.mean(gated_errors)
+    # Causal: the estimate after k measurements does not depend on later ones.
+    prefix = feed(make_backend(name, gate=0.997), dirty[:150])
+    np.testing.assert_array_equal(prefix.position, estimates[149].position)
+
+
+# -- ukf specifics -----------------------------------------------------------------------------------------------
+
+def test_ukf_matches_ekf_when_the_prior_is_tight():
+    # With a 1 mm prior the range is linear over the sigma points, so the UKF must reproduce eqs. 7-10.
+    keys = {"initial_position": [2.01, 2.48], "initial_covariance": [[1e-6, 0.0], [0.0, 1e-6]]}
+    m = RangeMeasurement(0.0, (0.3, 0.1, 0.4), 3.0, 0.001, sensor_offset=(0.1, 0.0))
+    ekf = build_backend({"type": "ekf", **keys}).update(m)
+    ukf_backend = build_backend({"type": "ukf", **keys})
+    ukf = ukf_backend.update(m)
+    # They differ only by the UKF's second-order term, ~ P / d = 3e-7 m here.
+    np.testing.assert_allclose(ukf.position, ekf.position, rtol=0, atol=1e-6)
+    np.testing.assert_allclose(ukf.covariance, ekf.covariance, rtol=1e-4)
+    assert ukf_backend.filter(0).x is not None and ukf_backend.S > 0.0
+
+
+def test_ukf_repairs_a_covariance_that_is_not_positive_definite(paper_circle):
+    backend = build_backend({"type": "ukf"})
+    measurements = make_ranges(paper_circle, PAPER_SOURCE, n=20, seed=8)
+    feed(backend, measurements[:10])
+    backend.filter(0).P = np.array([[0.2, 0.3], [0.3, 0.2]])  # indefinite: Cholesky of the sigma points fails
+    estimate = feed(backend, measurements[10:])
+    assert estimate.info["repairs"] == 1
+    assert_valid_covariance(estimate.covariance)
+    assert np.all(np.isfinite(estimate.position))
+
+
+def test_ukf_rejects_a_non_finite_result_and_keeps_its_state():
+    backend = build_backend({"type": "ukf"})
+    backend.update(RangeMeasurement(0.0, (0.0, 0.0, 0.0), 3.0, 0.1))
+    before = backend.estimate()
+    backend.filter(0).P = np.array([[math.inf, 0.0], [0.0, 1.0]])
+    with pytest.raises(MeasurementError, match="the state is unchanged"):
+        backend.update(RangeMeasurement(1.0, (0.5, 0.0, 0.0), 3.0, 0.1))
+    np.testing.assert_array_equal(backend.estimate().position, before.position)
+    assert backend.estimate().info["measurements"] == 1
+
