@@ -92,9 +92,9 @@ class ExtendedKalmanBackend(Backend):
     Jacobian direction (eq. 10 divides by zero), so the correction is skipped and counted in
     ``Estimate.info["zero_jacobian"]``; measurements rejected by the gate are counted in ``info["gated"]``.
 
-    After each update the last innovation ``y`` (m), its variance ``S`` (m²), the gain ``K`` (2,) and
-    the normalised innovation squared ``nis`` are plain attributes (filterpy style), as are the updated
-    landmark's ``x`` (2,) and ``P`` (2, 2).
+    After each update the last innovation ``y`` (m), its variance ``S`` (m²), the gain ``K`` (2,; zero when
+    the correction was gated or skipped) and the normalised innovation squared ``nis`` are plain
+    attributes (filterpy style), as are the updated landmark's ``x`` (2,) and ``P`` (2, 2).
     """
 
     type_name = "ekf"
@@ -160,6 +160,7 @@ class ExtendedKalmanBackend(Backend):
             st.p00, st.p01, st.p11, st.time = p00, p01, p11, m.time
             st.measurements += 1
             st.zero_jacobian += 1
+            self._gain = (0.0, 0.0)  # no correction: y, S and nis keep the last computed innovation
             self._last = st
             return self._estimate(m.landmark, st)
         gx, gy = dx / dist, dy / dist  # Jacobian G (eq. 10)

@@ -48,7 +48,7 @@ import gtsam
 import numpy as np
 from gtsam.symbol_shorthand import A, C, L, X
 
-from mono_ssl.config import Param, positive
+from mono_ssl.config import Param, parse_params, positive, where
 from mono_ssl.errors import ConfigError, MeasurementError, UnknownLandmarkError
 from mono_ssl.geometry import multilaterate
 from mono_ssl.types import Estimate, LandmarkId, RangeMeasurement
@@ -190,7 +190,7 @@ def calibrated_pose_range_factor(pose_key: int, landmark_key: int, calibration_k
             ux, uy = (dx / d, dy / d) if d > _MIN_DISTANCE else (0.0, 0.0)
             # R^T u: the unit vector in the robot frame
             bx, by = c * ux + s * uy, -s * ux + c * uy
-            jacobians[0] = -scale * np.array([[bx, by, -by * px + bx * py]])
+            jacobians[0] = -scale * np.array([[bx, by, by * px - bx * py]])
             jacobians[1] = np.array([[scale * ux, scale * uy]])
             jacobians[2] = _calibration_jacobian(calibration, d)
         return np.array([scale * d + offset - measured])
@@ -226,13 +226,16 @@ class FactorGraphBackend(Backend):
 
     params = GRAPH_PARAMS
 
+    @classmethod
+    def from_config(cls, config: Mapping[str, Any]) -> Any:
+        parsed = parse_params(cls.params, config, owner=f"type {cls.type_name!r}")
+        _check_robust(parsed, cls.type_name, where(config, "robust_param"))
+        return cls(**parsed)
+
     def __init__(self, **config: Any) -> None:
         super().__init__()
         self.config: dict[str, Any] = dict(config)
-        if config["robust"] == "none" and config["robust_param"] is not None:
-            raise ConfigError(f"<config>: key 'robust_param' of type {self.type_name!r} is "
-                              f"{config['robust_param']!r} but robust is 'none'; choose one of "
-                              f"{', '.join(repr(r) for r in ROBUST_MODES[1:])} or remove robust_param")
+        _check_robust(config, self.type_name, "<config>")
         self.poses_mode: str = config["poses"]
         self.calibration: str = config["calibration"]
         self.robust: str = config["robust"]
@@ -515,6 +518,13 @@ class FactorGraphBackend(Backend):
         if self.calibration != "none":
             info["calibration"] = self._calibration_info()
         return Estimate(position, covariance, state.last_time, state.landmark, info)
+
+
+def _check_robust(config: Mapping[str, Any], type_name: str, location: str) -> None:
+    if config["robust"] == "none" and config["robust_param"] is not None:
+        raise ConfigError(f"{location}: key 'robust_param' of type {type_name!r} is {config['robust_param']!r} "
+                          f"but robust is 'none'; set robust to one of "
+                          f"{', '.join(repr(r) for r in ROBUST_MODES[1:])} or remove robust_param")
 
 
 def _component_prior(key: int, dim: int, index: int, mean: float, sigma: float) -> gtsam.NonlinearFactor:

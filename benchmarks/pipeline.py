@@ -7,6 +7,7 @@ a chirp train (timing does not depend on the content); by default one lap of the
 longer the run: its figure is the mean over the run. Usage::
 
     python benchmarks/pipeline.py [--frontend neural oracle] [--seconds 157] [--window 0.2] [--threads 1]
+                                  [--checkpoint PATH]
 """
 
 from __future__ import annotations
@@ -14,9 +15,15 @@ from __future__ import annotations
 import argparse
 import os
 import platform
+import sys
 import time
+from pathlib import Path
 
 import numpy as np
+
+# Run as a script, this folder comes first on sys.path, and benchmarks/backends.py would shadow the
+# ``backends`` package.
+sys.path[:] = [p for p in sys.path if Path(p or ".").resolve() != Path(__file__).resolve().parent]
 
 BACKENDS = ("ekf", "ukf", "isam2", "batch")
 
@@ -54,6 +61,7 @@ def main() -> None:
     parser.add_argument("--seconds", type=float, default=157.1, help="audio length, s (default: one lap)")
     parser.add_argument("--window", type=float, default=0.2, help="segment length, s")
     parser.add_argument("--threads", type=int, default=1, help="torch threads (default 1: one core)")
+    parser.add_argument("--checkpoint", default=None, help="neural front-end checkpoint (default: the shipped model)")
     args = parser.parse_args()
 
     import torch
@@ -67,6 +75,8 @@ def main() -> None:
     print("-" * len(head))
     for fe in args.frontend:
         cfg = {"type": "oracle", "source": [2.0, 2.5], "seed": 0} if fe == "oracle" else {"type": "neural"}
+        if fe == "neural" and args.checkpoint:
+            cfg["checkpoint"] = args.checkpoint
         for backend in args.backends:
             try:
                 r = run_once(cfg, backend, args.seconds, args.window)

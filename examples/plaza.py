@@ -2,27 +2,36 @@
 
 Usage::
 
-    python examples/plaza.py --data ../shared/data/plaza2 [--backends ekf ukf isam2 batch] [--sigma 1.5]
+    python examples/plaza.py --data ../shared/data/plaza2 [--backends ekf ukf isam2 batch] [--settings gt slam]
+                             [--sigma 1.5] [--no-progress]
 
-Two settings, each printed as rows of one table of beacon errors (m, from the surveyed positions):
+Two settings, printed as rows of one table of beacon errors (m, from the surveyed positions):
 
 (a) ``gt``: robot poses known, taken from the ground truth interpolated to each range's time.
 (b) ``slam``: range-only SLAM from dead reckoning. The smoothers (``isam2``, ``batch``) run with
-    ``poses: odometry``: one pose variable per range time, linked by the dead-reckoned SE(2) increments
-    (:meth:`PlazaData.odometry_deltas`), and the last row column compares their trajectory with dead
-    reckoning. The filters (``ekf``, ``ukf``) cannot estimate poses: they use the dead-reckoned poses
-    *as if they were known* (``dr-known`` rows), so they inherit its ~20 m drift.
+    ``poses: odometry``: one pose variable per range time, linked by the dead-reckoned SE(2) increment
+    since the previous range (:meth:`PlazaData.odometry_deltas`) with the sigmas of :func:`odometry_sigmas`,
+    the first pose pinned at the dead-reckoned start pose (which the data set makes equal to the ground
+    truth's). The ``traj`` column compares their trajectory with dead reckoning's (``DR``). The filters
+    (``ekf``, ``ukf``) cannot estimate poses: they use the dead-reckoned poses *as if they were known*
+    (``dr-known`` rows) and inherit its drift.
+
+Range-only SLAM fixes the map's orientation only through the start pose and the integrated odometry
+headings, so a SLAM map can be right in shape and still turned about the start pose: ``rot°`` is the
+rotation about the start that best fits the surveyed beacons and ``align`` the mean error left after it.
 
 The smoothers also run with ``calibration: scale_offset``: Plaza2's ranges read about 3 m (7 %) long,
 which a shared scale and offset absorb; the filters have no calibration state (``-`` in that column).
+Every range gets the same sigma (``--sigma``, default 1.5 m: the spread of the raw ranges about their
+mean error).
 
 Initial beacon guesses never use the surveyed truth. The smoothers use their own multilateration
-initialisation. A filter needs a prior mean before its first update: each beacon's filter starts at the
-linear multilateration of that beacon's first measurements, taking the shortest prefix whose sensor
-positions spread at least ``INIT_SPREAD`` metres in both directions (about the first 45 s), with a
-``INIT_SIGMA``-metre prior standard deviation; it then fuses all of that beacon's measurements. One
-filter instance per beacon (the filters' prior is per backend, and beacons are independent given
-the poses).
+initialisation, with no landmark prior (see :func:`smoother_config`). A filter needs a prior mean before
+its first update: each beacon's filter starts at the linear multilateration of that beacon's first
+measurements, taking the shortest prefix whose sensor positions spread at least ``INIT_SPREAD`` metres in
+both directions (about the first 45 s), with an ``INIT_SIGMA``-metre prior standard deviation; it then
+fuses all of that beacon's measurements. One filter instance per beacon (a filter's prior is one per
+backend, and beacons are independent given the poses).
 
 For reference, GTSAM's own Plaza2 example ends about 4.9 m from the surveyed beacons on average.
 """
@@ -39,7 +48,7 @@ from pathlib import Path
 
 import numpy as np
 
-from mono_ssl import MonoSSLError, UserError, build_backend
+from mono_ssl import EstimationError, MonoSSLError, UserError, build_backend
 from mono_ssl.datasets import PlazaData, load_plaza
 from mono_ssl.geometry import multilaterate
 from mono_ssl.types import RangeMeasurement
@@ -48,6 +57,7 @@ BACKENDS = ("ekf", "ukf", "isam2", "batch")
 FILTERS = ("ekf", "ukf")
 SMOOTHERS = ("isam2", "batch")
 CALIBRATIONS = ("none", "scale_offset")
+SETTINGS = ("gt", "slam")
 #: Filter initialisation: minimum smaller principal spread (m) of the sensor positions used, and the prior sigma (m).
 INIT_SPREAD = 3.0
 INIT_SIGMA = 10.0
@@ -57,6 +67,8 @@ RANGE_SIGMA = 1.5
 #: sigma_theta = TH_PER_RAD * |dtheta| + TH_PER_M * distance + TH_FLOOR (rad).
 XY_PER_M, XY_FLOOR = 0.05, 0.005
 TH_PER_RAD, TH_PER_M, TH_FLOOR = 0.05, 0.01, 0.001
+#: iSAM2 relinearisation threshold (m, rad) and skip used here (see :func:`smoother_config`).
+ISAM2_RELINEARIZE_THRESHOLD, ISAM2_RELINEARIZE_SKIP = 0.05, 10
 
 
 @dataclass(frozen=True)
@@ -84,7 +96,7 @@ def filter_prior(measurements: Sequence[RangeMeasurement], min_spread: float = I
         result = multilaterate(sensors[:n], ranges[:n], min_spread=min_spread)
         if result.ok:
             return result.position
-    raise MonoSSLError(f"the measurements of landmark {measurements[0].landmark!r} never span {min_spread} m in "
+    raise EstimationError(f"the measurements of landmark {measurements[0].landmark!r} never span {min_spread} m in "
                        "two directions; cannot initialise a filter")
 
 
@@ -128,6 +140,10 @@ def smoother_config(name: str, slam: bool, calibration: str, data: PlazaData) ->
               "prior": False,
               # Initialise a beacon by multilateration only once its sensor positions spread INIT_SPREAD m.
               "min_spread": INIT_SPREAD}
+    if name == "isam2":
+        # iSAM2's defaults (1e-3, every update) relinearise hundreds of poses at every SLAM step: 47 s
+        # uncalibrated and over 10 min with calibration (measured). These give the same beacons to 1 cm in 10 s / 21 s.
+        config.update(relinearize_threshold=ISAM2_RELINEARIZE_THRESHOLD, relinearize_skip=ISAM2_RELINEARIZE_SKIP)
     if slam:
         config.update(poses="odometry", initial_pose=[float(v) for v in data.dead_reckoning.poses[0]])
     return config
@@ -189,13 +205,17 @@ def _row(setting: str, backend: str, calibration: str, data: PlazaData, position
 
 
 def localise_plaza(data: PlazaData, backends: Sequence[str] = BACKENDS, sigma: float = RANGE_SIGMA,
+                   settings: Sequence[str] = SETTINGS, calibrations: Sequence[str] = CALIBRATIONS,
                    progress: bool = False) -> list[PlazaRow]:
-    """Every requested backend in both settings (see the module docstring); one :class:`PlazaRow` per run."""
-    unknown = [b for b in backends if b not in BACKENDS]
-    if unknown:
-        raise UserError(f"unknown backend(s) {', '.join(unknown)}; choices: {', '.join(BACKENDS)}")
-    runs = [(setting, b, c) for setting in ("gt", "slam") for b in backends
-            for c in (CALIBRATIONS if b in SMOOTHERS else ("-",))]
+    """Every requested backend in each setting (``gt``, ``slam``; see the module docstring), the smoothers with
+    each of ``calibrations``; one :class:`PlazaRow` per run, in that order. ``sigma`` is the range sigma (m)."""
+    for what, given, allowed in (("backend", backends, BACKENDS), ("setting", settings, SETTINGS),
+                                 ("calibration", calibrations, CALIBRATIONS)):
+        unknown = [g for g in given if g not in allowed]
+        if unknown:
+            raise UserError(f"unknown {what}(s) {', '.join(map(str, unknown))}; choices: {', '.join(allowed)}")
+    runs = [(setting, b, c) for setting in settings for b in backends
+            for c in (calibrations if b in SMOOTHERS else ("-",))]
     bar = _progress(len(runs) * len(data.ranges), progress)
     rows = []
     try:
@@ -215,6 +235,10 @@ def localise_plaza(data: PlazaData, backends: Sequence[str] = BACKENDS, sigma: f
     return rows
 
 
+def _num(value: float | None, fmt: str = "6.2f") -> str:
+    return f"{value:{fmt}}" if value is not None else f"{'-':>6}"
+
+
 def format_table(rows: Sequence[PlazaRow], beacon_ids: Sequence[int]) -> str:
     """The rows as a text table: per-beacon and mean beacon errors (m), trajectory errors (m), calibration."""
     head = (f"{'setting':<9} {'backend':<7} {'calib':<12} "
@@ -222,14 +246,11 @@ def format_table(rows: Sequence[PlazaRow], beacon_ids: Sequence[int]) -> str:
             + f" {'mean':>6} {'rot°':>6} {'align':>6} {'traj':>6} {'DR':>6} {'scale':>6} {'offset':>6} {'s':>6}")
     lines = [head]
     for r in rows:
-        def num(v: float | None, fmt: str = "6.2f") -> str:
-            return f"{v:{fmt}}" if v is not None else f"{'-':>6}"
-
         lines.append(f"{r.setting:<9} {r.backend:<7} {r.calibration:<12} "
                      + " ".join(f"{r.errors[b]:6.2f}" for b in beacon_ids)
-                     + f" {r.mean_error:6.2f} {num(r.rotation_deg, '6.1f')} {num(r.aligned_error)} "
-                     + f"{num(r.trajectory_error)} {num(r.dead_reckoning_error)} "
-                     + f"{num(r.calibration_values.get('scale'), '6.3f')} {num(r.calibration_values.get('offset'))} "
+                     + f" {r.mean_error:6.2f} {_num(r.rotation_deg, '6.1f')} {_num(r.aligned_error)} "
+                     + f"{_num(r.trajectory_error)} {_num(r.dead_reckoning_error)} "
+                     + f"{_num(r.calibration_values.get('scale'), '6.3f')} {_num(r.calibration_values.get('offset'))} "
                      + f"{r.seconds:6.1f}")
     return "\n".join(lines)
 
@@ -240,6 +261,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument("--prefix", default="Plaza2", help="file prefix (default Plaza2)")
     parser.add_argument("--backends", nargs="+", default=list(BACKENDS), metavar="NAME",
                         help=f"backends to run (default: {' '.join(BACKENDS)})")
+    parser.add_argument("--settings", nargs="+", default=list(SETTINGS), metavar="NAME",
+                        help="gt: ground-truth poses known; slam: range-only SLAM from dead reckoning (default: both)")
     parser.add_argument("--sigma", type=float, default=RANGE_SIGMA, help=f"range sigma, m (default {RANGE_SIGMA})")
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
     args = parser.parse_args(argv)
@@ -247,11 +270,12 @@ def main(argv: Sequence[str] | None = None) -> int:
         if not (math.isfinite(args.sigma) and args.sigma > 0):
             raise UserError(f"--sigma must be a finite number > 0 m, got {args.sigma!r}")
         data = load_plaza(args.data, prefix=args.prefix)
-        rows = localise_plaza(data, args.backends, args.sigma, progress=not args.no_progress)
+        rows = localise_plaza(data, args.backends, args.sigma, args.settings, progress=not args.no_progress)
     except MonoSSLError as exc:
         print(f"plaza: error: {exc}", file=sys.stderr)
         return 1
-    print(f"Plaza2 beacon errors (m) from the surveyed positions; {len(data.ranges)} ranges, sigma {args.sigma} m")
+    print(f"{args.prefix} beacon errors (m) from the surveyed positions; {len(data.ranges)} ranges, "
+          f"sigma {args.sigma} m")
     print(format_table(rows, data.beacon_ids))
     print("b<id>, mean: beacon errors. rot°/align: the rotation about the start pose that best fits the map, and the "
           "mean beacon error left after it.\ntraj/DR: mean position error of the estimated / dead-reckoned trajectory "

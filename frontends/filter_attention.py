@@ -60,6 +60,12 @@ class GroupFrameNorm(nn.Module):
         g = (g - mean) * torch.rsqrt(var + self.eps)
         return g.view(b, c, f, t) * self.weight.view(1, c, 1, 1) + self.bias.view(1, c, 1, 1)
 
+    def fast(self, h: Tensor) -> Tensor:
+        """The same normalisation on a time-major (B, T, F, C) tensor, with torch's fused group norm."""
+        b, t, f, c = h.shape
+        out = F.group_norm(_as_nchw(h.reshape(b * t, f, 1, c)), self.groups, self.weight, self.bias, self.eps)
+        return _as_btfc(out).view(b, t, f, c)
+
 
 class ChannelNorm(nn.Module):
     """Normalise over channels at every (frequency, frame) bin, then a gain and bias per channel."""
@@ -74,6 +80,10 @@ class ChannelNorm(nn.Module):
         var, mean = torch.var_mean(x, dim=1, unbiased=False, keepdim=True)
         c = x.shape[1]
         return (x - mean) * torch.rsqrt(var + self.eps) * self.weight.view(1, c, 1, 1) + self.bias.view(1, c, 1, 1)
+
+    def fast(self, h: Tensor) -> Tensor:
+        """The same normalisation on a time-major (B, T, F, C) tensor (a layer norm over the last dim)."""
+        return F.layer_norm(h, (h.shape[-1],), self.weight, self.bias, self.eps)
 
 
 class HeadPReLU(nn.Module):
@@ -93,6 +103,56 @@ class HeadPReLU(nn.Module):
 
 def _same_padding(kernel: Sequence[int]) -> tuple[int, int]:
     return kernel[0] // 2, kernel[1] // 2
+
+
+# The fast path keeps activations time-major, (B, T, F, C) contiguous: 1x1 convs are then plain
+# matrix products over the last dim, the norms are torch's fused layer/group norms, and the same
+# memory seen as (B, C, T, F) is a channels-last NCHW tensor, which is what makes mkldnn's
+# depth-wise convolution and batch norm fast on CPU (about 50x faster than NCHW for 7x15 here).
+def _as_nchw(h: Tensor) -> Tensor:
+    """(B, T, F, C) contiguous -> the same memory viewed as a channels-last (B, C, T, F) tensor."""
+    return h.permute(0, 3, 1, 2)
+
+
+def _as_btfc(x: Tensor) -> Tensor:
+    """A channels-last (B, C, T, F) tensor -> the same memory viewed as contiguous (B, T, F, C)."""
+    return x.permute(0, 2, 3, 1)
+
+
+class _LastDimPReLU(torch.autograd.Function):
+    """PReLU over the last dim of a tensor with a hand-written backward: torch's generic PReLU
+    backward is about 4x slower on CPU than the few fused passes below, and there are 21 per step."""
+
+    @staticmethod
+    def forward(ctx, x: Tensor, weight: Tensor) -> Tensor:
+        ctx.save_for_backward(x, weight)
+        return F.prelu(x, weight) if weight.numel() == 1 else _as_btfc(F.prelu(_as_nchw(x), weight))
+
+    @staticmethod
+    def backward(ctx, grad: Tensor) -> tuple[Tensor, Tensor]:
+        x, weight = ctx.saved_tensors
+        grad = grad.contiguous()
+        positive = torch.relu(x)
+        passed = torch.ops.aten.threshold_backward(grad, x, 0.0)  # grad where x > 0, else 0
+        c = weight.numel()
+        w = weight.reshape(()) if c == 1 else weight  # a 0-dim tensor is broadcast as a scalar: much faster
+        # d/dx = 1 (x > 0) or w (x <= 0):  grad * w + (1 - w) * passed
+        grad_x = torch.addcmul(grad * w, passed, 1.0 - w)
+        if c == 1:  # d/dw = sum grad * min(x, 0)
+            grad_w = (torch.dot(grad.view(-1), x.reshape(-1)) - torch.dot(grad.view(-1), positive.view(-1))).view(1)
+        else:
+            grad_w = (grad * (x - positive)).view(-1, c).sum(0)
+        return grad_x, grad_w
+
+
+def _prelu(h: Tensor, weight: Tensor) -> Tensor:
+    """PReLU of a time-major (B, T, F, C) tensor with one slope, or one slope per channel (the last dim)."""
+    return _LastDimPReLU.apply(h.contiguous(), weight)
+
+
+def _pointwise(h: Tensor, conv: nn.Conv2d) -> Tensor:
+    """A 1x1 conv applied to a time-major (B, T, F, C) tensor."""
+    return F.linear(h, conv.weight.view(conv.out_channels, conv.in_channels), conv.bias)
 
 
 class FilterProcess(nn.Module):
@@ -136,16 +196,23 @@ class FilterProcess(nn.Module):
             bias = bias + mix[:, i] * branch.bias
         return weight, bias
 
-    def forward(self, x: Tensor, literal: bool = False) -> Tensor:
+    def forward(self, x: Tensor) -> Tensor:
+        """The literal Filter Process on a (B, C, F, T) tensor."""
         y = self.pointwise_act(self.pointwise_bn(self.pointwise(x)))
-        if literal:
-            b, c, f, t = y.shape
-            stacked = torch.stack([branch(y) for branch in self.branches], dim=2)  # (B, C, 3, F, T)
-            z = self.fusion(stacked.reshape(b, c * len(self.branches), f, t))  # group c sees its 3 outputs
-        else:
-            weight, bias = self.folded_depthwise()
-            z = F.conv2d(y, weight, bias, padding=_same_padding(self.big_kernel), groups=y.shape[1])
+        b, c, f, t = y.shape
+        stacked = torch.stack([branch(y) for branch in self.branches], dim=2)  # (B, C, 3, F, T)
+        z = self.fusion(stacked.reshape(b, c * len(self.branches), f, t))  # group c sees its 3 outputs
         return x + self.fusion_act(self.fusion_bn(z))
+
+    def fast(self, h: Tensor) -> Tensor:
+        """The folded Filter Process on a time-major (B, T, F, C) tensor."""
+        y = _as_btfc(self.pointwise_bn(_as_nchw(_pointwise(h, self.pointwise))))
+        y = _as_nchw(_prelu(y, self.pointwise_act.weight))
+        weight, bias = self.folded_depthwise()
+        kh, kw = self.big_kernel
+        # (B, C, T, F) view: the kernel's (freq, time) axes swap.
+        z = F.conv2d(y, weight.transpose(2, 3), bias, padding=(kw // 2, kh // 2), groups=y.shape[1])
+        return h + _prelu(_as_btfc(self.fusion_bn(z)), self.fusion_act.weight)
 
 
 class TimeSelfAttention(nn.Module):
@@ -184,34 +251,45 @@ class TimeSelfAttention(nn.Module):
         b, _, f, t = x.shape
         return x.view(b, self.n_heads, -1, t).transpose(2, 3)
 
-    def forward(self, x: Tensor, literal: bool = False) -> Tensor:
+    def forward(self, x: Tensor) -> Tensor:
+        """The literal attention on a (B, C, F, T) tensor, head by head as the paper's equation."""
         b, c, f, t = x.shape
-        if literal:
-            q = self._heads(self.query_norm(self.query_act(self.query(x))))
-            k = self._heads(self.key_norm(self.key_act(self.key(x))))
-            v = self._heads(self.value_norm(self.value_act(self.value(x))))
-            scores = torch.matmul(q, k.transpose(-1, -2)) / (q.shape[-1] ** 0.5)
-            att = torch.matmul(torch.softmax(scores, dim=-1), v)
-        else:
-            # One conv for every head's Q, K and V; Q and K share a normalisation shape.
-            weight = torch.cat((self.query.weight, self.key.weight, self.value.weight))
-            bias = torch.cat((self.query.bias, self.key.bias, self.value.bias))
-            slopes = torch.cat((self.query_act.per_channel(), self.key_act.per_channel(),
-                                self.value_act.per_channel()))
-            qkv = F.prelu(F.conv2d(x, weight, bias), slopes)
-            nqk = self.query.out_channels
-            qk = qkv[:, : 2 * nqk].reshape(b, 2 * self.n_heads, self.att_channels * f, t)
-            var, mean = torch.var_mean(qk, dim=2, unbiased=False, keepdim=True)
-            qk = ((qk - mean) * torch.rsqrt(var + self.query_norm.eps)).view(b, 2 * nqk, f, t)
-            gain = torch.cat((self.query_norm.weight, self.key_norm.weight)).view(1, -1, 1, 1)
-            shift = torch.cat((self.query_norm.bias, self.key_norm.bias)).view(1, -1, 1, 1)
-            qk = qk * gain + shift
-            q = self._heads(qk[:, :nqk])
-            k = self._heads(qk[:, nqk:])
-            v = self._heads(self.value_norm(qkv[:, 2 * nqk:]))
-            att = F.scaled_dot_product_attention(q, k, v)
+        q = self._heads(self.query_norm(self.query_act(self.query(x))))
+        k = self._heads(self.key_norm(self.key_act(self.key(x))))
+        v = self._heads(self.value_norm(self.value_act(self.value(x))))
+        scores = torch.matmul(q, k.transpose(-1, -2)) / (q.shape[-1] ** 0.5)
+        att = torch.matmul(torch.softmax(scores, dim=-1), v)
         att = att.transpose(2, 3).reshape(b, c, f, t)  # concatenate the heads (channel = h * C/H + c)
         return x + self.project_norm(self.project_act(self.project(att)))
+
+    def _heads_btfc(self, x: Tensor) -> Tensor:
+        """(B, T, F, H * c) -> (B, H, T, F * c); the (F, c) order of a head's vector does not change
+        any dot product, so this equals the literal (c, F) order."""
+        b, t, f, _ = x.shape
+        return x.view(b, t, f, self.n_heads, -1).permute(0, 3, 1, 2, 4).reshape(b, self.n_heads, t, -1)
+
+    def fast(self, h: Tensor) -> Tensor:
+        """The same attention on a time-major (B, T, F, C) tensor: one matmul for every head's Q and K,
+        one for V, fused group norms and ``F.scaled_dot_product_attention``."""
+        b, t, f, c = h.shape
+        wqk = torch.cat((self.query.weight, self.key.weight)).flatten(1)
+        qk = F.linear(h, wqk, torch.cat((self.query.bias, self.key.bias)))
+        slopes = torch.cat((self.query_act.per_channel(), self.key_act.per_channel()))
+        qk = _prelu(qk, slopes)
+        # Q and K heads all have att_channels channels: one group norm with 2 * heads groups.
+        gain = torch.cat((self.query_norm.weight, self.key_norm.weight))
+        shift = torch.cat((self.query_norm.bias, self.key_norm.bias))
+        nqk = wqk.shape[0]
+        qk = _as_btfc(F.group_norm(_as_nchw(qk.reshape(b * t, f, 1, nqk)), 2 * self.n_heads, gain, shift,
+                                   self.query_norm.eps)).view(b, t, f, nqk)
+        v = _prelu(_pointwise(h, self.value), self.value_act.per_channel())
+        v = self.value_norm.fast(v)
+        half = nqk // 2
+        att = F.scaled_dot_product_attention(self._heads_btfc(qk[..., :half]), self._heads_btfc(qk[..., half:]),
+                                             self._heads_btfc(v))
+        att = att.view(b, self.n_heads, t, f, -1).permute(0, 2, 3, 1, 4).reshape(b, t, f, c)
+        out = self.project_norm.fast(_prelu(_pointwise(att, self.project), self.project_act.weight))
+        return h + out
 
 
 class FilterAttentionBlock(nn.Module):
@@ -224,8 +302,13 @@ class FilterAttentionBlock(nn.Module):
         self.attention = TimeSelfAttention(channels, n_heads, att_channels, eps)
         self.norm = ChannelNorm(channels, eps)
 
-    def forward(self, x: Tensor, literal: bool = False) -> Tensor:
-        return self.norm(self.attention(self.filter(x, literal), literal))
+    def forward(self, x: Tensor) -> Tensor:
+        """The literal block on a (B, C, F, T) tensor."""
+        return self.norm(self.attention(self.filter(x)))
+
+    def fast(self, h: Tensor) -> Tensor:
+        """The block on a time-major (B, T, F, C) tensor."""
+        return self.norm.fast(self.attention.fast(self.filter.fast(h)))
 
 
 class FilterAttentionNet(nn.Module):
@@ -278,10 +361,18 @@ class FilterAttentionNet(nn.Module):
     def frame_distances(self, audio: Tensor) -> Tensor:
         """Distance per STFT frame (batch, frames) in metres, frames = 1 + samples // hop."""
         audio = check_audio_tensor(audio, self.n_fft)
-        x = self.input_act(self.input_bn(self.input_conv(self.features(audio))))
-        for block in self.blocks:
-            x = block(x, self.literal)
-        y = self.output_conv(x).squeeze(1).transpose(1, 2)  # (B, T, F/N): one vector per frame
+        x = self.features(audio)
+        if self.literal:
+            x = self.input_act(self.input_bn(self.input_conv(x)))
+            for block in self.blocks:
+                x = block(x)
+            y = self.output_conv(x).squeeze(1).transpose(1, 2)  # (B, T, F/N): one vector per frame
+        else:
+            h = x.permute(0, 3, 2, 1).contiguous()  # time-major (B, T, F/N, 4N)
+            h = _prelu(_as_btfc(self.input_bn(_as_nchw(_pointwise(h, self.input_conv)))), self.input_act.weight)
+            for block in self.blocks:
+                h = block.fast(h)
+            y = _pointwise(h, self.output_conv).squeeze(-1)  # (B, T, F/N)
         h, _ = self.gru(y)
         return F.relu(self.regressor(h)).squeeze(-1)
 

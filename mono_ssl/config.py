@@ -172,9 +172,10 @@ def _coerce(name: str, param: Param, value: Any, loc: str, owner: str) -> Any:
         n = param.length
         ok = (isinstance(value, Sequence) and not isinstance(value, str) and (n is None or len(value) == n)
               and all(isinstance(r, Sequence) and not isinstance(r, str) and len(r) == len(value) for r in value)
-              and all(isinstance(v, (int, float)) and not isinstance(v, bool) for r in value for v in r))
+              and all(isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)
+                      for r in value for v in r))
         if not ok:
-            raise fail(f"a {n}x{n} list of lists of numbers")
+            raise fail(f"a {n}x{n} list of lists of finite numbers")
         out = tuple(tuple(float(v) for v in r) for r in value)
     elif kind == "mapping":
         if not isinstance(value, Mapping):

@@ -251,7 +251,8 @@ def plot_error_distribution(metrics: DistanceMetrics, path: str | Path, title: s
     fig, (ax1, ax2) = plt.subplots(1, 2, figsize=(10, 4.2))
     top = float(max(metrics.truth.max(), metrics.pred.max())) * 1.02 + 1e-6
     ax1.hist2d(metrics.truth, metrics.pred, bins=60, range=[[0, top], [0, top]], cmap="viridis", cmin=1)
-    ax1.plot([0, top], [0, top], "w--", lw=1)
+    ax1.plot([0, top], [0, top], "r--", lw=1, label="estimate = truth")
+    ax1.legend(loc="upper left")
     ax1.set_xlabel("true distance (m)")
     ax1.set_ylabel("estimated distance (m)")
     ax1.set_title(f"{title}  MAE {metrics.mae:.3f} m".strip())

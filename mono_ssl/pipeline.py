@@ -94,12 +94,14 @@ class RangeStream:
     the sample clock: sample ``n`` is at ``t0 + n / fs``. A chunk starting within ``time_tolerance``
     seconds of the previous chunk's end continues the clock (time stamps jitter); a later one is a gap
     (the buffer restarts there); an earlier one is an error. ``max_wait`` (s, None: unbounded) drops
-    segments that have waited for their pose longer than that much newer audio.
+    segments that have waited for their pose longer than that much newer audio. Segments that become
+    ready together (a long chunk, late poses) reach the front-end's ``estimate_batch`` in groups of at most
+    ``max_batch``; one ready segment goes to ``estimate``.
     """
 
     def __init__(self, frontend: Any, fs: int = 16000, window: float = 0.2, hop: float = 0.1,
                  sensor_offset: Sequence[float] = (0.0, 0.0), landmark: LandmarkId = 0,
-                 time_tolerance: float = 0.02, max_wait: float | None = None) -> None:
+                 time_tolerance: float = 0.02, max_wait: float | None = None, max_batch: int = 64) -> None:
         if not hasattr(frontend, "estimate"):
             raise MeasurementError(f"frontend must have an estimate(audio, fs, context) method, "
                                    f"got {type(frontend).__name__}")
@@ -120,8 +122,14 @@ class RangeStream:
         self.sensor_offset = (float(offset[0]), float(offset[1]))
         # A RangeMeasurement validates the landmark id; build one now so a bad id fails here.
         self.landmark = RangeMeasurement(0.0, (0.0, 0.0, 0.0), 0.0, 1.0, landmark=landmark).landmark
-        self.time_tolerance = float(time_tolerance)
+        tol = float(time_tolerance)
+        if not (math.isfinite(tol) and tol >= 0):
+            raise MeasurementError(f"time_tolerance must be finite and >= 0 s, got {time_tolerance!r}")
+        self.time_tolerance = tol
         self.max_wait = None if max_wait is None else _check_positive("max_wait", max_wait)
+        if isinstance(max_batch, bool) or not isinstance(max_batch, int) or max_batch < 1:
+            raise MeasurementError(f"max_batch must be an integer >= 1, got {max_batch!r}")
+        self.max_batch = max_batch
         self.stats = StreamStats()
         self._closed = False
         # audio: buffer[0] is sample number self._buf_start on the clock anchored at self._t0
@@ -255,32 +263,55 @@ class RangeStream:
         out: list[RangeMeasurement] = []
         times = self._pose_times
         while self._pending:
-            seg = self._pending[0]
-            if not times or times[-1] < seg.centre:
-                break  # its pose has not arrived yet: wait
-            self._pending.popleft()
-            if seg.centre < times[0]:
-                # No pose before this segment will ever arrive (times increase): it cannot be posed.
-                self._unposed.append(seg.centre)
-                self.stats.without_pose += 1
-                continue
-            pose = self._pose_at(seg.centre)
-            x, y, theta = pose
+            # Segments whose pose can be interpolated now, oldest first; several at once (a long chunk, or
+            # poses arriving late) go to the front-end as one batch, which gives the same ranges faster.
+            ready: list[tuple[_Segment, tuple[float, float, float], Any]] = []
             ox, oy = self.sensor_offset
-            c, s = math.cos(theta), math.sin(theta)
-            context = SegmentContext(seg.centre, (x + c * ox - s * oy, y + s * ox + c * oy))  # eq. 2
+            for seg in self._pending:
+                if len(ready) == self.max_batch or not times or times[-1] < seg.centre:
+                    break  # its pose has not arrived yet: wait
+                if seg.centre < times[0]:
+                    ready.append((seg, None, None))  # no earlier pose will ever arrive: it cannot be posed
+                    continue
+                pose = self._pose_at(seg.centre)
+                x, y, theta = pose
+                c, s = math.cos(theta), math.sin(theta)
+                ready.append((seg, pose, SegmentContext(seg.centre, (x + c * ox - s * oy, y + s * ox + c * oy))))
+            if not ready:
+                break
+            posed = [(seg, pose, ctx) for seg, pose, ctx in ready if pose is not None]
             tic = _time.perf_counter()
-            result = self.frontend.estimate(seg.audio, self.fs, context)
+            batch = getattr(self.frontend, "estimate_batch", None)
+            if len(posed) == 1 or (posed and batch is None):
+                results = [self.frontend.estimate(p[0].audio, self.fs, p[2]) for p in posed]
+            elif posed:
+                results = list(batch([p[0].audio for p in posed], self.fs,
+                                     [p[2] for p in posed]))
+            else:
+                results = []
             self.stats.frontend_seconds += _time.perf_counter() - tic
-            if result is None:
-                self.stats.rejected += 1
-                continue
-            if not (hasattr(result, "range") and hasattr(result, "sigma")):
-                raise MeasurementError(f"the front-end returned {type(result).__name__}; expected a "
-                                       f"RangeEstimate or None")
-            out.append(RangeMeasurement(seg.centre, pose, result.range, result.sigma,
-                                        sensor_offset=self.sensor_offset, landmark=self.landmark))
-            self.stats.measured += 1
+            if len(results) != len(posed):
+                raise MeasurementError(f"the front-end returned {len(results)} results for {len(posed)} segments")
+            # Only now, with every result in hand, do the segments leave the queue (a raising front-end
+            # leaves the stream as it was).
+            for _ in ready:
+                self._pending.popleft()
+            by_segment = {id(p[0]): r for p, r in zip(posed, results)}
+            for seg, pose, _ctx in ready:
+                if pose is None:
+                    self._unposed.append(seg.centre)
+                    self.stats.without_pose += 1
+                    continue
+                result = by_segment[id(seg)]
+                if result is None:
+                    self.stats.rejected += 1  # no usable signal: skipped, never fed as a zero range
+                    continue
+                if not (hasattr(result, "range") and hasattr(result, "sigma")):
+                    raise MeasurementError(f"the front-end returned {type(result).__name__}; expected a "
+                                           f"RangeEstimate or None")
+                out.append(RangeMeasurement(seg.centre, pose, result.range, result.sigma,
+                                            sensor_offset=self.sensor_offset, landmark=self.landmark))
+                self.stats.measured += 1
         self._trim_poses()
         return out
 
@@ -351,21 +382,27 @@ class OnlineLocalizer:
     ``feed_audio(chunk, start_time)`` and ``feed_pose(time, pose)`` return the new
     :class:`~mono_ssl.types.Estimate` objects (one per measurement the backend fused);
     :meth:`run` replays a whole recording; :meth:`close` reports segments that never got a pose.
-    ``history`` keeps every measurement and estimate when ``keep_history`` is true.
+    ``measurements`` and ``estimates`` keep every measurement fused and its estimate when ``keep_history``
+    is true; ``backend_seconds`` is the wall time spent in ``backend.update``. A measurement the backend
+    raises a mono-ssl error on is skipped and counted in ``backend_failures`` (``last_backend_error``).
     """
 
     def __init__(self, frontend: Any, backend: Any, window: float = 0.2, hop: float = 0.1,
                  sensor_offset: Sequence[float] = (0.0, 0.0), landmark: LandmarkId = 0, fs: int = 16000,
-                 time_tolerance: float = 0.02, max_wait: float | None = None, keep_history: bool = True) -> None:
+                 time_tolerance: float = 0.02, max_wait: float | None = None, max_batch: int = 64,
+                 keep_history: bool = True) -> None:
         if not hasattr(backend, "update"):
             raise MeasurementError(f"backend must have an update(measurement) method, got {type(backend).__name__}")
         self.stream = RangeStream(frontend, fs=fs, window=window, hop=hop, sensor_offset=sensor_offset,
-                                  landmark=landmark, time_tolerance=time_tolerance, max_wait=max_wait)
+                                  landmark=landmark, time_tolerance=time_tolerance, max_wait=max_wait,
+                                  max_batch=max_batch)
         self.backend = backend
         self.keep_history = keep_history
         self.measurements: list[RangeMeasurement] = []
         self.estimates: list[Estimate] = []
         self.backend_seconds = 0.0
+        self.backend_failures = 0
+        self.last_backend_error: str | None = None
 
     @property
     def fs(self) -> int:
@@ -406,8 +443,16 @@ class OnlineLocalizer:
         out = []
         for m in measurements:
             tic = _time.perf_counter()
-            est = self.backend.update(m)
-            self.backend_seconds += _time.perf_counter() - tic
+            try:
+                est = self.backend.update(m)
+            except MonoSSLError as exc:
+                # The backend refused this measurement and kept its state (the Backend contract); the
+                # stream goes on rather than losing the measurements after it.
+                self.backend_failures += 1
+                self.last_backend_error = str(exc)
+                continue
+            finally:
+                self.backend_seconds += _time.perf_counter() - tic
             out.append(est)
             if self.keep_history:
                 self.measurements.append(m)

@@ -13,6 +13,9 @@ import numpy as np
 
 # One colour per backend, stable across figures.
 _COLOURS = ("tab:blue", "tab:orange", "tab:green", "tab:red", "tab:purple", "tab:brown", "tab:pink", "tab:olive")
+# Line styles cycle too, so that backends with identical results (a smoother and its batch reference)
+# stay visible on top of each other.
+_STYLES = ("-", "--", "-.", (0, (1, 1)))
 
 
 def _figure(width: float = 6.4, height: float = 4.8) -> Any:
@@ -79,7 +82,7 @@ def plot_error_vs_time(path: str | Path, series: Mapping[str, tuple[Any, Any]], 
     ax = fig.add_subplot(1, 1, 1)
     for i, (name, (times, errors)) in enumerate(series.items()):
         ax.plot(np.asarray(times, dtype=float), np.asarray(errors, dtype=float), color=_COLOURS[i % len(_COLOURS)],
-                lw=1.2, label=name)
+                ls=_STYLES[i % len(_STYLES)], lw=1.3, label=name)
     if radius is not None:
         ax.axhline(radius, color="0.3", ls=":", lw=1.0, label=f"{radius:g} m")
     ax.set_xlabel("time (s)")
@@ -92,7 +95,7 @@ def plot_error_vs_time(path: str | Path, series: Mapping[str, tuple[Any, Any]], 
 
 
 def plot_boxes(path: str | Path, groups: Mapping[str, Mapping[str, Sequence[float]]], ylabel: str = "final error (m)",
-               title: str = "") -> Path:
+               title: str = "", xlabel: str = "") -> Path:
     """Box plots: ``groups[group][series] = values``; one cluster of boxes per group (e.g. window length)
     and one colour per series (e.g. backend). Writes a PNG and returns its path."""
     fig = _figure(max(6.0, 1.6 * len(groups) + 2.0), 4.2)
@@ -118,6 +121,8 @@ def plot_boxes(path: str | Path, groups: Mapping[str, Mapping[str, Sequence[floa
     ax.set_xticks(range(len(groups)))
     ax.set_xticklabels(list(groups))
     ax.set_ylabel(ylabel)
+    if xlabel:
+        ax.set_xlabel(xlabel)
     ax.set_ylim(bottom=0.0)
     ax.grid(True, axis="y", alpha=0.3)
     ax.set_title(title)

@@ -55,6 +55,10 @@ TRAIN_PARAMS: dict[str, Param] = {
                          check=positive, check_doc="> 0", nullable=True),
     "test_samples": Param(1000, "int", "test segments, drawn once from the split, measured after training (0: skip)",
                           check=non_negative, check_doc=">= 0"),
+    "test_datasets": Param(None, "any", "data sets whose test splits are measured after training (null: the "
+                           "training data set)", nullable=True,
+                           check=lambda v: isinstance(v, list) and all(isinstance(x, str) for x in v) and v,
+                           check_doc="a non-empty list of data-set names"),
     "batch_size": Param(84, "int", "global batch size (segments)", check=positive, check_doc="> 0"),
     "eval_batch_size": Param(256, "int", "batch size for validation and testing", check=positive, check_doc="> 0"),
     "lr": Param(1e-3, "float", "Adam learning rate", check=positive, check_doc="> 0"),
@@ -495,18 +499,15 @@ def train(config: Mapping[str, Any], out_dir: str | Path, *, resume: bool = Fals
                              cfg["seed"])
     val_set = make_dataset(cfg["dataset"], "val", cfg["segment_seconds"], cfg["val_samples"],
                            cfg["calibrate_t60"], cfg["seed"])
-    if cfg["val_samples"] is not None and len(val_set) > cfg["val_samples"]:
-        from torch.utils.data import Subset
-
-        val_set = Subset(val_set, range(cfg["val_samples"]))
     from torch.utils.data import Subset
 
     val_shard = Subset(val_set, range(ctx.rank, len(val_set), ctx.world))
     per_rank_batch = cfg["batch_size"] // ctx.world
     sampler = EpochSubsetSampler(len(train_set), cfg["epoch_samples"], cfg["seed"], ctx.rank, ctx.world)
     pin = device.startswith("cuda")
-    train_loader = make_loader(EpochIndexed(train_set), per_rank_batch, sampler=sampler, num_workers=cfg["num_workers"],
-                               prefetch_factor=cfg["prefetch_factor"], drop_last=True, pin_memory=pin)
+    train_loader = make_loader(EpochIndexed(train_set), per_rank_batch, sampler=sampler,
+                               num_workers=cfg["num_workers"], prefetch_factor=cfg["prefetch_factor"],
+                               drop_last=True, pin_memory=pin)
     val_loader = make_loader(val_shard, cfg["eval_batch_size"], num_workers=min(cfg["num_workers"], 1),
                              prefetch_factor=cfg["prefetch_factor"], pin_memory=pin)
     if len(sampler) < per_rank_batch:
@@ -642,7 +643,7 @@ def finalize(checkpoint: str | Path, *, device: str = "cpu", log: Callable[[str]
     n_test = int(cfg.get("test_samples", 1000)) if test_samples is None else int(test_samples)
     metrics.setdefault("test", {})
     if n_test > 0:
-        for name in test_datasets or (cfg["dataset"],):
+        for name in test_datasets or cfg.get("test_datasets") or (cfg["dataset"],):
             pred, truth = evaluate_network(model, cfg, name, "test", n_test, device, workers)
             m = distance_metrics(pred, truth, calibration.sigma(pred))
             metrics["test"][name] = m.summary()
@@ -658,12 +659,54 @@ def finalize(checkpoint: str | Path, *, device: str = "cpu", log: Callable[[str]
 
 def strip_for_shipping(src: str | Path, dst: str | Path) -> Path:
     """Copy checkpoint ``src`` to ``dst`` without the optimiser and scheduler state (weights, constructor
-    arguments, sigma calibration, history, config, metrics kept)."""
+    arguments, sigma calibration, history, config and metrics kept): a few hundred kB."""
     ckpt = read_checkpoint(src)
-    model = network_from_checkpoint(ckpt)
+    model = network_from_checkpoint(ckpt, str(src))
     extra = {k: v for k, v in ckpt.items() if k not in ("format", "version", "model_class", "model_args",
                                                            "state_dict", "optimizer")}
     return save_checkpoint_atomic(dst, model, extra)
+
+
+def ship_model(src: str | Path, dst: str | Path) -> tuple[Path, Path]:
+    """Write the package model ``dst`` (``.pt``, weights only) and its description ``dst`` with ``.json``.
+
+    The description holds the config that trained it, the sigma calibration, the measured validation and test
+    metrics (with their sample counts), the training budget (epochs, segments seen, minutes), the date and
+    the machine. ``src`` should have been through :func:`finalize`.
+    """
+    dst = Path(dst).with_suffix(".pt")
+    ckpt = read_checkpoint(src)
+    if ckpt.get("sigma_calibration") is None:
+        raise UserError(f"{src} has no sigma calibration; run finalize on it first")
+    model = network_from_checkpoint(ckpt, str(src))
+    cfg = dict(ckpt.get("train_config") or {})
+    # The whole run's budget is in last.pt (best.pt's history stops at the best epoch).
+    last = Path(src).with_name("last.pt")
+    history = list((read_checkpoint(last) if last.is_file() else ckpt).get("history") or [])
+    info = {
+        "model_class": ckpt["model_class"],
+        "model_args": ckpt["model_args"],
+        "parameters": int(sum(p.numel() for p in model.parameters() if p.requires_grad)),
+        "train_config": cfg,
+        "sigma_calibration": ckpt["sigma_calibration"],
+        "metrics": ckpt.get("metrics"),
+        "training": {
+            "epochs_run": len(history),
+            "best_epoch": int(ckpt.get("epoch", 0)),
+            "segments_seen": int(len(history) * cfg.get("epoch_samples", 0)),
+            "minutes": round(sum(h.get("seconds", 0.0) for h in history) / 60, 1),
+            "mean_samples_per_s": round(float(np.mean([h["samples_per_s"] for h in history])), 1)
+            if history else None,
+            "torch_threads": cfg.get("threads"),
+            "data_workers": cfg.get("num_workers"),
+        },
+        "date": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
+        "machine": machine_description(),
+        "versions": ckpt.get("versions"),
+    }
+    strip_for_shipping(src, dst)
+    os.chmod(dst, 0o644)  # a package file, readable by everyone (the temporary file was private)
+    return dst, write_json(dst.with_suffix(".json"), info)
 
 
 def write_json(path: str | Path, data: Any) -> Path:

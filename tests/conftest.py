@@ -11,9 +11,8 @@ from mono_ssl.geometry import sensor_positions
 from mono_ssl.trajectories import Trajectory, circle
 from mono_ssl.types import LandmarkId, RangeMeasurement
 
-#: The paper's microphone offset on the robot (m) and its Location A source (m).
+#: The paper's microphone offset on the robot (m).
 SENSOR_OFFSET = (0.1, 0.0)
-PAPER_SOURCE = (2.0, 2.5)
 
 
 def make_ranges(trajectory: Trajectory, source: Sequence[float], sigma: float = 0.1, noise: float | None = None,
@@ -38,7 +37,7 @@ def make_ranges(trajectory: Trajectory, source: Sequence[float], sigma: float = 
             for t, p, r in zip(times, poses, ranges)]
 
 
-@pytest.fixture
+@pytest.fixture(scope="session")
 def simulate_ranges():
     """The :func:`make_ranges` function (a fixture, so that test modules need not import conftest)."""
     return make_ranges

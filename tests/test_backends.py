@@ -10,7 +10,6 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from conftest import PAPER_SOURCE, make_ranges
 from scipy.stats import chi2
 
 from mono_ssl import ConfigError, MeasurementError, RangeMeasurement, UnknownLandmarkError, build_backend, load_config
@@ -19,6 +18,7 @@ from mono_ssl.trajectories import through_waypoints
 BACKENDS = ["ekf", "ukf", "isam2", "batch"]
 SMOOTHERS = ("isam2", "batch")
 FILTERS = ("ekf", "ukf")
+PAPER_SOURCE = (2.0, 2.5)  # the paper's Location A, m
 CONFIG_DIR = Path(__file__).resolve().parents[1] / "configs" / "backends"
 
 #: Final-error bounds on exact ranges from one lap of the paper's circle (m).
@@ -69,25 +69,31 @@ def assert_valid_covariance(cov: np.ndarray) -> None:
 
 # -- convergence ------------------------------------------------------------------------------------------
 
-@pytest.mark.parametrize("name", BACKENDS)
-def test_noise_free_circle_converges(name, paper_circle, request):
-    if name == "ukf":
-        request.applymarker(pytest.mark.xfail(strict=True, reason="known UKF limitation from the paper's 1 m prior: "
-                                              "ends ~6.5 cm off (backends/ukf.py docstring)"))
-    backend = make_backend(name)
-    final = feed(backend, make_ranges(paper_circle, PAPER_SOURCE, sigma=0.1, noise=0.0, n=N_NOISY))
-    error = final.error_to(PAPER_SOURCE)
-    print(f"\n{name}: noise-free final error {error * 1000:.3f} mm")
+UKF_LIMITATION = pytest.mark.xfail(strict=True, reason="known UKF limitation from the paper's 1 m prior: ends "
+                                   "~6.5 cm off (backends/ukf.py docstring; test_ukf_noise_free_reaches_10_cm)")
+
+
+def noise_free_final(name, trajectory, simulate_ranges):
+    final = feed(make_backend(name), simulate_ranges(trajectory, PAPER_SOURCE, sigma=0.1, noise=0.0, n=N_NOISY))
+    print(f"\n{name}: noise-free final error {final.error_to(PAPER_SOURCE) * 1000:.3f} mm")
     assert_valid_covariance(final.covariance)
-    if name == "ukf":
-        assert error < UKF_NOISE_FREE_REACHED  # what it does reach; the 1 cm claim below is the xfail
-    assert error < NOISE_FREE_BOUND[name]
+    return final
+
+
+@pytest.mark.parametrize("name", ["ekf", pytest.param("ukf", marks=UKF_LIMITATION), "isam2", "batch"])
+def test_noise_free_circle_converges(name, paper_circle, simulate_ranges):
+    final = noise_free_final(name, paper_circle, simulate_ranges)
+    assert final.error_to(PAPER_SOURCE) < NOISE_FREE_BOUND[name]
+
+
+def test_ukf_noise_free_reaches_10_cm(paper_circle, simulate_ranges):
+    assert noise_free_final("ukf", paper_circle, simulate_ranges).error_to(PAPER_SOURCE) < UKF_NOISE_FREE_REACHED
 
 
 @pytest.fixture(scope="module")
-def noisy_runs(paper_circle):
+def noisy_runs(paper_circle, simulate_ranges):
     """50 seeds x 300 ranges (sigma 0.1 m) from the paper's circle to its source."""
-    return [make_ranges(paper_circle, PAPER_SOURCE, sigma=0.1, n=N_NOISY, seed=seed) for seed in range(N_SEEDS)]
+    return [simulate_ranges(paper_circle, PAPER_SOURCE, sigma=0.1, n=N_NOISY, seed=seed) for seed in range(N_SEEDS)]
 
 
 @pytest.mark.parametrize("name", BACKENDS)
@@ -115,8 +121,8 @@ LANDMARKS = {0: (2.0, 2.5), "beacon-b": (2.5, 1.5), 7: (-0.5, 0.5)}
 
 
 @pytest.mark.parametrize("name", BACKENDS)
-def test_several_landmarks_are_independent(name, paper_circle):
-    per_landmark = {lm: make_ranges(paper_circle, pos, sigma=0.1, n=90, seed=i, landmark=lm)
+def test_several_landmarks_are_independent(name, paper_circle, simulate_ranges):
+    per_landmark = {lm: simulate_ranges(paper_circle, pos, sigma=0.1, n=90, seed=i, landmark=lm)
                     for i, (lm, pos) in enumerate(LANDMARKS.items())}
     interleaved = [m for triple in zip(*per_landmark.values()) for m in triple]
     backend = make_backend(name)
@@ -134,8 +140,8 @@ def test_several_landmarks_are_independent(name, paper_circle):
 # -- bad input --------------------------------------------------------------------------------------------
 
 @pytest.mark.parametrize("name", BACKENDS)
-def test_time_going_backwards_is_rejected_and_state_unchanged(name, paper_circle):
-    measurements = make_ranges(paper_circle, PAPER_SOURCE, n=40, seed=3)
+def test_time_going_backwards_is_rejected_and_state_unchanged(name, paper_circle, simulate_ranges):
+    measurements = simulate_ranges(paper_circle, PAPER_SOURCE, n=40, seed=3)
     backend = make_backend(name)
     feed(backend, measurements[:20])
     before = backend.estimate()
@@ -155,9 +161,9 @@ def test_time_going_backwards_is_rejected_and_state_unchanged(name, paper_circle
 
 
 @pytest.mark.parametrize("name", BACKENDS)
-def test_measurement_exactly_at_the_estimate_is_safe(name, paper_circle):
+def test_measurement_exactly_at_the_estimate_is_safe(name, paper_circle, simulate_ranges):
     backend = make_backend(name)
-    feed(backend, make_ranges(paper_circle, PAPER_SOURCE, n=30, seed=4))
+    feed(backend, simulate_ranges(paper_circle, PAPER_SOURCE, n=30, seed=4))
     here = backend.estimate().position
     at_estimate = RangeMeasurement(1e4, (float(here[0]), float(here[1]), 0.0), 0.05, 0.1)
     assert np.array_equal(at_estimate.sensor_position, here)  # the sensor sits exactly on the estimate
@@ -167,39 +173,39 @@ def test_measurement_exactly_at_the_estimate_is_safe(name, paper_circle):
 
 
 @pytest.mark.parametrize("name", BACKENDS)
-def test_every_measurement_from_one_point_keeps_covariance_large(name):
+def test_every_measurement_from_one_point_keeps_covariance_large(name, simulate_ranges):
     still = through_waypoints(np.array([[0.0, 0.0], [1e-3, 0.0]]), speed=1e-5)  # 100 s within 1 mm
-    final = feed(make_backend(name), make_ranges(still, PAPER_SOURCE, n=100, seed=5))
+    final = feed(make_backend(name), simulate_ranges(still, PAPER_SOURCE, n=100, seed=5))
     assert np.all(np.isfinite(final.position))
     largest = np.linalg.eigvalsh(final.covariance)[-1]
     assert largest > 0.1, f"{name}: covariance collapsed to {largest:.4g} m² from a single point"
 
 
 @pytest.mark.parametrize("name", BACKENDS)
-def test_measurements_from_one_line_keep_the_ambiguous_direction_large(name):
+def test_measurements_from_one_line_keep_the_ambiguous_direction_large(name, simulate_ranges):
     line = through_waypoints(np.array([[0.0, 1.0], [2.0, 1.0]]), speed=0.1)  # y = 1: through the (1, 1) prior mean
     # Mirror-ambiguous: the source (1, 3) and its mirror (1, -1) give the same ranges, and the prior favours
     # neither, so the variance across the line must stay at the prior's, whatever the estimator.
-    mirror = feed(make_backend(name), make_ranges(line, (1.0, 3.0), n=100, seed=6, offset=(0.0, 0.0)))
+    mirror = feed(make_backend(name), simulate_ranges(line, (1.0, 3.0), n=100, seed=6, offset=(0.0, 0.0)))
     assert mirror.covariance[1, 1] > 0.5
     # Source on the line: its offset across the line changes the ranges only to second order, so 100 ranges
     # of sigma 0.1 m at ~2 m resolve it to ~0.2 m at best, never to centimetres.
-    along = feed(make_backend(name), make_ranges(line, (3.5, 1.0), n=100, seed=6, offset=(0.0, 0.0)))
+    along = feed(make_backend(name), simulate_ranges(line, (3.5, 1.0), n=100, seed=6, offset=(0.0, 0.0)))
     assert np.linalg.eigvalsh(along.covariance)[-1] > 0.02
     if name in FILTERS:
         # Control: from a line y = 0 that the prior is off (so it picks the side), the filters' covariance does
         # shrink, so the bounds above discriminate. (The smoothers keep the prior until the geometry spans 2-D.)
         below = through_waypoints(np.array([[0.0, 0.0], [2.0, 0.0]]), speed=0.1)
-        off = feed(make_backend(name), make_ranges(below, (1.0, 2.0), n=100, seed=6, offset=(0.0, 0.0)))
+        off = feed(make_backend(name), simulate_ranges(below, (1.0, 2.0), n=100, seed=6, offset=(0.0, 0.0)))
         assert np.linalg.eigvalsh(off.covariance)[-1] < 0.01
 
 
 @pytest.mark.parametrize("name", BACKENDS)
-def test_unknown_landmark_raises_naming_it(name, paper_circle):
+def test_unknown_landmark_raises_naming_it(name, paper_circle, simulate_ranges):
     backend = make_backend(name)
     with pytest.raises(UnknownLandmarkError, match="unknown landmark 0"):
         backend.estimate()
-    feed(backend, make_ranges(paper_circle, PAPER_SOURCE, n=10, seed=7))
+    feed(backend, simulate_ranges(paper_circle, PAPER_SOURCE, n=10, seed=7))
     with pytest.raises(UnknownLandmarkError, match="unknown landmark 'speaker-2'"):
         backend.estimate("speaker-2")
     assert backend.landmarks() == [0]
@@ -297,10 +303,10 @@ def test_ekf_zero_jacobian_skips_the_correction_and_counts_it():
 # -- gate (ekf, ukf) ---------------------------------------------------------------------------------------------
 
 @pytest.mark.parametrize("name", FILTERS)
-def test_innovation_gate_rejects_gross_outliers(name, paper_circle):
+def test_innovation_gate_rejects_gross_outliers(name, paper_circle, simulate_ranges):
     clean_errors, ungated_errors, gated_errors = [], [], []
     for seed in range(5):
-        clean = make_ranges(paper_circle, PAPER_SOURCE, sigma=0.1, n=N_NOISY, seed=seed)
+        clean = simulate_ranges(paper_circle, PAPER_SOURCE, sigma=0.1, n=N_NOISY, seed=seed)
         rng = np.random.default_rng(100 + seed)
         bad = set(rng.choice(N_NOISY, N_NOISY // 10, replace=False).tolist())  # 10 %: +1 to +3 m
         dirty = [RangeMeasurement(m.time, m.robot_pose, m.range + rng.uniform(1.0, 3.0), m.sigma, m.sensor_offset)
@@ -335,9 +341,9 @@ def test_ukf_matches_ekf_when_the_prior_is_tight():
     assert ukf_backend.filter(0).x is not None and ukf_backend.S > 0.0
 
 
-def test_ukf_repairs_a_covariance_that_is_not_positive_definite(paper_circle):
+def test_ukf_repairs_a_covariance_that_is_not_positive_definite(paper_circle, simulate_ranges):
     backend = build_backend({"type": "ukf"})
-    measurements = make_ranges(paper_circle, PAPER_SOURCE, n=20, seed=8)
+    measurements = simulate_ranges(paper_circle, PAPER_SOURCE, n=20, seed=8)
     feed(backend, measurements[:10])
     backend.filter(0).P = np.array([[0.2, 0.3], [0.3, 0.2]])  # indefinite: Cholesky of the sigma points fails
     estimate = feed(backend, measurements[10:])
@@ -346,6 +352,7 @@ def test_ukf_repairs_a_covariance_that_is_not_positive_definite(paper_circle):
     assert np.all(np.isfinite(estimate.position))
 
 
+@pytest.mark.filterwarnings("ignore:invalid value encountered:RuntimeWarning")  # numpy, inside filterpy, on the inf
 def test_ukf_rejects_a_non_finite_result_and_keeps_its_state():
     backend = build_backend({"type": "ukf"})
     backend.update(RangeMeasurement(0.0, (0.0, 0.0, 0.0), 3.0, 0.1))
@@ -356,3 +363,24 @@ def test_ukf_rejects_a_non_finite_result_and_keeps_its_state():
     np.testing.assert_array_equal(backend.estimate().position, before.position)
     assert backend.estimate().info["measurements"] == 1
 
+
+
+@pytest.mark.parametrize("name", FILTERS)
+def test_process_noise_grows_the_covariance_with_elapsed_time(name):
+    far = [RangeMeasurement(t, (-20.0, 1.0, 0.0), 21.0, 5.0) for t in (0.0, 10.0)]  # weak: P barely shrinks
+    static = feed(make_backend(name), far).covariance
+    drifting = feed(make_backend(name, process_noise=0.01), far).covariance
+    # 10 s at 0.01 m²/s adds ~0.1 m² to each variance before the second (weak) correction.
+    assert 0.08 < drifting[1, 1] - static[1, 1] < 0.1 + 1e-9
+
+
+def test_ukf_default_beta_is_closer_to_the_exact_linear_mmse_step():
+    # The docstring's justification of beta = 0: from the paper's prior N((1, 1), I), one exact range from
+    # (0.1, 0) to the source (2, 2.5); the exact linear-MMSE step by Monte Carlo vs the UKF's with beta 0 and 2.
+    sensor, z, r = np.array([0.1, 0.0]), math.hypot(1.9, 2.5), 0.01
+    s = np.random.default_rng(0).standard_normal((200_000, 2)) + 1.0
+    d = np.linalg.norm(s - sensor, axis=1)
+    exact = 1.0 + ((s - s.mean(0)) * (d - d.mean())[:, None]).mean(0) / (d.var() + r) * (z - d.mean())
+    m = RangeMeasurement(0.0, (0.0, 0.0, 0.0), z, math.sqrt(r), sensor_offset=(0.1, 0.0))
+    step = {beta: build_backend({"type": "ukf", "beta": beta}).update(m).position for beta in (0.0, 2.0)}
+    assert np.linalg.norm(step[0.0] - exact) < 0.75 * np.linalg.norm(step[2.0] - exact)  # 0.25 m vs 0.44 m

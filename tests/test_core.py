@@ -10,7 +10,7 @@ import pytest
 from mono_ssl import ConfigError, Estimate, MeasurementError, RangeMeasurement, build_backend, load_config
 from mono_ssl.config import Param, parse_config_text, parse_params
 from mono_ssl.geometry import interpolate_poses, multilaterate, sensor_positions
-from mono_ssl.registry import Configurable, build, names, register
+from mono_ssl.registry import _REGISTERED, Configurable, build, names, register
 
 
 def test_measurement_sensor_position_rotates_offset():
@@ -131,5 +131,9 @@ def test_third_party_component_registers_without_core_edit():
         def __init__(self, value):
             self.value = value
 
-    assert "constant_test" in names("backend")
-    assert build("backend", {"type": "constant_test", "value": 4}).value == 4.0
+    try:
+        assert "constant_test" in names("backend")
+        assert build("backend", {"type": "constant_test", "value": 4}).value == 4.0
+    finally:
+        _REGISTERED["backend"].pop("constant_test")
+    assert "constant_test" not in names("backend")

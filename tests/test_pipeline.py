@@ -71,7 +71,7 @@ def test_localize_recording_feeds_every_backend_the_same_measurements():
 def test_segments_are_posed_at_their_centre_time():
     times, poses = linear_poses(3.0, rate=1.0)  # poses only every second: interpolation matters
     backend = RecordingBackend()
-    loc = OnlineLocalizer(oracle(), backend, window=0.4, hop=0.25, sensor_offset=(0.0, 0.5))
+    loc = OnlineLocalizer(oracle(noise_std=0.0, sigma=0.1), backend, window=0.4, hop=0.25, sensor_offset=(0.0, 0.5))
     loc.run(noise_audio(2.0), times, poses, start_time=0.5)
     centres = [m.time for m in backend.measurements]
     # segment k covers [0.5 + 0.25 k, 0.9 + 0.25 k): centre 0.7 + 0.25 k
@@ -82,7 +82,7 @@ def test_segments_are_posed_at_their_centre_time():
         np.testing.assert_allclose(m.sensor_position, (m.time, 0.5), atol=1e-12)
         assert m.sensor_offset == (0.0, 0.5)
         # the oracle saw the sensor position of the segment's centre
-        assert m.range == pytest.approx(math.hypot(m.time - SOURCE[0], 0.5 - SOURCE[1]), abs=0.3)
+        assert m.range == pytest.approx(math.hypot(m.time - SOURCE[0], 0.5 - SOURCE[1]), abs=1e-12)
 
 
 def test_pose_interpolation_matches_the_geometry_module():
@@ -117,6 +117,94 @@ def test_chunk_size_does_not_change_the_measurements():
         runs.append(backend.measurements)
     assert len(runs[0]) == 15
     assert all(r == runs[0] for r in runs[1:])
+
+
+class CountingFrontend(OracleFrontend):
+    """The oracle, counting how it was called and optionally failing on the n-th call."""
+
+    def __init__(self, fail_on_call: int | None = None, **kwargs) -> None:
+        super().__init__(source=SOURCE, seed=0, **kwargs)
+        self.calls: list[int] = []
+        self.fail_on_call = fail_on_call
+
+    def _count(self, n: int) -> None:
+        self.calls.append(n)
+        if self.fail_on_call is not None and len(self.calls) == self.fail_on_call:
+            raise MeasurementError("front-end failure")
+
+    def estimate(self, audio, fs, context=None):
+        self._count(1)
+        return super().estimate(audio, fs, context)
+
+    def estimate_batch(self, segments, fs, contexts=None):
+        self._count(len(segments))
+        return [OracleFrontend.estimate(self, a, fs, c) for a, c in zip(segments, contexts)]
+
+
+def test_segments_ready_together_go_to_the_front_end_in_batches():
+    traj = circle(speed=0.4, laps=0.5)
+    audio = noise_audio(traj.duration)
+    online, batched = RecordingBackend(), RecordingBackend()
+    one = CountingFrontend()
+    OnlineLocalizer(one, online).run(audio, traj.times, traj.poses)  # one segment per 0.1 s chunk
+    many = CountingFrontend()
+    OnlineLocalizer(many, batched, max_batch=32).run(audio, traj.times, traj.poses, chunk_seconds=traj.duration)
+    assert one.calls == [1] * 78
+    assert many.calls == [32, 32, 14]
+    assert batched.measurements == online.measurements
+
+
+def test_a_failing_front_end_leaves_the_segments_queued():
+    loc2 = OnlineLocalizer(CountingFrontend(fail_on_call=1), RecordingBackend())
+    loc2.feed_pose(0.0, (0.0, 0.0, 0.0))
+    loc2.feed_audio(noise_audio(0.5), 0.0)
+    with pytest.raises(MeasurementError, match="front-end failure"):
+        loc2.feed_pose(1.0, (1.0, 0.0, 0.0))
+    assert loc2.stream.waiting == 4 and loc2.stats.measured == 0
+    assert len(loc2.feed_pose(1.1, (1.1, 0.0, 0.0))) == 4  # retried with the next pose
+
+
+def test_a_backend_error_skips_that_measurement_only():
+    from mono_ssl.errors import EstimationError
+
+    class Flaky(RecordingBackend):
+        def update(self, m):
+            if len(self.measurements) == 2 and not getattr(self, "failed", False):
+                self.failed = True
+                raise EstimationError("indeterminate system")
+            return super().update(m)
+
+    backend = Flaky()
+    loc = OnlineLocalizer(oracle(), backend)
+    times, poses = linear_poses(1.0, rate=10.0)
+    estimates = loc.run(noise_audio(1.0), times, poses, chunk_seconds=1.0)
+    assert loc.backend_failures == 1 and loc.last_backend_error == "indeterminate system"
+    assert len(estimates) == len(backend.measurements) == 8  # 9 segments, the third refused
+    assert [round(m.time, 6) for m in backend.measurements] == [0.1, 0.2, 0.4, 0.5, 0.6, 0.7, 0.8, 0.9]
+
+
+def test_jittered_chunk_stamps_keep_the_sample_clock():
+    backend = RecordingBackend()
+    loc = OnlineLocalizer(oracle(), backend, time_tolerance=0.02)
+    times, poses = linear_poses(3.0, rate=10.0)
+    for t, p in zip(times, poses):
+        loc.feed_pose(t, p)
+    jitter = np.random.default_rng(2).uniform(-0.008, 0.008, 20)
+    for k in range(20):
+        loc.feed_audio(noise_audio(0.1, seed=k), 0.1 * k + jitter[k])
+    assert loc.stats.audio_gaps == 0 and loc.stats.segments == 19
+    np.testing.assert_allclose([m.time for m in backend.measurements], 0.1 + 0.1 * np.arange(19) + jitter[0],
+                               atol=1e-9)
+
+
+def test_max_wait_drops_segments_that_wait_too_long():
+    loc = OnlineLocalizer(oracle(), RecordingBackend(), max_wait=0.45)
+    loc.feed_audio(noise_audio(2.0), 0.0)  # centres 0.1 .. 1.9, newest audio at 2.0 s
+    assert loc.stream.waiting == 5  # centres 1.5 .. 1.9 have waited at most 0.45 s after their window ended
+    assert loc.stats.without_pose == 14
+    loc.feed_pose(0.0, (0.0, 0.0, 0.0))
+    loc.feed_pose(2.0, (2.0, 0.0, 0.0))
+    assert loc.stats.measured == 5 and loc.close().unposed_times[0] == pytest.approx(0.1)
 
 
 def test_rejected_segments_are_skipped_and_counted():

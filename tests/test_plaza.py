@@ -6,6 +6,7 @@ import importlib.util
 import math
 import os
 import re
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -180,9 +181,13 @@ def test_plaza2_odometry_deltas_rebuild_dead_reckoning(plaza):
 
 
 def _load_example():
+    """examples/plaza.py as a module (examples/ is not a package); registered so that dataclasses work."""
+    if "plaza_example" in sys.modules:
+        return sys.modules["plaza_example"]
     path = Path(__file__).resolve().parents[1] / "examples" / "plaza.py"
     spec = importlib.util.spec_from_file_location("plaza_example", path)
     module = importlib.util.module_from_spec(spec)
+    sys.modules["plaza_example"] = module
     spec.loader.exec_module(module)
     return module
 
@@ -191,3 +196,68 @@ def test_example_module_loads_and_rejects_missing_data(tmp_path, capsys):
     example = _load_example()
     assert example.main(["--data", str(tmp_path / "nowhere")]) == 1
     assert re.search(r"Plaza data directory not found: .*nowhere", capsys.readouterr().err)
+
+
+@pytest.fixture(scope="module")
+def example():
+    return _load_example()
+
+
+def _by_key(rows):
+    return {(r.setting, r.backend, r.calibration): r for r in rows}
+
+
+@pytest.mark.data
+@pytest.mark.slow
+@needs_plaza
+def test_plaza2_known_poses_calibration_removes_the_range_bias(plaza, example):
+    rows = _by_key(example.localise_plaza(plaza, ["ekf", "isam2", "batch"], settings=["gt"]))
+    assert len(rows) == 5
+    # measured (2-core CPU): 2.85 (ekf), 2.83 (isam2, batch) uncalibrated; 0.05 with scale_offset
+    for key in (("gt", "ekf", "-"), ("gt", "isam2", "none"), ("gt", "batch", "none")):
+        assert 2.0 < rows[key].mean_error < 3.5, key  # the ~7 % long ranges push every beacon outwards
+    for name in ("isam2", "batch"):
+        cal = rows[("gt", name, "scale_offset")]
+        assert cal.mean_error < 0.2 and max(cal.errors.values()) < 0.3, name
+        assert cal.mean_error < rows[("gt", name, "none")].mean_error / 10, name
+        assert abs(cal.calibration_values["scale"] - 1.069) < 0.005, name
+        assert abs(cal.calibration_values["offset"]) < 3 * cal.calibration_values["offset_sigma"] + 0.05, name
+    online, offline = rows[("gt", "isam2", "scale_offset")], rows[("gt", "batch", "scale_offset")]
+    assert all(abs(online.errors[b] - offline.errors[b]) < 0.05 for b in plaza.beacon_ids)
+
+
+@pytest.mark.data
+@pytest.mark.slow
+@needs_plaza
+def test_plaza2_range_only_slam_beats_dead_reckoning(plaza, example):
+    rows = _by_key(example.localise_plaza(plaza, ["ekf", "batch"], settings=["slam"]))
+    dr_known, slam, cal = rows[("dr-known", "ekf", "-")], rows[("slam", "batch", "none")], rows[("slam", "batch",
+                                                                                                  "scale_offset")]
+    # measured: DR-known EKF 33.0 m (DR trajectory 27.0 m); SLAM 3.70 m (trajectory 2.45 m); calibrated SLAM
+    # 6.46 m but only 0.11 m once turned 9.9 degrees about the start pose
+    assert dr_known.mean_error > 20.0 and dr_known.trajectory_error == dr_known.dead_reckoning_error
+    assert slam.mean_error < 4.9  # GTSAM's own Plaza2 example: about 4.9 m
+    assert slam.trajectory_error < slam.dead_reckoning_error / 5
+    assert cal.aligned_error < 0.3 and 5.0 < abs(cal.rotation_deg) < 15.0  # right shape, turned: heading gauge
+    assert abs(cal.calibration_values["scale"] - 1.069) < 0.01
+
+
+@pytest.mark.data
+@needs_plaza
+def test_plaza2_example_main_prints_the_table(capsys):
+    example = _load_example()
+    assert example.main(["--data", str(PLAZA_DIR), "--backends", "ekf", "--settings", "gt", "--no-progress"]) == 0
+    out = capsys.readouterr().out
+    assert re.search(r"^gt\s+ekf\s+-\s+3\.\d\d\s+3\.\d\d\s+0\.\d\d\s+3\.\d\d\s+2\.\d\d\s", out, re.MULTILINE)
+    assert "about 4.9 m" in out
+
+
+def test_example_rejects_unknown_names(tmp_path, capsys):
+    example = _load_example()
+    data = load_plaza(_write_small(tmp_path))
+    with pytest.raises(UserError, match="unknown backend\\(s\\) kalman; choices: ekf, ukf, isam2, batch"):
+        example.localise_plaza(data, ["kalman"])
+    assert example.main(["--data", str(tmp_path), "--settings", "odometry"]) == 1
+    assert "unknown setting(s) odometry; choices: gt, slam" in capsys.readouterr().err
+    assert example.main(["--data", str(tmp_path), "--sigma", "-1"]) == 1
+    assert "--sigma must be a finite number > 0 m, got -1.0" in capsys.readouterr().err

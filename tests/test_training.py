@@ -222,3 +222,18 @@ def test_evaluate_cli_prints_and_saves(tiny_run, tmp_path, capsys):
     assert saved["n"] == 24 and f"MAE {saved['mae']:.3f} m" in printed
     assert "sigma coverage" in printed and saved["coverage_1sigma"] is not None
     assert (tmp_path / "eval" / "error_distribution.png").read_bytes()[:4] == b"\x89PNG"
+
+
+def test_shipped_model_is_weights_only_with_its_description(tiny_run, tmp_path):
+    from mono_ssl.training import ship_model
+
+    _, out, result = tiny_run
+    pt, js = ship_model(out / "best.pt", tmp_path / "models" / "filter_attention.pt")
+    ckpt = load_checkpoint(pt)
+    assert "optimizer" not in ckpt and ckpt["sigma_calibration"]["kind"] == "affine"
+    assert pt.stat().st_size < (out / "best.pt").stat().st_size
+    info = json.loads(js.read_text())
+    assert info["training"]["epochs_run"] == len(result.history) == 2
+    assert info["training"]["segments_seen"] == 2 * info["train_config"]["epoch_samples"]
+    assert info["metrics"]["test"]["synthetic"]["n"] == info["train_config"]["test_samples"]
+    assert info["parameters"] == sum(p.numel() for p in result.model.parameters())

@@ -240,6 +240,37 @@ def summary_table(rows: list[dict[str, Any]], radius: float) -> str:
     return "\n".join(lines)
 
 
+#: The paper's real-robot figures (Table IV: EKF, source at (2, 3) m, mean over five recordings), m.
+PAPER_TABLE_IV = {0.2: 0.786, 0.4: 0.585, 0.6: 0.587, 0.8: 0.586}
+
+
+def source_table(rows: list[dict[str, Any]]) -> str:
+    """Markdown table, backend x source location: mean final error (m) over every window and seed."""
+    import numpy as np
+
+    backends = list(dict.fromkeys(r["backend"] for r in rows))
+    where = {r["source"]: (r["source_x"], r["source_y"]) for r in rows}
+    lines = ["| backend | " + " | ".join(f"{s} ({x:g}, {y:g})" for s, (x, y) in where.items()) + " |",
+             "|---|" + "---|" * len(where)]
+    sources = list(where)
+    for b in backends:
+        cells = []
+        for s in sources:
+            v = np.array([_num(r["final_error_m"]) for r in rows if r["backend"] == b and r["source"] == s])
+            v = v[np.isfinite(v)]
+            cells.append(f"{np.mean(v):.3f}" if len(v) else "—")
+        lines.append(f"| {b} | " + " | ".join(cells) + " |")
+    return "\n".join(lines)
+
+
+def paper_note(windows: list[float]) -> str:
+    known = [w for w in windows if w in PAPER_TABLE_IV]
+    if not known:
+        return ""
+    figures = ", ".join(f"{w:g} s: {PAPER_TABLE_IV[w]:.3f} m" for w in known)
+    return (f"For reference, the paper's real-robot MAE (Table IV; EKF, one room, source at (2, 3) m): {figures}.")
+
+
 def run(args: argparse.Namespace) -> int:
     import csv
     import multiprocessing as mp
@@ -294,12 +325,14 @@ def run(args: argparse.Namespace) -> int:
     table = summary_table(rows, plan["scoring"]["radius"])
     (out_dir / "summary.md").write_text(
         f"# mono-ssl compare: {path}\n\n{len(todo)} recordings (rooms x sources x trajectories x seeds), "
-        f"front-end {plan['frontend'].get('type')!r}; {elapsed:.0f} s on {args.workers} worker(s).\n\n{table}\n")
+        f"front-end {plan['frontend'].get('type')!r}; {elapsed:.0f} s on {args.workers} worker(s).\n\n{table}\n\n"
+        f"{paper_note(windows)}\n\nMean final error (m) by source location, over every window and seed:\n\n"
+        f"{source_table(rows)}\n")
     groups: dict[str, dict[str, list[float]]] = {}
     for row in rows:
         g = groups.setdefault(f"{row['window_s']:g} s", {})
         g.setdefault(row["backend"], []).append(_num(row["final_error_m"]))
-    plots.plot_boxes(out_dir / "boxes.png", groups, ylabel="final error (m)",
+    plots.plot_boxes(out_dir / "boxes.png", groups, ylabel="final error (m)", xlabel="window length",
                      title=f"final error by window length ({len(todo)} recordings)")
     print(table)
     print(f"{elapsed:.1f} s; wrote {out_dir / 'runs.csv'}, summary.md, boxes.png")

@@ -17,6 +17,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--epochs", type=int, default=None, help="total epochs (overrides the config)")
     parser.add_argument("--no-finalize", action="store_true",
                         help="skip the sigma calibration and test metrics after training")
+    parser.add_argument("--ship", default=None, metavar="PATH",
+                        help="afterwards, write the best model to PATH (.pt, weights only) and PATH's .json")
     parser.add_argument("--quiet", action="store_true", help="no progress bar")
 
 
@@ -24,7 +26,7 @@ def run(args: argparse.Namespace) -> int:
     from pathlib import Path
 
     from mono_ssl.paths import find_config
-    from mono_ssl.training import load_train_config, train
+    from mono_ssl.training import load_train_config, ship_model, train
 
     path = find_config(args.config, "train")
     cfg = load_train_config(path)
@@ -34,4 +36,7 @@ def run(args: argparse.Namespace) -> int:
     if result.history:
         best = min(result.history, key=lambda h: h["val_mae"])
         print(f"best validation MAE {best['val_mae']:.4f} m at epoch {best['epoch']}; checkpoints in {out}")
+    if args.ship:
+        pt, js = ship_model(result.best, args.ship)
+        print(f"shipped {pt} and {js}")
     return 0

@@ -110,7 +110,7 @@ def _frozen(array: np.ndarray) -> np.ndarray:
     return array
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, eq=False)  # eq=False: arrays have no single truth value; compare by identity
 class PlazaData:
     """One Plaza data set, read by :func:`load_plaza`. Units: s, m, rad.
 

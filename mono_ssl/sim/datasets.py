@@ -52,7 +52,8 @@ _SIGNAL_PARAMS: dict[str, Param] = {
 
 SPEC_PARAMS: dict[str, Param] = {
     "name": Param(kind="str", doc="data-set name"),
-    "seed": Param(kind="int", doc="data-set seed: rooms, positions, RIRs, crops and splits derive from it"),
+    "seed": Param(kind="int", doc="data-set seed: rooms, positions, RIRs, crops and splits derive from it",
+                  check=lambda x: x >= 0, check_doc=">= 0"),
     "fs": Param(16000, "int", "sampling rate (Hz)", check=lambda x: x > 0, check_doc="> 0"),
     "rooms": Param(kind="int", doc="number of rooms", check=lambda x: x > 0, check_doc="> 0"),
     "room_min": Param(kind="vector", length=3, doc="smallest room (Lx, Ly, Lz) in metres",
@@ -312,7 +313,7 @@ class DistanceDataset(Dataset):
 
             return ism_rir(info["room_dim"], info["rt60"], info["source_xyz"], info["mic_xyz"][None], fs=s.fs)[0]
         src, mic = info["source_xyz"][None], info["mic_xyz"][None]
-        draws = draw_images(as_rng(info["_rng"]), 1)
+        draws = draw_images(as_rng(info["_rng"]), 1, directions=False)
         return render(info["room_dim"], info["rt60"], src, mic, np.zeros(1, dtype=np.intp), mic, draws, s.fs,
                       info["calibrate_t60"], highpass_hz=HIGHPASS_HZ if highpass else None)[0]
 

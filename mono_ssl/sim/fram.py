@@ -21,15 +21,17 @@ original (which up-samples 64x instead of interpolating).
 while each amplitude carries both ``beta**n`` and ``1/distance``, so the energy envelope decays slower
 than intended and is cut off at the nominal T60 before it has fallen 60 dB. Measured by Schroeder
 integration (T20 fit) the faithful RIRs have T60 about 2.2-2.5x the nominal one (see
-``tests/test_sim.py`` and ``benchmarks/rir.py``). ``calibrate_t60=True`` keeps the random-image
-construction but makes the decay physical:
+``tests/test_sim.py`` and ``benchmarks/rir.py``). Its reverberant energy also grows with the random
+image count (1,024-4,096), which spreads the direct-to-reverberant ratio by several dB at a given
+distance. ``calibrate_t60=True`` keeps the random-image construction but makes the decay physical:
 
 * the number of reflections of an image at distance ``r`` is ``r / (4 R)`` (``4 R = 4 V / S`` is the
   mean free path) plus the same perturbation, with ``beta_c = 10 ** (-3 * 4 R / (c T60))`` so that
   ``beta_c ** n`` falls 60 dB at ``r = c T60``;
-* distances on ``[d1, d0 + c T60]``, ``d1`` the shortest one-wall reflection path, are drawn half with a real room's image density ``4 pi r**2 / V``
-  (up to where half the images suffice: about the first 100 ms, the early reflections) and half with
-  density proportional to ``r`` (as published) for the tail, each image carrying the importance weight
+* distances on ``[d1, d0 + c T60]`` (``d1`` the shortest one-wall reflection path, so no echo lands on
+  the direct sound) are drawn half with a real room's image density ``4 pi r**2 / V`` (up to where half
+  the images suffice: about the first 100 ms, the early reflections) and half with density proportional
+  to ``r`` (as published) for the tail, each image carrying the importance weight
   ``sqrt(4 pi r**2 / (V K p(r)))`` (see :func:`_calibrated_radii`): the energy envelope is then exactly
   exponential (the measured T60 matches the requested one) and the reverberant energy, hence the
   direct-to-reverberant ratio, is that of the room;
@@ -61,6 +63,7 @@ HIGHPASS_HZ = 80.0
 #: The early part used for evaluation: from 6 ms before to 50 ms after the direct peak (seconds).
 EARLY_RANGE = (-0.006, 0.050)
 
+_BATCH = 8  # pairs rendered at once by fram_rirs: keeps the working set in cache
 _FD_TAPS = 16  # fractional-delay filter length (samples)
 _FD_PHASES = 512  # fractional-delay resolution: 1/512 sample
 _FD_CUTOFF = 0.95  # fraction of Nyquist: keeps the truncated sinc's ripple out of the top band
@@ -71,14 +74,14 @@ class ImageDraws:
     """The random draws of the random-image construction for ``G`` groups of images.
 
     ``count`` (G,) images used per group; ``quantile`` (G, K) uniform in [0, 1), mapped to an image
-    distance; ``direction`` (G, K, 3) unit vectors; ``perturb`` (G, K) the reflection-count
+    distance; ``direction`` (G, K, 3) unit vectors (or None when not needed); ``perturb`` (G, K) the reflection-count
     perturbation before scaling by ``ratio**tau``. Kept apart from the geometry so a moving microphone
     can reuse the same draws at every update (the RIR then changes smoothly).
     """
 
     count: np.ndarray
     quantile: np.ndarray
-    direction: np.ndarray
+    direction: np.ndarray | None
     perturb: np.ndarray
 
     def __len__(self) -> int:
@@ -92,18 +95,24 @@ def as_rng(seed: Any) -> np.random.Generator:
     return np.random.default_rng(seed)
 
 
-def draw_images(rng: np.random.Generator, n_groups: int = 1, n_images: tuple[int, int] = N_IMAGES) -> ImageDraws:
-    """Draw the random images of ``n_groups`` independent RIR groups (one group per source)."""
+def draw_images(rng: np.random.Generator, n_groups: int = 1, n_images: tuple[int, int] = N_IMAGES,
+                directions: bool = True) -> ImageDraws:
+    """Draw the random images of ``n_groups`` independent RIR groups (one group per source).
+
+    ``directions=False`` skips the directions, which only matter when a group renders to microphones
+    other than its anchor (``direction`` is then None); the other draws are the same either way.
+    """
     lo, hi = n_images
     k = hi
     count = rng.integers(lo, hi + 1, size=n_groups)
     quantile = rng.random((n_groups, k))
-    # uniform on the sphere: z uniform in [-1, 1], azimuth uniform
-    z = rng.uniform(-1.0, 1.0, (n_groups, k))
-    az = rng.uniform(-np.pi, np.pi, (n_groups, k))
-    s = np.sqrt(1.0 - z * z)
-    direction = np.stack([s * np.cos(az), s * np.sin(az), z], axis=-1)
     perturb = rng.uniform(PERTURB[0], PERTURB[1], (n_groups, k))
+    direction = None
+    if directions:  # uniform on the sphere: z uniform in [-1, 1], azimuth uniform
+        z = rng.uniform(-1.0, 1.0, (n_groups, k))
+        az = rng.uniform(-np.pi, np.pi, (n_groups, k))
+        s = np.sqrt(1.0 - z * z)
+        direction = np.stack([s * np.cos(az), s * np.sin(az), z], axis=-1)
     return ImageDraws(count, quantile, direction, perturb)
 
 
@@ -203,9 +212,13 @@ def render(dims: np.ndarray, rt60: float, sources: np.ndarray, mics: np.ndarray,
     ratio = radius / d0p
     # distance from each microphone to the images placed around its group's anchor
     offset = mics - anchors[group]  # (P, 3)
-    u = draws.direction[group]  # (P, K, 3)
-    u_dot = np.einsum("pkj,pj->pk", u, offset)
-    dist = np.sqrt(np.maximum(radius**2 - 2.0 * radius * u_dot + np.sum(offset**2, axis=1)[:, None], 1e-6))
+    if np.any(offset):
+        if draws.direction is None:
+            raise ValueError("rendering to microphones away from the anchor needs image directions")
+        u_dot = np.einsum("pkj,pj->pk", draws.direction[group], offset)
+        dist = np.sqrt(np.maximum(radius**2 - 2.0 * radius * u_dot + np.sum(offset**2, axis=1)[:, None], 1e-6))
+    else:  # every microphone is its group's anchor: image distance is the radius
+        dist = radius
     pert = draws.perturb[group] * ratio**TAU
     if calibrate_t60:
         mfp = 4.0 * validate.mean_free_radius(dims)
@@ -296,9 +309,16 @@ def fram_rirs(room_dim: Any, rt60: Any, sources: Any, mics: Any, fs: int = 16000
     if len(src) != len(mic):
         raise validate.ConfigError(f"sources and mics must pair up: {len(src)} sources, {len(mic)} mics")
     _check_reach(t60, src, mic)
-    draws = draw_images(as_rng(seed), len(src))
-    group = np.arange(len(src))
-    rir = render(dims, t60, src, mic, group, mic, draws, fs, bool(calibrate_t60), length)
+    draws = draw_images(as_rng(seed), len(src), directions=False)
+    if length is None:
+        length = rir_length(t60, fs, float(np.max(np.linalg.norm(mic - src, axis=1))), bool(calibrate_t60))
+    rir = np.empty((len(src), length))
+    for a in range(0, len(src), _BATCH):  # bounded chunks: the tap arrays are (chunk, images, taps)
+        part = slice(a, a + _BATCH)
+        chunk = ImageDraws(draws.count[part], draws.quantile[part], None, draws.perturb[part])
+        n = len(chunk)
+        rir[part] = render(dims, t60, src[part], mic[part], np.arange(n), mic[part], chunk, fs, bool(calibrate_t60),
+                           length)
     if return_early:
         return rir, early_part(rir, fs, direct_delay_samples(src, mic, fs))
     return rir

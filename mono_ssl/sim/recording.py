@@ -27,7 +27,7 @@ from . import validate
 from .fram import SPEED_OF_SOUND, ImageDraws, as_rng, draw_images, highpass_response, render, rir_length
 from .signals import LEVEL_DBFS, chirp, periodic_response
 
-_CHUNK = 64  # RIR updates rendered per batch (bounds memory to ~100 MB)
+_CHUNK = 16  # RIR updates rendered per batch: keeps the (updates, images, taps) arrays in cache
 
 
 @dataclass(frozen=True)
@@ -126,7 +126,7 @@ def simulate_recording(room_dim: Any, rt60: Any, source_xyz: Any, trajectory: Tr
                        mic_offset: Any = (0.0, 0.0), mic_height: float = 1.5,
                        frame_origin: Any = (2.0, 2.0, 0.0), fs: int = 16000, snr_db: float | None = None,
                        seed: Any = None, calibrate_t60: bool = False, update_interval: float = 0.1,
-                       f0: float = 0.0, f1: float = 8000.0, period: float = 0.1) -> Recording:
+                       max_step: float = 0.01, f0: float = 0.0, f1: float = 8000.0, period: float = 0.1) -> Recording:
     """Simulate the robot microphone's recording of a static chirping source (see the module docstring).
 
     ``room_dim`` (Lx, Ly, Lz) m; ``rt60`` s; ``source_xyz`` in room coordinates (m); ``trajectory`` the
@@ -134,8 +134,11 @@ def simulate_recording(room_dim: Any, rt60: Any, source_xyz: Any, trajectory: Tr
     ``mic_offset`` (x, y) on the robot (m) and ``mic_height`` (m); ``frame_origin`` (x, y, theta) of the
     global frame in room coordinates; ``snr_db`` adds white sensor noise at that SNR (None: none);
     ``seed`` fixes the images, the source level (RMS drawn in -25..-20 dBFS) and the noise;
-    ``update_interval`` s between RIR updates, in (0, 0.1]; ``f0``, ``f1`` (Hz), ``period`` (s) the
-    chirp. The microphone must stay inside the room: MeasurementError naming the first pose outside.
+    ``update_interval`` s between RIR updates, in (0, 0.1], shortened so that the microphone moves at
+    most ``max_step`` m between updates (the reverberant field decorrelates over a few centimetres at
+    high frequencies; finer updates keep consecutive RIRs alike); ``f0``, ``f1`` (Hz), ``period`` (s) the
+    chirp. ``Recording.update_interval`` is the interval used. The microphone must stay inside the
+    room: MeasurementError naming the first pose outside.
     """
     dims = validate.room_dims(room_dim)
     t60 = validate.rt60_value(rt60, dims)
@@ -145,14 +148,21 @@ def simulate_recording(room_dim: Any, rt60: Any, source_xyz: Any, trajectory: Tr
     origin = _vector("frame_origin", frame_origin, 3)
     height = _vector("mic_height", (mic_height,), 1)[0]
     if not 0.0 < height < dims[2]:
-        raise ConfigError(f"mic_height={mic_height!r} m is outside room height {dims[2]!r} m")
+        raise ConfigError(f"mic_height={mic_height!r} m is outside room height {float(dims[2])!r} m")
     interval = float(update_interval)
     if not (math.isfinite(interval) and 0.0 < interval <= 0.1):
         raise ConfigError(f"update_interval must be in (0, 0.1] s, got {update_interval!r}")
     if snr_db is not None and not math.isfinite(float(snr_db)):
         raise ConfigError(f"snr_db must be a finite number of dB or None, got {snr_db!r}")
+    step = float(max_step)
+    if not (math.isfinite(step) and step > 0.0):
+        raise ConfigError(f"max_step must be > 0 m, got {max_step!r}")
     traj = _trajectory(trajectory)
     one = chirp(fs, f0, f1, period)
+    mic_track = sensor_positions(traj.poses, offset)
+    speed = float(np.max(np.linalg.norm(np.diff(mic_track, axis=0), axis=1) / np.diff(traj.times)))
+    if speed * interval > step:
+        interval = step / speed
 
     t0 = float(traj.times[0])
     n_samples = int(math.floor(traj.duration * fs)) + 1
@@ -163,7 +173,7 @@ def simulate_recording(room_dim: Any, rt60: Any, source_xyz: Any, trajectory: Tr
     rng = as_rng(seed)
     level = float(rng.uniform(*LEVEL_DBFS))
     source_signal = one * (10.0 ** (level / 20.0) * math.sqrt(2.0))  # a full-band sine sweep has RMS 1/sqrt(2)
-    draws = draw_images(rng, 1)
+    draws = draw_images(rng, 1, directions=False)  # each update renders at its own anchor
     distances = np.linalg.norm(mic_room - src, axis=1)
     if SPEED_OF_SOUND * t60 <= 2.0 * distances.max():
         raise ConfigError(f"rt60={t60!r} s is too short for a source-microphone distance of "
@@ -174,19 +184,13 @@ def simulate_recording(room_dim: Any, rt60: Any, source_xyz: Any, trajectory: Tr
     for a in range(0, len(t_upd), _CHUNK):
         mics = mic_room[a:a + _CHUNK]
         n = len(mics)
-        shared = ImageDraws(np.repeat(draws.count, n), np.repeat(draws.quantile, n, axis=0),
-                            np.repeat(draws.direction, n, axis=0), np.repeat(draws.perturb, n, axis=0))
+        shared = ImageDraws(np.repeat(draws.count, n), np.repeat(draws.quantile, n, axis=0), None,
+                            np.repeat(draws.perturb, n, axis=0))
         rirs = render(dims, t60, np.repeat(src[None], n, axis=0), mics, np.arange(n), mics, shared, fs,
                       bool(calibrate_t60), length=length, highpass_hz=None)
         responses[a:a + n] = periodic_response(rirs, source_signal, transfer)
 
-    # cross-fade: sample n between updates k and k+1 mixes their steady-state responses linearly
-    n = np.arange(n_samples)
-    pos = n / (fs * interval)
-    k = np.minimum(np.floor(pos).astype(np.intp), len(t_upd) - 2)
-    lam = pos - k
-    phase = n % len(one)
-    audio = (1.0 - lam) * responses[k, phase] + lam * responses[k + 1, phase]
+    audio = crossfade(responses, n_samples, fs * interval)
     if snr_db is not None:
         noise_power = np.mean(audio**2) / 10.0 ** (float(snr_db) / 10.0)
         audio = audio + rng.normal(0.0, math.sqrt(noise_power), n_samples)
@@ -198,8 +202,21 @@ def simulate_recording(room_dim: Any, rt60: Any, source_xyz: Any, trajectory: Tr
                      frame_origin=origin, room_dim=tuple(float(v) for v in dims), rt60=t60,
                      calibrate_t60=bool(calibrate_t60), start_time=t0, update_interval=interval,
                      source_level_dbfs=level, snr_db=None if snr_db is None else float(snr_db),
-                     info={"n_updates": len(t_upd), "rir_samples": length, "chirp": {"f0": f0, "f1": f1,
-                                                                                     "period": period}})
+                     info={"n_updates": len(t_upd), "rir_samples": length, "update_times": t_upd,
+                           "responses": responses, "chirp": {"f0": f0, "f1": f1, "period": period}})
+
+
+def crossfade(responses: np.ndarray, n_samples: int, samples_per_update: float, hard: bool = False) -> np.ndarray:
+    """Join steady-state periodic responses (n_updates, P): sample n between updates k and k+1 mixes
+    responses k and k+1 linearly (``hard=True`` switches abruptly instead, which clicks: for tests)."""
+    n = np.arange(n_samples)
+    pos = n / samples_per_update
+    k = np.minimum(np.floor(pos).astype(np.intp), len(responses) - 2)
+    phase = n % responses.shape[1]
+    if hard:
+        return responses[np.minimum(np.rint(pos).astype(np.intp), len(responses) - 1), phase]
+    lam = pos - k
+    return (1.0 - lam) * responses[k, phase] + lam * responses[k + 1, phase]
 
 
 def _mic_in_room(traj: Trajectory, t_upd: np.ndarray, offset: tuple[float, float], height: float,

@@ -1,0 +1,149 @@
+"""Per-update cost of each range-only backend as the number of measurements of one landmark grows.
+
+Feeds noisy ranges (sigma 0.1 m) from the paper's circle (1 m radius, 0.04 m/s, 10 Hz, as many laps as
+needed) to a source at (2, 2.5) through ``Backend.update`` one at a time and prints, for each backend,
+the mean wall-clock cost of one update around 100, 1,000 and 10,000 measurements (over the last 10 %
+of the updates before each mark), the ratios, and the final error. ``batch`` re-solves all n measurements
+on every update (O(n) each, O(n²) in total), so it is capped (``--batch-cap``) and reported n/a past it.
+
+Run: ``python benchmarks/backends.py`` (about a minute on a laptop core).
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import os
+import platform
+import sys
+import time
+from importlib import metadata
+from pathlib import Path
+
+import numpy as np
+
+from mono_ssl import build_backend, load_config
+from mono_ssl.geometry import sensor_positions
+from mono_ssl.trajectories import circle
+from mono_ssl.types import RangeMeasurement
+
+SOURCE = (2.0, 2.5)
+OFFSET = (0.1, 0.0)
+CONFIG_DIR = Path(__file__).resolve().parents[1] / "configs" / "backends"
+GOALS = {"ekf": "<= 20 us", "ukf": "<= 100 us", "isam2": "<= 1 ms, 10k/1k <= 1.5", "batch": "(reference)"}
+
+
+def measurements(n: int, sigma: float = 0.1, seed: int = 0) -> list[RangeMeasurement]:
+    """``n`` noisy ranges at 10 Hz along the paper's circle, repeated lap after lap."""
+    lap_seconds = 2 * math.pi * 1.0 / 0.04
+    traj = circle(laps=math.ceil(n / (10.0 * lap_seconds)) + 0.01)
+    poses, times = traj.poses[:n], traj.times[:n]
+    true = np.linalg.norm(sensor_positions(poses, OFFSET) - np.asarray(SOURCE), axis=1)
+    ranges = np.maximum(true + sigma * np.random.default_rng(seed).standard_normal(n), 0.0)
+    return [RangeMeasurement(float(t), tuple(p), float(r), sigma, OFFSET) for t, p, r in zip(times, poses, ranges)]
+
+
+def backend_config(name: str) -> tuple[dict, str]:
+    """The shipped config of ``name`` when there is one, else its defaults; and a label saying which."""
+    path = CONFIG_DIR / f"{name}.yaml"
+    if path.is_file():
+        return load_config(path), str(path.relative_to(CONFIG_DIR.parents[1]))
+    return {"type": name}, "defaults"
+
+
+def time_updates(name: str, data: list[RangeMeasurement]) -> tuple[np.ndarray, float]:
+    """Seconds taken by each ``update`` call, and the final error (m)."""
+    config, _ = backend_config(name)
+    backend = build_backend(config)
+    costs = np.empty(len(data))
+    clock = time.perf_counter
+    estimate = None
+    for i, m in enumerate(data):
+        start = clock()
+        estimate = backend.update(m)
+        costs[i] = clock() - start
+    return costs, estimate.error_to(SOURCE)
+
+
+def window_cost(costs: np.ndarray, n: int) -> tuple[float, float]:
+    """Median and mean cost (s) of the updates in ``[0.9 n, n)``: the cost *at* n measurements.
+
+    The median resists other processes pre-empting this one; the mean includes a solver's periodic
+    expensive steps (relinearisation), so both are shown.
+    """
+    window = costs[int(0.9 * n):n]
+    return float(np.median(window)), float(np.mean(window))
+
+
+def _seconds(seconds: float) -> str:
+    return f"{seconds * 1e6:.1f} us" if seconds < 1e-3 else f"{seconds * 1e3:.2f} ms"
+
+
+def format_cost(cost: tuple[float, float] | None) -> str:
+    if cost is None:
+        return "n/a"
+    return f"{_seconds(cost[0])} ({_seconds(cost[1])})"
+
+
+def version(package: str) -> str:
+    try:
+        return metadata.version(package)
+    except metadata.PackageNotFoundError:
+        return "?"
+
+
+def _unshadow_backends_package() -> None:
+    """This script shares its name with the ``backends`` package; run as a file, its folder is first on
+    ``sys.path`` and the registry's ``import backends.ekf`` would find this script. Drop that folder."""
+    here = Path(__file__).resolve().parent
+    sys.path[:] = [p for p in sys.path if Path(p or os.getcwd()).resolve() != here]
+
+
+def main(argv: list[str] | None = None) -> int:
+    _unshadow_backends_package()
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--backends", nargs="+", default=["ekf", "ukf", "isam2", "batch"])
+    parser.add_argument("--sizes", nargs="+", type=int, default=[100, 1000, 10000])
+    parser.add_argument("--batch-cap", type=int, default=1000, help="largest n fed to batch (default 1000)")
+    parser.add_argument("--seed", type=int, default=0)
+    args = parser.parse_args(argv)
+    sizes = sorted(args.sizes)
+    data = measurements(sizes[-1], seed=args.seed)
+
+    print(f"# backend per-update cost: {platform.processor() or platform.machine()}, {os.cpu_count()} CPUs, "
+          f"{platform.system()} {platform.release()}, load average {os.getloadavg()[0]:.1f} at start")
+    print(f"# python {platform.python_version()}, numpy {np.__version__}, filterpy {version('filterpy')}, "
+          f"gtsam {version('gtsam')}; one landmark, circle trajectory, sigma 0.1 m, seed {args.seed}")
+    print("# cost at n = median (mean) wall time of one update() over updates [0.9 n, n); ratios of the medians")
+    head = ["backend", "config"] + [f"n={n:,}" for n in sizes] + [f"{sizes[-1] // 1000}k/{sizes[0]}",
+                                                                 f"{sizes[-1] // 1000}k/{sizes[-2] // 1000}k",
+                                                                 "final err", "goal"]
+    rows = [head]
+    notes = []
+    for name in args.backends:
+        label = backend_config(name)[1]
+        cap = min(args.batch_cap, sizes[-1]) if name == "batch" else sizes[-1]
+        try:
+            costs, error = time_updates(name, data[:cap])
+        except Exception as exc:  # a benchmark reports a broken backend and goes on with the others
+            rows.append([name, label] + ["error"] * (len(sizes) + 3) + [GOALS.get(name, "")])
+            notes.append(f"{name}: {type(exc).__name__}: {exc}")
+            continue
+        at = [window_cost(costs, n) if n <= cap else None for n in sizes]
+        ratio_all = f"{at[-1][0] / at[0][0]:.2f}" if at[-1] is not None else "n/a"
+        ratio_tail = f"{at[-1][0] / at[-2][0]:.2f}" if at[-1] is not None and at[-2] is not None else "n/a"
+        rows.append([name, label] + [format_cost(c) for c in at] + [ratio_all, ratio_tail, f"{error:.4f} m",
+                                                                   GOALS.get(name, "")])
+        if cap < sizes[-1]:
+            notes.append(f"{name}: n/a past n={cap:,}: it re-solves all n measurements on every update "
+                         f"(O(n) per update, O(n^2) in total); raise --batch-cap to measure it")
+    widths = [max(len(r[i]) for r in rows) for i in range(len(head))]
+    for r in rows:
+        print("  ".join(cell.ljust(w) for cell, w in zip(r, widths)).rstrip())
+    for note in notes:
+        print(f"# {note}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

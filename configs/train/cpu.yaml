@@ -1,0 +1,33 @@
+# The reduced CPU recipe: the paper's network, loss, optimiser, batch and clipping, sized to reach the best
+# accuracy 2 CPU cores allow in about an hour. It is the shipped model's recipe (shipped.yaml) on Sim1
+# (the data set of the paper's Table II, and of compare-frontends) with a 60-minute budget.
+# Why each change from paper.yaml:
+# - 3,360-segment epochs and lr_patience 4: an hour is ~25 epochs of 8,000 on this machine, too few for a
+#   10-epoch plateau rule to ever act; shorter epochs let the learning rate drop within the budget.
+# - 840 validation segments drawn once from the split: validating costs seconds, not minutes.
+# - one torch thread and one data worker: on 2 shared cores two threads run slower than one.
+# - max_minutes 60: no epoch starts that would overrun the hour; every epoch writes last.pt and best.pt.
+model: filter_attention
+model_args: {}
+dataset: sim1
+calibrate_t60: false
+segment_seconds: 0.2
+epochs: 400
+epoch_samples: 3360
+val_samples: 840
+test_samples: 1000
+test_datasets: null
+batch_size: 84
+eval_batch_size: 168
+lr: 0.001
+lr_factor: 0.8
+lr_patience: 4
+grad_clip: 5.0
+num_workers: 1
+prefetch_factor: 4
+threads: 1
+compile: false
+seed: 0
+max_minutes: 60
+sigma_min: 0.02
+notes: "reduced CPU recipe: 60 min on 2 CPU cores"

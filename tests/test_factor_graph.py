@@ -1,0 +1,376 @@
+"""Tests of the gtsam smoothers (``isam2``, ``batch``) beyond the claims shared by every backend.
+
+Outliers with robust noise, range-only SLAM, range calibration, the summarised iSAM2 against batch,
+indeterminate systems, bad input and each configuration error. Seeds are fixed.
+"""
+
+from __future__ import annotations
+
+import warnings
+
+import gtsam
+import numpy as np
+import pytest
+from gtsam.symbol_shorthand import C, L, X
+
+from backends.factor_graph import calibrated_pose_range_factor, calibrated_range_factor, robust_noise
+from mono_ssl import (
+    ConfigError,
+    MeasurementError,
+    RangeMeasurement,
+    UnknownLandmarkError,
+    build_backend,
+    load_config,
+)
+from mono_ssl.geometry import between, compose, sensor_positions
+from mono_ssl.paths import configs_dir
+from mono_ssl.trajectories import circle, lawnmower
+
+SOURCE = np.array([2.0, 2.5])
+OFFSET = (0.1, 0.0)
+SMOOTHERS = ("isam2", "batch")
+
+
+def true_ranges(traj, source, offset=OFFSET):
+    return np.hypot(*(sensor_positions(traj.poses, offset) - source).T)
+
+
+def feed(backend, traj, ranges, sigma, offset=OFFSET, landmark=0):
+    """One range per pose (``add`` for batch: one solve at the end); returns the final estimate."""
+    lazy = hasattr(backend, "solves")
+    for t, pose, r in zip(traj.times, traj.poses, ranges):
+        m = RangeMeasurement(t, pose, abs(r), sigma, offset, landmark)
+        backend.add(m) if lazy else backend.update(m)
+    return backend.estimate(landmark)
+
+
+# ---------------------------------------------------------------------------------------------- outliers
+def test_robust_isam2_with_ten_percent_gross_outliers_stays_within_twice_its_clean_error():
+    traj = circle(rate=2.0)
+    truth = true_ranges(traj, SOURCE)
+    clean_err, robust_err, plain_err = [], [], []
+    for seed in range(4):
+        rng = np.random.default_rng(seed)
+        clean = truth + 0.1 * rng.standard_normal(len(truth))
+        dirty = clean.copy()
+        idx = rng.choice(len(dirty), len(dirty) // 10, replace=False)
+        dirty[idx] += rng.uniform(1.0, 3.0, len(idx))
+        clean_err.append(feed(build_backend({"type": "isam2"}), traj, clean, 0.1).error_to(SOURCE))
+        robust_err.append(feed(build_backend({"type": "isam2", "robust": "cauchy"}), traj, dirty, 0.1)
+                          .error_to(SOURCE))
+        plain_err.append(feed(build_backend({"type": "isam2"}), traj, dirty, 0.1).error_to(SOURCE))
+    assert np.mean(plain_err) > 4 * np.mean(clean_err)  # the outliers do hurt a Gaussian model
+    assert np.mean(robust_err) < 2 * np.mean(clean_err)
+
+
+@pytest.mark.parametrize("kind", ["huber", "cauchy", "tukey"])
+def test_robust_noise_wraps_the_named_m_estimator(kind):
+    model = robust_noise(0.1, kind, 2.0)
+    assert isinstance(model, gtsam.noiseModel.Robust)
+    # below the threshold every m-estimator is nearly quadratic; far above it all grow slower than quadratic
+    assert model.loss(0.01) == pytest.approx(0.5 * 0.01, rel=0.05)
+    assert model.loss(100.0) < 0.5 * 100.0 * 0.5
+
+
+# ------------------------------------------------------------------------------------------ range-only SLAM
+def _slam_scene(seed=3):
+    traj = lawnmower(rate=5.0)
+    beacons = {"north": np.array([1.0, 5.0]), 7: np.array([3.5, -1.0])}
+    rng = np.random.default_rng(seed)
+    true = traj.poses
+    odometry, dead_reckoning = [], [true[0]]
+    for k in range(1, len(true)):
+        d = between(true[k - 1], true[k])
+        # drifting odometry: 3 % scale error and a heading bias of 3 mrad per step, plus noise
+        meas = np.array([d[0] * 1.03, d[1], d[2] + 0.003]) + np.array([0.01, 0.005, 0.004]) * rng.standard_normal(3)
+        odometry.append(meas)
+        dead_reckoning.append(compose(dead_reckoning[-1], meas))
+    ranges = [{lm: abs(np.hypot(*(true[k, :2] - p)) + 0.05 * rng.standard_normal()) for lm, p in beacons.items()}
+              for k in range(len(true))]
+    return traj, beacons, odometry, np.array(dead_reckoning), ranges
+
+
+def test_range_only_slam_beats_dead_reckoning_on_beacons_and_trajectory():
+    traj, beacons, odometry, dr, ranges = _slam_scene()
+    true = traj.poses
+    slam = build_backend({"type": "isam2", "poses": "odometry", "initial_pose": list(true[0])})
+    fixed = build_backend({"type": "isam2"})  # the beacons located from the dead-reckoned poses taken as true
+    for k in range(len(true)):
+        if k > 0:
+            slam.add_odometry(traj.times[k], odometry[k - 1], (0.02, 0.01, 0.006))
+        for lm, r in ranges[k].items():
+            m = RangeMeasurement(traj.times[k], dr[k], r, 0.05, landmark=lm)
+            slam.update(m)
+            fixed.update(m)
+    assert slam.landmarks() == ["north", 7]
+    slam_beacon = np.mean([slam.estimate(lm).error_to(p) for lm, p in beacons.items()])
+    dr_beacon = np.mean([fixed.estimate(lm).error_to(p) for lm, p in beacons.items()])
+    times, poses = slam.trajectory()
+    assert poses.shape == true.shape
+    np.testing.assert_allclose(times, traj.times)
+    slam_ate = np.sqrt(np.mean(np.sum((poses[:, :2] - true[:, :2]) ** 2, axis=1)))
+    dr_ate = np.sqrt(np.mean(np.sum((dr[:, :2] - true[:, :2]) ** 2, axis=1)))
+    assert dr_beacon > 0.5 and dr_ate > 0.5  # the drift is real
+    assert slam_beacon < 0.4 * dr_beacon
+    assert slam_ate < 0.4 * dr_ate
+
+
+def test_slam_batch_agrees_with_isam2():
+    traj, beacons, odometry, dr, ranges = _slam_scene(seed=5)
+    out = {}
+    for kind in SMOOTHERS:
+        b = build_backend({"type": kind, "poses": "odometry", "initial_pose": list(traj.poses[0])})
+        for k in range(0, len(traj.poses), 2):  # every other pose keeps it quick
+            if k > 0:
+                d = compose(odometry[k - 2], odometry[k - 1])  # chain two steps (exact for this test's purpose)
+                b.add_odometry(traj.times[k], d, (0.03, 0.015, 0.009))
+            for lm, r in ranges[k].items():
+                m = RangeMeasurement(traj.times[k], dr[k], r, 0.05, landmark=lm)
+                b.add(m) if kind == "batch" else b.update(m)
+        out[kind] = np.array([b.estimate(lm).position for lm in beacons])
+    np.testing.assert_allclose(out["isam2"], out["batch"], atol=5e-3)
+
+
+def test_slam_pose_jacobian_of_calibrated_factor_matches_gtsam_range_factor():
+    values = gtsam.Values()
+    values.insert(X(0), gtsam.Pose2(0.3, -0.2, 0.7))
+    values.insert(L(0), np.array([2.0, 2.5]))
+    values.insert(C(0), np.array([1.0, 0.0]))
+    noise = gtsam.noiseModel.Isotropic.Sigma(1, 0.1)
+    ours = calibrated_pose_range_factor(X(0), L(0), C(0), "scale_offset", (0.1, 0.05), 3.0, noise)
+    ref = gtsam.RangeFactorWithTransform2D(X(0), L(0), 3.0, noise, gtsam.Pose2(0.1, 0.05, 0.0))
+    (a_ours, b_ours), (a_ref, b_ref) = ours.linearize(values).jacobian(), ref.linearize(values).jacobian()
+    np.testing.assert_allclose(a_ours[:, :5], a_ref, atol=1e-9)  # pose (3) and landmark (2) columns
+    np.testing.assert_allclose(b_ours, b_ref, atol=1e-12)
+
+
+def test_calibrated_range_jacobian_matches_finite_differences():
+    values = gtsam.Values()
+    values.insert(L(0), np.array([2.0, 2.5]))
+    values.insert(C(0), np.array([1.07, 0.2]))
+    f = calibrated_range_factor(L(0), C(0), "scale_offset", np.array([0.3, 0.1]), 3.0,
+                                gtsam.noiseModel.Unit.Create(1))
+    jac, _ = f.linearize(values).jacobian()  # whitened = plain with a unit model
+    eps = 1e-6
+    numeric = []
+    for key, base in ((L(0), np.array([2.0, 2.5])), (C(0), np.array([1.07, 0.2]))):
+        for i in range(2):
+            plus = gtsam.Values(values)
+            step = base.copy()
+            step[i] += eps
+            plus.update(key, step)
+            numeric.append((f.unwhitenedError(plus)[0] - f.unwhitenedError(values)[0]) / eps)
+    np.testing.assert_allclose(jac[0], numeric, atol=1e-5)
+
+
+# -------------------------------------------------------------------------------------------- calibration
+def _calibration_case(scale, offset, modes, seed=0):
+    traj = lawnmower(rate=2.0)
+    source = np.array([5.0, 2.0])
+    rng = np.random.default_rng(seed)
+    ranges = scale * true_ranges(traj, source) + offset + 0.05 * rng.standard_normal(len(traj))
+    out = {}
+    for mode in modes:
+        for kind in SMOOTHERS:
+            est = feed(build_backend({"type": kind, "calibration": mode}), traj, ranges, 0.05)
+            out[mode, kind] = (est.error_to(source), est.info.get("calibration"))
+    return out
+
+
+def test_scale_calibration_recovers_a_seven_percent_scale_error():
+    out = _calibration_case(1.07, 0.0, ["none", "scale"])
+    for kind in SMOOTHERS:
+        err_none, _ = out["none", kind]
+        err_scale, cal = out["scale", kind]
+        assert err_scale * 5 <= err_none
+        assert abs(cal["scale"] - 1.07) <= 0.01
+        assert 0 < cal["scale_sigma"] < 0.01 and cal["offset"] == 0.0
+
+
+def test_offset_calibration_recovers_a_range_offset():
+    out = _calibration_case(1.0, 0.3, ["none", "offset"])
+    for kind in SMOOTHERS:
+        err_none, _ = out["none", kind]
+        err_off, cal = out["offset", kind]
+        assert err_off * 5 <= err_none
+        assert abs(cal["offset"] - 0.3) <= 3 * cal["offset_sigma"] and cal["offset_sigma"] < 0.1
+        assert cal["scale"] == 1.0
+
+
+def test_scale_offset_calibration_recovers_both():
+    out = _calibration_case(1.07, 0.3, ["none", "scale_offset"])
+    for kind in SMOOTHERS:
+        err_none, _ = out["none", kind]
+        err_both, cal = out["scale_offset", kind]
+        assert err_both * 5 <= err_none
+        assert abs(cal["scale"] - 1.07) <= 3 * cal["scale_sigma"]
+        assert abs(cal["offset"] - 0.3) <= 3 * cal["offset_sigma"]
+    assert out["scale_offset", "isam2"][1]["scale"] == pytest.approx(out["scale_offset", "batch"][1]["scale"],
+                                                                     abs=1e-3)
+
+
+# ------------------------------------------------------------------------------------ summarised vs batch
+def _long_circle(n, seed, sigma=0.1, rate=10.0):
+    traj = circle(rate=rate, laps=1.3 * n / (rate * 157.0))
+    rng = np.random.default_rng(seed)
+    ranges = true_ranges(traj, SOURCE)[:n] + sigma * rng.standard_normal(n)
+    return traj.times[:n], traj.poses[:n], ranges
+
+
+def test_summarised_isam2_equals_batch_on_2000_noisy_measurements():
+    times, poses, ranges = _long_circle(2000, seed=11)
+    isam = build_backend({"type": "isam2"})
+    batch = build_backend({"type": "batch"})
+    for t, p, r in zip(times, poses, ranges):
+        m = RangeMeasurement(t, p, abs(r), 0.1, OFFSET)
+        isam.update(m)
+        batch.add(m)
+    a, b = isam.estimate(), batch.estimate()
+    assert isam.summaries >= 5  # the flat-cost path was exercised
+    assert np.hypot(*(a.position - b.position)) < 1e-3
+    # the summaries keep their linearisation points, so the information differs to first order in the
+    # movement since then (a few per cent here)
+    np.testing.assert_allclose(a.covariance, b.covariance, rtol=0.05, atol=1e-9)
+
+
+def test_summarised_isam2_stays_consistent():
+    # average NEES over 20 seeds (2 dof each): inside the two-sided 95 % chi-square(40)/20 interval
+    nees = []
+    for seed in range(20):
+        times, poses, ranges = _long_circle(1000, seed=100 + seed, rate=5.0)
+        b = build_backend({"type": "isam2"})
+        for t, p, r in zip(times, poses, ranges):
+            est = b.update(RangeMeasurement(t, p, abs(r), 0.1, OFFSET))
+        assert b.summaries >= 5
+        e = est.position - SOURCE
+        nees.append(e @ np.linalg.solve(est.covariance, e))
+    assert 24.43 / 20 < np.mean(nees) < 59.34 / 20
+
+
+# ------------------------------------------------------------------------------- indeterminate, bad input
+INDETERMINATE = {"prior": False, "calibration": "scale_offset", "scale_prior_sigma": None,
+                 "offset_prior_sigma": None}
+SQUARE = [(0, 0), (1, 0), (0, 1), (1, 1), (0.5, -0.5), (-0.5, 0.5), (1.5, 0.3), (0.2, 1.6)]
+
+
+@pytest.mark.parametrize("kind", SMOOTHERS)
+def test_indeterminate_system_is_caught_and_the_backend_stays_usable(kind):
+    b = build_backend({"type": kind, **INDETERMINATE})
+    statuses = []
+    for k, p in enumerate(SQUARE):
+        m = RangeMeasurement(float(k), (*p, 0.0), float(np.hypot(*(np.array(p) - SOURCE))), 0.1)
+        if k == 2:  # three ranges, four unknowns (x, y, scale, offset): rank deficient
+            with pytest.warns(RuntimeWarning, match="solver step failed"):
+                est = b.update(m)
+            assert "Indeterminate" in est.info["failure"]
+        else:
+            with warnings.catch_warnings():
+                warnings.simplefilter("error")
+                est = b.update(m)
+        statuses.append(est.info["status"])
+    assert statuses[2] == "indeterminate" and statuses[-1] == "ok"
+    assert b.failures == 1
+    assert est.error_to(SOURCE) < 1e-6
+    assert est.info["calibration"]["scale"] == pytest.approx(1.0, abs=1e-6)
+
+
+@pytest.mark.parametrize("kind", SMOOTHERS)
+@pytest.mark.parametrize("shape", ["point", "line"])
+def test_unobservable_geometry_keeps_a_large_covariance(kind, shape):
+    b = build_backend({"type": kind})
+    for k in range(60):
+        x = 0.0 if shape == "point" else 0.05 * k
+        pose = (x, 0.0, 0.0)
+        est = b.update(RangeMeasurement(0.1 * k, pose, float(np.hypot(*(np.array([x, 0.0]) - SOURCE))), 0.05))
+    assert est.info["status"] == "waiting for geometry"
+    assert np.linalg.eigvalsh(est.covariance)[0] >= 0.5  # the prior's, not collapsed
+
+
+@pytest.mark.parametrize("kind", SMOOTHERS)
+def test_unknown_landmark_and_bad_odometry_raise_clear_errors(kind):
+    b = build_backend({"type": kind})
+    b.update(RangeMeasurement(0.0, (0, 0, 0), 3.0, 0.1, landmark="src"))
+    with pytest.raises(UnknownLandmarkError, match="unknown landmark 0; known landmarks: 'src'"):
+        b.estimate(0)
+    with pytest.raises(MeasurementError, match="add_odometry needs poses: odometry"):
+        b.add_odometry(1.0, (0.1, 0, 0), (0.01, 0.01, 0.01))
+    slam = build_backend({"type": kind, "poses": "odometry"})
+    slam.add_odometry(1.0, (0.1, 0, 0), (0.01, 0.01, 0.01))
+    with pytest.raises(MeasurementError, match="sigmas must be > 0"):
+        slam.add_odometry(2.0, (0.1, 0, 0), (0.01, 0.0, 0.01))
+    with pytest.raises(MeasurementError, match="delta_pose must be 3 finite numbers"):
+        slam.add_odometry(2.0, (0.1, float("nan"), 0), (0.01, 0.01, 0.01))
+    with pytest.raises(MeasurementError, match="time went backwards"):
+        slam.add_odometry(0.5, (0.1, 0, 0), (0.01, 0.01, 0.01))
+    times, poses = slam.trajectory()
+    np.testing.assert_allclose(poses[-1], [0.1, 0.0, 0.0], atol=1e-9)  # the rejected calls changed nothing
+
+
+@pytest.mark.parametrize("kind", SMOOTHERS)
+def test_measurement_at_the_landmark_estimate_is_harmless(kind):
+    traj = circle(rate=1.0)
+    b = build_backend({"type": kind})
+    est = feed(b, traj, true_ranges(traj, SOURCE), 0.1)
+    on_top = RangeMeasurement(traj.times[-1] + 1.0, (*est.position, 0.0), 0.0, 0.1)  # zero-length Jacobian
+    after = b.update(on_top)
+    assert np.all(np.isfinite(after.position)) and np.all(np.isfinite(after.covariance))
+    assert after.error_to(SOURCE) < 0.01
+
+
+@pytest.mark.parametrize("kind", SMOOTHERS)
+def test_several_landmarks_have_their_own_variables(kind):
+    traj = circle(rate=1.0)
+    sources = {"a": SOURCE, 3: np.array([-1.5, 0.5])}
+    b = build_backend({"type": kind})
+    for t, pose in zip(traj.times, traj.poses):
+        for lm, src in sources.items():
+            m = RangeMeasurement(t, pose, float(np.hypot(*(sensor_positions(pose, OFFSET) - src))), 0.1, OFFSET, lm)
+            b.update(m)
+    assert b.landmarks() == ["a", 3]
+    for lm, src in sources.items():
+        assert b.estimate(lm).error_to(src) < 1e-3
+
+
+# ------------------------------------------------------------------------------------------ configuration
+@pytest.mark.parametrize("kind", SMOOTHERS)
+def test_shipped_config_builds_and_matches_the_declared_defaults(kind):
+    config = load_config(configs_dir() / "backends" / f"{kind}.yaml")
+    backend = build_backend(config)
+    declared = type(backend).defaults()
+    assert set(config) - {"type"} == set(declared)  # every shipped key is read, every key is shipped
+    for key, value in config.items():
+        if key != "type":
+            expected = declared[key]
+            if isinstance(expected, tuple):
+                np.testing.assert_allclose(np.array(value, dtype=float), np.array(expected, dtype=float))
+            else:
+                assert value == expected, key
+
+
+@pytest.mark.parametrize(
+    ("kind", "config", "message"),
+    [
+        ("isam2", {"poses": "slam"}, "key 'poses' of type 'isam2' must be one of 'known', 'odometry'"),
+        ("batch", {"robust": "l1"}, "key 'robust' of type 'batch' must be one of 'none', 'huber', 'cauchy'"),
+        ("isam2", {"robust": "huber", "robust_param": 0.0}, "key 'robust_param' of type 'isam2' must be > 0"),
+        ("isam2", {"robust_param": 2.0}, "key 'robust_param' of type 'isam2' is 2.0 but robust is 'none'"),
+        ("batch", {"calibration": "gain"}, "key 'calibration' of type 'batch' must be one of 'none', 'offset'"),
+        ("isam2", {"scale_prior_sigma": -0.1}, "key 'scale_prior_sigma' of type 'isam2' must be > 0"),
+        ("batch", {"offset_prior_sigma": "big"}, "key 'offset_prior_sigma' of type 'batch' must be a number"),
+        ("isam2", {"initial_covariance": [[1.0, 2.0], [2.0, 1.0]]},
+         "key 'initial_covariance' of type 'isam2' must be symmetric positive definite"),
+        ("isam2", {"initial_position": [1.0]}, "key 'initial_position' of type 'isam2' must be a list of 2"),
+        ("batch", {"prior": "yes"}, "key 'prior' of type 'batch' must be true or false"),
+        ("isam2", {"pose_prior_sigmas": [0.1, 0.0, 0.1]}, "must be three numbers > 0"),
+        ("isam2", {"relinearize_threshold": 0}, "key 'relinearize_threshold' of type 'isam2' must be > 0"),
+        ("isam2", {"relinearize_skip": 0}, "key 'relinearize_skip' of type 'isam2' must be >= 1"),
+        ("isam2", {"summarize_every": -1}, "key 'summarize_every' of type 'isam2' must be >= 0"),
+        ("isam2", {"summarize_tolerance": 0.0}, "key 'summarize_tolerance' of type 'isam2' must be > 0"),
+        ("batch", {"max_iterations": 0}, "key 'max_iterations' of type 'batch' must be >= 1"),
+        ("batch", {"summarize_every": 100}, "unknown key 'summarize_every' for type 'batch'; allowed keys:"),
+        ("isam2", {"max_iterations": 5}, "unknown key 'max_iterations' for type 'isam2'; allowed keys:"),
+    ],
+)
+def test_each_bad_config_key_gives_a_config_error(kind, config, message):
+    with pytest.raises(ConfigError, match=message.replace("(", r"\(").replace(")", r"\)")):
+        build_backend({"type": kind, **config})
