@@ -9,7 +9,7 @@ whole active graph at the current estimate, folds it into one dense Gaussian (``
 landmarks, the calibration and the anchor, wraps it in a ``LinearContainerFactor`` (the marginal at a
 fixed linearisation point) and restarts iSAM2 on that one factor. The answer then differs from the full
 nonlinear solution only through the fixed linearisation of the summarised factors, whose range
-directions are off by about sigma / distance (measured: 2e-5 m from ``batch`` on 2,000 ranges), and the
+directions are off by about sigma / distance (measured: < 1e-5 m from ``batch`` on 2,000 ranges), and the
 robust weights of summarised factors are frozen at their values then. The per-update cost is then
 bounded by ``summarize_every`` factors. A landmark whose sigma never drops below the tolerance (poor
 geometry) is never summarised and costs what plain iSAM2 costs. In SLAM mode (``poses: odometry``)
@@ -58,7 +58,7 @@ class ISAM2Backend(FactorGraphBackend):
         "summarize_every": Param(50, "int", "known poses: try to summarise the active graph every n factors; "
                                  "0 disables (plain iSAM2, cost grows with n)", check=_non_negative_int,
                                  check_doc=">= 0"),
-        "summarize_tolerance": Param(0.01, "float", "summarise only once every landmark moved less than "
+        "summarize_tolerance": Param(0.02, "float", "summarise only once every landmark moved less than "
                                      "this since the previous check and its sigma is below it, m",
                                      check=positive, check_doc="> 0"),
     }

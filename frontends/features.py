@@ -45,7 +45,7 @@ def complex_stft(audio: Tensor, window: Tensor, n_fft: int, hop: int, n_bins: in
     return spec[:, :n_bins]
 
 
-def filter_attention_features(audio: Tensor, window: Tensor, *, n_fft: int = 512, hop: int = 128,
+def filter_attention_features(audio: Tensor, window: Tensor, n_fft: int = 512, hop: int = 128,
                               n_bins: int = 256, power: float = 0.5) -> Tensor:
     """The paper's input features X_in = [Re, Im, sin(phase), cos(phase)]: (batch, 4, n_bins, frames).
 
@@ -56,14 +56,14 @@ def filter_attention_features(audio: Tensor, window: Tensor, *, n_fft: int = 512
     re, im = spec.real, spec.imag
     mag = torch.sqrt(re * re + im * im)
     nonzero = mag > 0
-    inv = torch.where(nonzero, 1.0 / mag.clamp_min(torch.finfo(mag.dtype).tiny), torch.zeros_like(mag))
+    inv = torch.where(nonzero, 1.0 / mag.clamp_min(1e-30), torch.zeros_like(mag))
     cos = torch.where(nonzero, re * inv, torch.ones_like(mag))
     sin = im * inv
     compressed = mag.pow(power)
     return torch.stack((compressed * cos, compressed * sin, sin, cos), dim=1)
 
 
-def seldnet_features(audio: Tensor, window: Tensor, *, n_fft: int = 512, hop: int = 256, n_bins: int = 256,
+def seldnet_features(audio: Tensor, window: Tensor, n_fft: int = 512, hop: int = 256, n_bins: int = 256,
                      log_eps: float = 1e-7) -> Tensor:
     """SeldNet's features [log power, cos(phase), sin(phase)]: (batch, 3, n_bins, frames).
 

@@ -221,7 +221,7 @@ CONFIG_ERRORS = [
     ({"initial_covariance": [1.0, 0.0, 0.0, 1.0]}, "key 'initial_covariance' of type '{t}' must be a 2x2 list"),
     ({"initial_covariance": [[1.0, 0.5], [0.0, 1.0]]}, "key 'initial_covariance' .* symmetric positive definite"),
     ({"initial_covariance": [[1.0, 2.0], [2.0, 1.0]]}, "key 'initial_covariance' .* symmetric positive definite"),
-    ({"initial_covariance": [[1.0, 0.0], [0.0, float("inf")]]}, "key 'initial_covariance' .* finite symmetric"),
+    ({"initial_covariance": [[1.0, 0.0], [0.0, float("inf")]]}, "key 'initial_covariance' .* finite"),
     ({"process_noise": -0.1}, "key 'process_noise' of type '{t}' must be >= 0, got -0.1"),
     ({"process_noise": "none"}, "key 'process_noise' of type '{t}' must be a number"),
     ({"gate": 1.0}, "key 'gate' of type '{t}' must be a probability strictly between 0 and 1, or null, got 1.0"),

@@ -229,8 +229,8 @@ def test_summarised_isam2_equals_batch_on_2000_noisy_measurements():
     assert isam.summaries >= 5  # the flat-cost path was exercised
     assert np.hypot(*(a.position - b.position)) < 1e-3
     # the summaries keep their linearisation points, so the information differs to first order in the
-    # movement since then (a few per cent here)
-    np.testing.assert_allclose(a.covariance, b.covariance, rtol=0.05, atol=1e-9)
+    # movement since then (below 1 % here)
+    np.testing.assert_allclose(a.covariance, b.covariance, rtol=0.02, atol=1e-9)
 
 
 def test_summarised_isam2_stays_consistent():

@@ -28,7 +28,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 @dataclass(frozen=True)
 class ExampleRow:
-    """One backend's result: errors in metres from the true source, cost in microseconds per update."""
+    """One backend's result: ``final_error`` (m) of the last estimate from the true source, ``mean_error`` (m)
+    the mean over every update's estimate, ``update_us`` the mean wall time of one ``update`` (µs), and the
+    final ``position`` (m)."""
 
     backend: str
     final_error: float

@@ -1,0 +1,169 @@
+"""Inference-time folding of a trained :class:`FilterAttentionNet` into fewer, cheaper operations.
+
+In eval mode every batch norm is an affine map with fixed statistics, and the Filter Process's three
+depth-wise branches and their grouped fusion are linear, so (per block)
+
+* 1x1 conv + BN             -> one matrix product (BN folded into the weights),
+* 1x3, 3x7, 7x15 depth-wise + grouped 3->1 fusion + BN -> one 7x15 depth-wise convolution,
+
+and activations stay time-major (B, T, F, C) so every 1x1 conv is a plain matrix product and the
+depth-wise conv runs on a channels-last view. The attention normalisations depend on the data and
+stay. Outputs equal the eager model's to float rounding (tests check |delta| < 1e-4 m).
+:class:`FusedFilterAttentionNet` is TorchScript-compatible (``torch.jit.script``).
+"""
+
+from __future__ import annotations
+
+import copy
+
+import torch
+import torch.nn.functional as F
+from torch import Tensor, nn
+
+from .features import filter_attention_features
+from .filter_attention import FilterAttentionNet
+
+
+def _bn_scale_shift(bn: nn.BatchNorm2d) -> tuple[Tensor, Tensor]:
+    """An eval-mode batch norm as y = x * scale + shift (per channel)."""
+    scale = bn.weight / torch.sqrt(bn.running_var + bn.eps)
+    return scale, bn.bias - bn.running_mean * scale
+
+
+def _fold_pointwise(conv: nn.Conv2d, bn: nn.BatchNorm2d | None = None) -> tuple[Tensor, Tensor]:
+    """A 1x1 conv (optionally followed by an eval-mode BN) as a (out, in) matrix and a bias."""
+    weight = conv.weight.reshape(conv.out_channels, conv.in_channels)
+    bias = conv.bias if conv.bias is not None else torch.zeros(conv.out_channels)
+    if bn is not None:
+        scale, shift = _bn_scale_shift(bn)
+        weight = weight * scale[:, None]
+        bias = bias * scale + shift
+    return weight.contiguous(), bias.contiguous()
+
+
+class FusedFilterAttentionNet(nn.Module):
+    """The folded inference network; ``forward(audio)`` (batch, samples) -> distances (batch,) in m.
+
+    Build it with :func:`fuse` from an eval-mode :class:`FilterAttentionNet`; it holds only folded
+    tensors (buffers) and a copy of the GRU and regressor, and it cannot be trained.
+    """
+
+    def __init__(self, model: FilterAttentionNet) -> None:
+        super().__init__()
+        if model.training:
+            raise ValueError("fuse an eval-mode model (call model.eval() first): batch norms fold only "
+                             "with fixed statistics")
+        self.n_fft, self.hop, self.n_bins, self.power = model.n_fft, model.hop, model.n_bins, model.power
+        self.n_subbands, self.subband_bins = model.n_subbands, model.subband_bins
+        self.n_blocks = len(model.blocks)
+        first = model.blocks[0].attention
+        self.n_heads = first.n_heads
+        self.channels = model.input_conv.out_channels
+        self.qk_channels = 2 * first.query.out_channels
+        kh, kw = model.blocks[0].filter.big_kernel
+        self.pad_t, self.pad_f = kw // 2, kh // 2
+        self.norm_eps = first.query_norm.eps
+        self.channel_eps = model.blocks[0].norm.eps
+        with torch.no_grad():
+            self.register_buffer("window", model.window.clone())
+            w, b = _fold_pointwise(model.input_conv, model.input_bn)
+            self.register_buffer("in_w", w)
+            self.register_buffer("in_b", b)
+            self.register_buffer("in_a", model.input_act.weight.reshape(()).clone())
+            names = ("pw_w", "pw_b", "pw_a", "dw_w", "dw_b", "dw_a", "qk_w", "qk_b", "qk_s", "qk_g", "qk_h",
+                     "v_w", "v_b", "v_s", "v_g", "v_h", "pr_w", "pr_b", "pr_a", "pr_g", "pr_h", "cn_g", "cn_h")
+            stacks: dict[str, list[Tensor]] = {n: [] for n in names}
+            for block in model.blocks:
+                fp, at = block.filter, block.attention
+                w, b = _fold_pointwise(fp.pointwise, fp.pointwise_bn)
+                stacks["pw_w"].append(w)
+                stacks["pw_b"].append(b)
+                stacks["pw_a"].append(fp.pointwise_act.weight.reshape(()))
+                dw, db = fp.folded_depthwise()
+                scale, shift = _bn_scale_shift(fp.fusion_bn)
+                stacks["dw_w"].append((dw * scale.view(-1, 1, 1, 1)).transpose(2, 3).contiguous())  # (C,1,T,F)
+                stacks["dw_b"].append(db * scale + shift)
+                stacks["dw_a"].append(fp.fusion_act.weight.reshape(()))
+                stacks["qk_w"].append(torch.cat((at.query.weight, at.key.weight)).flatten(1))
+                stacks["qk_b"].append(torch.cat((at.query.bias, at.key.bias)))
+                stacks["qk_s"].append(torch.cat((at.query_act.per_channel(), at.key_act.per_channel())))
+                stacks["qk_g"].append(torch.cat((at.query_norm.weight, at.key_norm.weight)))
+                stacks["qk_h"].append(torch.cat((at.query_norm.bias, at.key_norm.bias)))
+                w, b = _fold_pointwise(at.value)
+                stacks["v_w"].append(w)
+                stacks["v_b"].append(b)
+                stacks["v_s"].append(at.value_act.per_channel())
+                stacks["v_g"].append(at.value_norm.weight)
+                stacks["v_h"].append(at.value_norm.bias)
+                w, b = _fold_pointwise(at.project)
+                stacks["pr_w"].append(w)
+                stacks["pr_b"].append(b)
+                stacks["pr_a"].append(at.project_act.weight.reshape(()))
+                stacks["pr_g"].append(at.project_norm.weight)
+                stacks["pr_h"].append(at.project_norm.bias)
+                stacks["cn_g"].append(block.norm.weight)
+                stacks["cn_h"].append(block.norm.bias)
+            for name, tensors in stacks.items():
+                self.register_buffer(name, torch.stack([t.detach().clone() for t in tensors]).contiguous())
+            w, b = _fold_pointwise(model.output_conv)
+            self.register_buffer("out_w", w)
+            self.register_buffer("out_b", b)
+        self.gru = copy.deepcopy(model.gru)
+        self.regressor = copy.deepcopy(model.regressor)
+        for p in self.parameters():
+            p.requires_grad_(False)
+        self.eval()
+
+    def _heads(self, x: Tensor) -> Tensor:
+        b, t, f, _ = x.shape
+        return x.reshape(b, t, f, self.n_heads, -1).permute(0, 3, 1, 2, 4).reshape(b, self.n_heads, t, -1)
+
+    def frame_distances(self, audio: Tensor) -> Tensor:
+        """Distance per STFT frame (batch, frames) in metres."""
+        if audio.dim() == 1:
+            audio = audio.unsqueeze(0)
+        x = filter_attention_features(audio, self.window, n_fft=self.n_fft, hop=self.hop, n_bins=self.n_bins,
+                                      power=self.power)
+        b, t = x.shape[0], x.shape[-1]
+        f, c = self.subband_bins, self.channels
+        h = x.reshape(b, 4 * self.n_subbands, f, t).permute(0, 3, 2, 1)  # (B, T, F, 4N)
+        h = F.prelu(F.linear(h, self.in_w, self.in_b), self.in_a)
+        nqk = self.qk_channels
+        half = nqk // 2
+        for i in range(self.n_blocks):
+            # Filter Process: 1x1 conv + BN, PReLU, folded depth-wise + fusion + BN, PReLU, residual.
+            y = F.prelu(F.linear(h, self.pw_w[i], self.pw_b[i]), self.pw_a[i])
+            z = F.conv2d(y.permute(0, 3, 1, 2), self.dw_w[i], self.dw_b[i], padding=(self.pad_t, self.pad_f),
+                         groups=c)
+            h = h + F.prelu(z, self.dw_a[i]).permute(0, 2, 3, 1)
+            # Self-attention along time.
+            qk = F.prelu(F.linear(h, self.qk_w[i], self.qk_b[i]).permute(0, 3, 1, 2), self.qk_s[i])
+            qk = F.group_norm(qk.permute(0, 2, 3, 1).reshape(b * t, f, 1, nqk).permute(0, 3, 1, 2),
+                              2 * self.n_heads, self.qk_g[i], self.qk_h[i], self.norm_eps)
+            qk = qk.permute(0, 2, 3, 1).reshape(b, t, f, nqk)
+            v = F.prelu(F.linear(h, self.v_w[i], self.v_b[i]).permute(0, 3, 1, 2), self.v_s[i])
+            v = F.group_norm(v.permute(0, 2, 3, 1).reshape(b * t, f, 1, c).permute(0, 3, 1, 2), self.n_heads,
+                             self.v_g[i], self.v_h[i], self.norm_eps)
+            v = v.permute(0, 2, 3, 1).reshape(b, t, f, c)
+            att = F.scaled_dot_product_attention(self._heads(qk[..., :half]), self._heads(qk[..., half:]),
+                                                 self._heads(v))
+            att = att.reshape(b, self.n_heads, t, f, -1).permute(0, 2, 3, 1, 4).reshape(b, t, f, c)
+            p = F.prelu(F.linear(att, self.pr_w[i], self.pr_b[i]), self.pr_a[i])
+            p = F.group_norm(p.reshape(b * t, f, 1, c).permute(0, 3, 1, 2), 1, self.pr_g[i], self.pr_h[i],
+                             self.norm_eps)
+            h = h + p.permute(0, 2, 3, 1).reshape(b, t, f, c)
+            h = F.layer_norm(h, [c], self.cn_g[i], self.cn_h[i], self.channel_eps)
+        y = F.linear(h, self.out_w, self.out_b).squeeze(-1)  # (B, T, F)
+        out, _ = self.gru(y)
+        return F.relu(self.regressor(out)).squeeze(-1)
+
+    def forward(self, audio: Tensor) -> Tensor:
+        """Distance per segment (batch,) in metres."""
+        return self.frame_distances(audio).mean(dim=-1)
+
+
+def fuse(model: FilterAttentionNet) -> FusedFilterAttentionNet:
+    """The folded inference copy of an eval-mode model (the model itself is left unchanged)."""
+    if not isinstance(model, FilterAttentionNet):
+        raise TypeError(f"fuse() folds a FilterAttentionNet, got {type(model).__name__}")
+    return FusedFilterAttentionNet(model)
