@@ -18,7 +18,7 @@ import numpy as np
 
 from mono_ssl.config import Param, positive
 
-from .factor_graph import GRAPH_PARAMS, FactorGraphBackend
+from .factor_graph import BLOCK_SIZE, GRAPH_PARAMS, FactorGraphBackend, RangeSpec, calibrated_range_block
 
 
 def _at_least_one(x: Any) -> bool:
@@ -45,22 +45,42 @@ class BatchBackend(FactorGraphBackend):
         self._lm_params.setMaxIterations(max_iterations)
         self._lm_params.setRelativeErrorTol(relative_tolerance)
         self._lm_params.setAbsoluteErrorTol(absolute_tolerance)
+        self._fixed = gtsam.NonlinearFactorGraph()  # committed factors, blocks included, singles not
+        self._singles: list[tuple[gtsam.NonlinearFactor, RangeSpec]] = []  # committed, not yet merged
         self._graph = gtsam.NonlinearFactorGraph()
         self._result = gtsam.Values()
         self._marginals: gtsam.Marginals | None = None
         self._covariances: dict[int, np.ndarray] = {}
         self.solves = 0
 
-    def _commit(self, factors: gtsam.NonlinearFactorGraph, values: gtsam.Values) -> None:
+    def _commit(self, factors: gtsam.NonlinearFactorGraph, specs: list[RangeSpec | None],
+                values: gtsam.Values) -> None:
         # Work on copies so that a failed solve leaves the committed graph and solution untouched.
+        fixed = gtsam.NonlinearFactorGraph()
+        fixed.push_back(self._fixed)  # copies pointers, in C++
+        singles = list(self._singles)
+        for i, spec in enumerate(specs):
+            if spec is None:
+                fixed.add(factors.at(i))
+            else:
+                singles.append((factors.at(i), spec))
+        if len(singles) >= BLOCK_SIZE:  # merge calibrated singles: one Python call per block per linearisation
+            by_landmark: dict[int, list[RangeSpec]] = {}
+            for _, spec in singles:
+                by_landmark.setdefault(spec.landmark_key, []).append(spec)
+            for group in by_landmark.values():
+                fixed.add(calibrated_range_block(self._calibration_key, self.calibration, group))
+            singles = []
         graph = gtsam.NonlinearFactorGraph()
-        graph.push_back(self._graph)
-        graph.push_back(factors)
+        graph.push_back(fixed)
+        for factor, _ in singles:
+            graph.add(factor)
         initial = gtsam.Values(self._result)
         initial.insert(values)
         result = gtsam.LevenbergMarquardtOptimizer(graph, initial, self._lm_params).optimize()
         # LM's damping hides a rank-deficient system; the marginals expose it (IndeterminantLinearSystem).
         marginals = gtsam.Marginals(graph, result)
+        self._fixed, self._singles = fixed, singles
         self._graph, self._result, self._marginals = graph, result, marginals
         self._covariances = {}
         self.solves += 1

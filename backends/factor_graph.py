@@ -16,7 +16,9 @@ One graph, two solvers. Variables (keys from gtsam symbol shorthands):
 Each measurement adds a range factor from the sensor (the robot pose composed with the sensor offset,
 paper eq. 2) to the landmark, with a Gaussian noise model of the measurement's sigma, optionally wrapped
 in ``gtsam.noiseModel.Robust`` (Huber, Cauchy or Tukey). With calibration the factor is a
-``CustomFactor`` with analytic Jacobians.
+``CustomFactor`` with analytic Jacobians; with known poses and Gaussian noise the solvers merge committed
+ones into blocks of ``BLOCK_SIZE`` (one vectorised ``CustomFactor`` each, exactly the same cost function),
+so that relinearising costs one Python call per block rather than one per measurement.
 
 Initialisation: a landmark's measurements are held back until linear least-squares multilateration
 (:func:`mono_ssl.geometry.multilaterate`) over their sensor positions succeeds (``result.ok``); the
@@ -91,7 +93,8 @@ GRAPH_PARAMS: dict[str, Param] = {
     "initial_covariance": Param(((1.0, 0.0), (0.0, 1.0)), "matrix", "landmark prior covariance, m²",
                                 length=2, check=_spd_2x2, check_doc="symmetric positive definite"),
     "prior": Param(True, "bool", "add the landmark prior as a factor (keeps the system determinate)"),
-    "robust": Param("none", "str", "robust noise model of the range factors", choices=ROBUST_MODES),
+    "robust": Param("none", "str", "robust noise model of the range factors (tukey ignores large residuals "
+                    "outright, so it needs a good first guess)", choices=ROBUST_MODES),
     "robust_param": Param(None, "float", "m-estimator threshold k in sigmas; null: 1.345 (huber), "
                           "2.3849 (cauchy), 4.6851 (tukey)", nullable=True, check=_optional_positive,
                           check_doc="> 0"),
@@ -147,18 +150,22 @@ def _calibration_jacobian(mode: str, distance: float) -> np.ndarray:
 
 def calibrated_range_factor(landmark_key: int, calibration_key: int, calibration: str, sensor: np.ndarray,
                             measured: float, noise: gtsam.noiseModel.Base) -> gtsam.CustomFactor:
-    """Known sensor position ``sensor`` (x, y): error ``scale * ||l - sensor|| + offset - measured`` (m)."""
+    """Known sensor position ``sensor`` (x, y): error ``scale * ||l - sensor|| + offset - measured`` (m).
+
+    ``calibration`` is ``scale``, ``offset`` or ``scale_offset`` (the layout of the ``C`` vector).
+    """
     mx, my = float(sensor[0]), float(sensor[1])
     measured = float(measured)
+    hypot = math.hypot
 
     def error(this: gtsam.CustomFactor, values: gtsam.Values, jacobians: list | None) -> np.ndarray:
         lx, ly = values.atPoint2(landmark_key)
         scale, offset = _calibration_terms(calibration, values.atVector(calibration_key))
         dx, dy = lx - mx, ly - my
-        d = math.hypot(dx, dy)
+        d = hypot(dx, dy)
         if jacobians is not None:
-            u = (dx / d, dy / d) if d > _MIN_DISTANCE else (0.0, 0.0)
-            jacobians[0] = np.array([[scale * u[0], scale * u[1]]])
+            k = scale / d if d > _MIN_DISTANCE else 0.0
+            jacobians[0] = np.array([[k * dx, k * dy]])
             jacobians[1] = _calibration_jacobian(calibration, d)
         return np.array([scale * d + offset - measured])
 
@@ -172,30 +179,79 @@ def calibrated_pose_range_factor(pose_key: int, landmark_key: int, calibration_k
 
     Sensor m = t + R(theta) p (paper eq. 2); with u the unit vector from m to l, the Jacobian of the
     distance is -u^T [R(theta), R(theta) J p] in Pose2's tangent (body dx, dy, dtheta), J = [[0,-1],[1,0]],
-    and u^T for the landmark.
+    and u^T for the landmark; the error is ``scale * distance + offset - measured``.
     """
     px, py = float(sensor_offset[0]), float(sensor_offset[1])
     measured = float(measured)
+    hypot, cos, sin = math.hypot, math.cos, math.sin
 
     def error(this: gtsam.CustomFactor, values: gtsam.Values, jacobians: list | None) -> np.ndarray:
         pose = values.atPose2(pose_key)
+        x, y, theta = pose.x(), pose.y(), pose.theta()
         lx, ly = values.atPoint2(landmark_key)
         scale, offset = _calibration_terms(calibration, values.atVector(calibration_key))
-        c, s = math.cos(pose.theta()), math.sin(pose.theta())
-        mx = pose.x() + c * px - s * py
-        my = pose.y() + s * px + c * py
-        dx, dy = lx - mx, ly - my
-        d = math.hypot(dx, dy)
+        c, s = cos(theta), sin(theta)
+        dx = lx - (x + c * px - s * py)
+        dy = ly - (y + s * px + c * py)
+        d = hypot(dx, dy)
         if jacobians is not None:
-            ux, uy = (dx / d, dy / d) if d > _MIN_DISTANCE else (0.0, 0.0)
-            # R^T u: the unit vector in the robot frame
-            bx, by = c * ux + s * uy, -s * ux + c * uy
-            jacobians[0] = -scale * np.array([[bx, by, by * px - bx * py]])
-            jacobians[1] = np.array([[scale * ux, scale * uy]])
+            k = scale / d if d > _MIN_DISTANCE else 0.0
+            ux, uy = k * dx, k * dy  # scale * u
+            bx, by = c * ux + s * uy, -s * ux + c * uy  # scale * R^T u, in the robot frame
+            jacobians[0] = np.array([[-bx, -by, bx * py - by * px]])
+            jacobians[1] = np.array([[ux, uy]])
             jacobians[2] = _calibration_jacobian(calibration, d)
         return np.array([scale * d + offset - measured])
 
     return gtsam.CustomFactor(noise, [pose_key, landmark_key, calibration_key], error)
+
+
+#: Known poses with calibration and Gaussian noise: committed single range factors are merged into
+#: blocks of this many (one vectorised CustomFactor each), so relinearising costs one Python call per
+#: block rather than per measurement.
+BLOCK_SIZE = 25
+
+
+@dataclass(frozen=True)
+class RangeSpec:
+    """What a calibrated known-pose range factor needs, kept so that singles can be merged into blocks."""
+
+    landmark_key: int
+    sensor: tuple[float, float]  # m, global frame
+    range: float  # m
+    sigma: float  # m
+
+
+def calibrated_range_block(calibration_key: int, calibration: str, specs: list[RangeSpec]) -> gtsam.CustomFactor:
+    """Many calibrated known-pose ranges to one landmark as ONE factor (vectorised error and Jacobians).
+
+    Exactly the sum of the single factors with Gaussian noise (a diagonal model of their sigmas); not
+    for robust models, whose m-estimator would act on the whole block's norm.
+    """
+    landmark_key = specs[0].landmark_key
+    if any(sp.landmark_key != landmark_key for sp in specs):
+        raise ValueError("a range block must hold ranges to one landmark")
+    sensors = np.array([sp.sensor for sp in specs])
+    measured = np.array([sp.range for sp in specs])
+    noise = gtsam.noiseModel.Diagonal.Sigmas(np.array([sp.sigma for sp in specs]))
+    ones = np.ones((len(specs), 1))
+
+    def error(this: gtsam.CustomFactor, values: gtsam.Values, jacobians: list | None) -> np.ndarray:
+        scale, offset = _calibration_terms(calibration, values.atVector(calibration_key))
+        delta = np.asarray(values.atPoint2(landmark_key)) - sensors
+        d = np.hypot(delta[:, 0], delta[:, 1])
+        if jacobians is not None:
+            safe = np.where(d > _MIN_DISTANCE, d, np.inf)  # zero Jacobian where the direction is undefined
+            jacobians[0] = scale * delta / safe[:, None]
+            if calibration == "scale":
+                jacobians[1] = d[:, None]
+            elif calibration == "offset":
+                jacobians[1] = ones
+            else:
+                jacobians[1] = np.column_stack([d, ones[:, 0]])
+        return scale * d + offset - measured
+
+    return gtsam.CustomFactor(noise, [landmark_key, calibration_key], error)
 
 
 @dataclass
@@ -204,7 +260,7 @@ class LandmarkState:
 
     landmark: LandmarkId
     index: int
-    waiting: list[tuple[RangeMeasurement, Any]] = field(default_factory=list)
+    waiting: list[tuple[RangeMeasurement, Any, RangeSpec | None]] = field(default_factory=list)
     in_graph: bool = False       # L(j) is a variable of the solver
     pending: bool = False        # L(j) and its factors are queued for the next commit
     count: int = 0               # measurements received
@@ -219,9 +275,9 @@ class LandmarkState:
 class FactorGraphBackend(Backend):
     """Common bookkeeping of the gtsam smoothers; subclasses provide the solver.
 
-    A subclass implements :meth:`_commit` (add new factors and values to its solver; raise
-    ``RuntimeError`` with the solver state unchanged on failure) and the read-outs :meth:`_point`,
-    :meth:`_vector`, :meth:`_pose` and :meth:`_marginal_covariance`.
+    A subclass implements :meth:`_commit` (add new factors, their block specs and new values to its
+    solver; raise ``RuntimeError`` with the solver state unchanged on failure) and the read-outs
+    :meth:`_point`, :meth:`_vector`, :meth:`_pose` and :meth:`_marginal_covariance`.
     """
 
     params = GRAPH_PARAMS
@@ -245,6 +301,7 @@ class FactorGraphBackend(Backend):
         self.initial_covariance = np.array(config["initial_covariance"], dtype=float)
         self._landmarks: dict[LandmarkId, LandmarkState] = {}
         self._new_factors = gtsam.NonlinearFactorGraph()
+        self._new_specs: list[RangeSpec | None] = []  # one per queued factor: its spec if it may be merged
         self._new_values = gtsam.Values()
         self._noise_cache: dict[float, gtsam.noiseModel.Base] = {}
         self._prior_noise = gtsam.noiseModel.Gaussian.Covariance(self.initial_covariance)
@@ -254,13 +311,16 @@ class FactorGraphBackend(Backend):
         self._pose_times: list[float] = []  # s, of X(0), X(1), ...
         self._pose_guess: list[np.ndarray] = []  # dead-reckoned (x, y, theta) of each pose
         self._poses_in_graph = 0
+        self._range_sum, self._range_count = 0.0, 0  # m, for the mean measured range
         self.failure: str | None = None  # message of the last failed solver step, None after a success
         self.failures = 0
 
     # ------------------------------------------------------------------ solver interface
     @abstractmethod
-    def _commit(self, factors: gtsam.NonlinearFactorGraph, values: gtsam.Values) -> None:
-        """Add ``factors`` and new ``values`` to the solver; RuntimeError (state unchanged) on failure."""
+    def _commit(self, factors: gtsam.NonlinearFactorGraph, specs: list[RangeSpec | None],
+                values: gtsam.Values) -> None:
+        """Add ``factors`` (``specs[i]`` is factor i's RangeSpec when it may be merged into a block, else
+        None) and new ``values`` to the solver; RuntimeError (state unchanged) on failure."""
 
     @abstractmethod
     def _point(self, key: int) -> np.ndarray:
@@ -277,9 +337,6 @@ class FactorGraphBackend(Backend):
     @abstractmethod
     def _marginal_covariance(self, key: int) -> np.ndarray:
         """Marginal covariance of one variable (in its tangent space)."""
-
-    def _refresh(self) -> None:
-        """Bring the read-outs up to date (a lazy solver solves here); default: nothing."""
 
     # ------------------------------------------------------------------ public API
     def landmarks(self) -> list[LandmarkId]:
@@ -322,6 +379,8 @@ class FactorGraphBackend(Backend):
 
         Adds pose ``X(i+1)`` (initial value: the latest estimate composed with the delta) and a
         ``BetweenFactorPose2``. Needs ``poses: odometry``. Solved with the next update or estimate.
+        Measurements added afterwards attach to this pose, so add the odometry up to a measurement's
+        time before the measurement.
         """
         if self.poses_mode != "odometry":
             raise MeasurementError(f"add_odometry needs poses: odometry; this {self.type_name} backend has "
@@ -340,8 +399,8 @@ class FactorGraphBackend(Backend):
         base = self._pose(X(k)) if k < self._poses_in_graph else self._pose_guess[k]
         new = gtsam.Pose2(*base).compose(gtsam.Pose2(*delta))
         self._new_values.insert(X(k + 1), new)
-        self._new_factors.add(gtsam.BetweenFactorPose2(X(k), X(k + 1), gtsam.Pose2(*delta),
-                                                       gtsam.noiseModel.Diagonal.Sigmas(sig)))
+        self._queue(gtsam.BetweenFactorPose2(X(k), X(k + 1), gtsam.Pose2(*delta),
+                                             gtsam.noiseModel.Diagonal.Sigmas(sig)))
         self._pose_times.append(t)
         self._pose_guess.append(np.array([new.x(), new.y(), new.theta()]))
         self._last_time = t
@@ -377,12 +436,17 @@ class FactorGraphBackend(Backend):
         else:
             pose = np.zeros(3)
         self._new_values.insert(X(0), gtsam.Pose2(*pose))
-        self._new_factors.add(gtsam.PriorFactorPose2(
+        self._queue(gtsam.PriorFactorPose2(
             X(0), gtsam.Pose2(*pose), gtsam.noiseModel.Diagonal.Sigmas(np.array(self.config["pose_prior_sigmas"]))))
         self._pose_times.append(time)
         self._pose_guess.append(pose)
 
-    def _range_factor(self, m: RangeMeasurement, landmark_key: int) -> gtsam.NonlinearFactor:
+    def _queue(self, factor: gtsam.NonlinearFactor, spec: RangeSpec | None = None) -> None:
+        self._new_factors.add(factor)
+        self._new_specs.append(spec)
+
+    def _range_factor(self, m: RangeMeasurement, landmark_key: int) -> tuple[gtsam.NonlinearFactor, RangeSpec | None]:
+        """The range factor of ``m`` and, when it may later be merged into a block, its RangeSpec."""
         noise = self._noise(m.sigma)
         if self.poses_mode == "odometry":
             if not self._pose_times:
@@ -390,22 +454,22 @@ class FactorGraphBackend(Backend):
             pose_key = X(len(self._pose_times) - 1)  # the latest pose at or before m.time
             if self.calibration == "none":
                 return gtsam.RangeFactorWithTransform2D(pose_key, landmark_key, m.range, noise,
-                                                        gtsam.Pose2(*m.sensor_offset, 0.0))
+                                                        gtsam.Pose2(*m.sensor_offset, 0.0)), None
             return calibrated_pose_range_factor(pose_key, landmark_key, self._ensure_calibration(),
-                                                self.calibration, m.sensor_offset, m.range, noise)
+                                                self.calibration, m.sensor_offset, m.range, noise), None
         sensor = m.sensor_position
         if self.calibration == "none":
             return gtsam.RangeFactorWithTransform2D(self._ensure_anchor(), landmark_key, m.range, noise,
-                                                    gtsam.Pose2(sensor[0], sensor[1], 0.0))
-        return calibrated_range_factor(landmark_key, self._ensure_calibration(), self.calibration, sensor,
-                                       m.range, noise)
+                                                    gtsam.Pose2(sensor[0], sensor[1], 0.0)), None
+        spec = RangeSpec(landmark_key, (float(sensor[0]), float(sensor[1])), m.range, m.sigma)
+        return (calibrated_range_factor(landmark_key, self._ensure_calibration(), self.calibration, sensor,
+                                        m.range, noise), spec if self.robust == "none" else None)
 
     def _ensure_anchor(self) -> int:
         if self._anchor_key is None:
             self._anchor_key = A(0)
             self._new_values.insert(A(0), gtsam.Pose2())
-            self._new_factors.add(gtsam.PriorFactorPose2(A(0), gtsam.Pose2(),
-                                                         gtsam.noiseModel.Isotropic.Sigma(3, ANCHOR_SIGMA)))
+            self._queue(gtsam.PriorFactorPose2(A(0), gtsam.Pose2(), gtsam.noiseModel.Isotropic.Sigma(3, ANCHOR_SIGMA)))
         return self._anchor_key
 
     def _ensure_calibration(self) -> int:
@@ -425,13 +489,15 @@ class FactorGraphBackend(Backend):
         state = self._landmarks.get(m.landmark)
         if state is None:
             state = self._landmarks[m.landmark] = LandmarkState(m.landmark, len(self._landmarks))
-        factor = self._range_factor(m, state.key)
+        factor, spec = self._range_factor(m, state.key)
         state.count += 1
         state.last_time = m.time
+        self._range_sum += m.range
+        self._range_count += 1
         if state.in_graph or state.pending:
-            self._new_factors.add(factor)
+            self._queue(factor, spec)
         else:
-            state.waiting.append((m, factor))
+            state.waiting.append((m, factor, spec))
             self._try_initialise(state)
 
     def _try_initialise(self, state: LandmarkState) -> None:
@@ -440,35 +506,34 @@ class FactorGraphBackend(Backend):
         if n < 3 or (n > 64 and n % max(1, n // 32) != 0):
             return
         state.attempts += 1
-        sensors = np.array([m.sensor_position for m, _ in state.waiting])
-        ranges = np.array([m.range for m, _ in state.waiting])
-        weights = 1.0 / np.array([m.sigma for m, _ in state.waiting]) ** 2
+        sensors = np.array([w[0].sensor_position for w in state.waiting])
+        ranges = np.array([w[0].range for w in state.waiting])
+        weights = 1.0 / np.array([w[0].sigma for w in state.waiting]) ** 2
         result = multilaterate(sensors, ranges, weights, min_spread=self.config["min_spread"],
                                max_condition=self.config["max_condition"])
         if not result.ok:
             return
         self._new_values.insert(state.key, np.asarray(result.position, dtype=float))
         if self.prior:
-            self._new_factors.add(gtsam.PriorFactorPoint2(state.key, self.initial_position, self._prior_noise))
+            self._queue(gtsam.PriorFactorPoint2(state.key, self.initial_position, self._prior_noise))
         if self.calibration != "none" and not self._calibration_in_graph:
             initial, priors = self._calibration_initial()
             self._new_values.insert(self._ensure_calibration(), initial)
             for i, (mean, sigma) in enumerate(priors):
                 if sigma is not None:
-                    self._new_factors.add(_component_prior(self._calibration_key, len(priors), i, mean, sigma))
+                    self._queue(_component_prior(self._calibration_key, len(priors), i, mean, sigma))
             self._calibration_in_graph = True
-        for _, factor in state.waiting:
-            self._new_factors.add(factor)
+        for _, factor, spec in state.waiting:
+            self._queue(factor, spec)
         state.waiting = []
         state.pending = True
 
     def _flush(self) -> None:
         """Commit the queued factors and values to the solver, or keep them queued if it fails."""
         if self._new_factors.size() == 0 and self._new_values.size() == 0:
-            self._refresh()
             return
         try:
-            self._commit(self._new_factors, self._new_values)
+            self._commit(self._new_factors, self._new_specs, self._new_values)
         except RuntimeError as exc:
             self.failures += 1
             self.failure = f"{type(exc).__name__}: {str(exc).strip().splitlines()[0] if str(exc) else ''}"
@@ -478,12 +543,12 @@ class FactorGraphBackend(Backend):
             return
         self.failure = None
         self._new_factors = gtsam.NonlinearFactorGraph()
+        self._new_specs = []
         self._new_values = gtsam.Values()
         self._poses_in_graph = len(self._pose_times)
         for state in self._landmarks.values():
             if state.pending:
                 state.pending, state.in_graph = False, True
-        self._refresh()
 
     # ------------------------------------------------------------------ read-outs
     def _calibration_info(self) -> dict[str, float]:

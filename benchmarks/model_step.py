@@ -19,8 +19,9 @@ from frontends.filter_attention import FilterAttentionNet
 from frontends.seldnet import SeldNet
 
 
-def step_rate(model: torch.nn.Module, batch: int, samples: int, steps: int, warmup: int) -> float:
-    """Mean samples/s of MSE forward + backward + Adam step over ``steps`` steps after ``warmup``."""
+def step_rate(model: torch.nn.Module, batch: int, samples: int, steps: int, warmup: int) -> tuple[float, float]:
+    """(samples per wall second, samples per process CPU second) of MSE forward + backward + clipped Adam
+    step, over ``steps`` steps after ``warmup``. On a shared machine the CPU-time figure is the steadier."""
     gen = torch.Generator().manual_seed(0)
     audio = torch.randn(batch, samples, generator=gen)
     target = torch.rand(batch, generator=gen) * 5
@@ -36,10 +37,10 @@ def step_rate(model: torch.nn.Module, batch: int, samples: int, steps: int, warm
 
     for _ in range(warmup):
         one()
-    start = time.perf_counter()
+    start, cpu = time.perf_counter(), time.process_time()
     for _ in range(steps):
         one()
-    return batch * steps / (time.perf_counter() - start)
+    return batch * steps / (time.perf_counter() - start), batch * steps / (time.process_time() - cpu)
 
 
 def main() -> None:
@@ -75,9 +76,11 @@ def main() -> None:
         rows.append(("SeldNet", step_rate(SeldNet(), args.batch, samples, args.steps, args.warmup)))
     print(f"# training step, batch {args.batch} x {args.seconds} s, {args.threads} torch threads, "
           f"torch {torch.__version__}, {platform.processor() or platform.machine()}, {os.cpu_count()} CPUs")
-    print(f"{'variant':<42} {'samples/s':>10} {'s/batch':>8}")
-    for name, rate in rows:
-        print(f"{name:<42} {rate:>10.1f} {args.batch / rate:>8.3f}")
+    print(f"{'variant':<42} {'samples/s':>10} {'s/batch':>8} {'samples/CPU-s':>14}")
+    for name, (rate, cpu_rate) in rows:
+        print(f"{name:<42} {rate:>10.1f} {args.batch / rate:>8.3f} {cpu_rate:>14.1f}")
+    print(f"# load average {os.getloadavg()[0]:.1f} on {os.cpu_count()} CPUs: other processes slow the wall-clock "
+          f"figures; samples/CPU-s x threads bounds the unloaded rate")
 
 
 if __name__ == "__main__":

@@ -139,6 +139,16 @@ def load_checkpoint(path: str | Path) -> dict[str, Any]:
     if not path.is_file():
         raise UserError(f"checkpoint {path} is not a file")
     try:
+        with path.open("rb") as fh:
+            head = fh.read(4)
+    except OSError as exc:
+        raise UserError(f"checkpoint {path} cannot be read: {exc.strerror}") from None
+    if not head:
+        raise UserError(f"checkpoint {path} is empty")
+    if head != b"PK\x03\x04":  # torch.save writes a zip archive
+        raise UserError(f"checkpoint {path} is not a torch checkpoint (no zip archive header; a text file, "
+                        f"a legacy pickle or another format)")
+    try:
         ckpt = torch.load(path, map_location="cpu", weights_only=True)
     except (zipfile.BadZipFile, EOFError, pickle.UnpicklingError, RuntimeError, ValueError, UnicodeDecodeError,
             OSError, AttributeError, KeyError, IndexError, TypeError) as exc:
@@ -146,7 +156,7 @@ def load_checkpoint(path: str | Path) -> dict[str, Any]:
         if "Weights only load failed" in text:
             raise UserError(f"checkpoint {path} holds objects other than plain types and tensors, which "
                             f"weights_only loading refuses (not a mono-ssl checkpoint, or an unsafe file)") from None
-        reason = text.splitlines()[0] if text else type(exc).__name__
+        reason = text.splitlines()[0].split(". ")[0] if text else type(exc).__name__
         raise UserError(f"checkpoint {path} cannot be read (corrupted, truncated, or not a torch file): "
                         f"{reason[:200]}") from None
     return validate_checkpoint(ckpt, str(path))

@@ -28,11 +28,13 @@ def check_audio_tensor(audio: Tensor, n_fft: int) -> Tensor:
     if audio.dim() == 1:
         audio = audio.unsqueeze(0)
     if audio.dim() != 2:
-        raise ValueError(f"audio must be (samples,) or (batch, samples), got shape {tuple(audio.shape)}")
+        raise ValueError(f"audio must be (samples,) or (batch, samples), got {audio.dim()} dimensions")
     if audio.shape[-1] < n_fft:
         raise ValueError(f"audio must have at least n_fft={n_fft} samples (one STFT frame), "
                          f"got {audio.shape[-1]}")
-    return audio.float() if not audio.is_floating_point() else audio
+    if not audio.is_floating_point():
+        audio = audio.float()
+    return audio
 
 
 def complex_stft(audio: Tensor, window: Tensor, n_fft: int, hop: int, n_bins: int) -> Tensor:

@@ -667,12 +667,12 @@ def strip_for_shipping(src: str | Path, dst: str | Path) -> Path:
     return save_checkpoint_atomic(dst, model, extra)
 
 
-def ship_model(src: str | Path, dst: str | Path) -> tuple[Path, Path]:
+def ship_model(src: str | Path, dst: str | Path, notes: str = "") -> tuple[Path, Path]:
     """Write the package model ``dst`` (``.pt``, weights only) and its description ``dst`` with ``.json``.
 
     The description holds the config that trained it, the sigma calibration, the measured validation and test
     metrics (with their sample counts), the training budget (epochs, segments seen, minutes), the date and
-    the machine. ``src`` should have been through :func:`finalize`.
+    the machine, and ``notes`` (caveats of the figures). ``src`` should have been through :func:`finalize`.
     """
     dst = Path(dst).with_suffix(".pt")
     ckpt = read_checkpoint(src)
@@ -703,6 +703,7 @@ def ship_model(src: str | Path, dst: str | Path) -> tuple[Path, Path]:
         "date": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
         "machine": machine_description(),
         "versions": ckpt.get("versions"),
+        "notes": notes or cfg.get("notes", ""),
     }
     strip_for_shipping(src, dst)
     os.chmod(dst, 0o644)  # a package file, readable by everyone (the temporary file was private)

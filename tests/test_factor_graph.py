@@ -13,7 +13,13 @@ import numpy as np
 import pytest
 from gtsam.symbol_shorthand import C, L, X
 
-from backends.factor_graph import calibrated_pose_range_factor, calibrated_range_factor, robust_noise
+from backends.factor_graph import (
+    RangeSpec,
+    calibrated_pose_range_factor,
+    calibrated_range_block,
+    calibrated_range_factor,
+    robust_noise,
+)
 from mono_ssl import (
     ConfigError,
     MeasurementError,
@@ -163,6 +169,27 @@ def test_calibrated_range_jacobian_matches_finite_differences():
     np.testing.assert_allclose(jac[0], numeric, atol=1e-5)
 
 
+@pytest.mark.parametrize("mode", ["scale", "offset", "scale_offset"])
+def test_range_block_equals_the_sum_of_its_single_factors(mode):
+    rng = np.random.default_rng(2)
+    sensors, ranges, sigmas = rng.uniform(-1, 1, (7, 2)), rng.uniform(2, 3, 7), rng.uniform(0.05, 0.2, 7)
+    dim = 2 if mode == "scale_offset" else 1
+    values = gtsam.Values()
+    values.insert(L(0), np.array([2.0, 2.5]))
+    values.insert(C(0), np.array([1.07, 0.2][:dim] if mode != "offset" else [0.2]))
+    singles = gtsam.NonlinearFactorGraph()
+    for m, r, sg in zip(sensors, ranges, sigmas):
+        singles.add(calibrated_range_factor(L(0), C(0), mode, m, r, gtsam.noiseModel.Isotropic.Sigma(1, sg)))
+    block = gtsam.NonlinearFactorGraph()
+    block.add(calibrated_range_block(C(0), mode, [RangeSpec(L(0), tuple(m), r, sg)
+                                                  for m, r, sg in zip(sensors, ranges, sigmas)]))
+    assert block.error(values) == pytest.approx(singles.error(values), rel=1e-12)
+    h_single, eta_single = singles.linearize(values).hessian()
+    h_block, eta_block = block.linearize(values).hessian()
+    np.testing.assert_allclose(h_block, h_single, rtol=1e-10)
+    np.testing.assert_allclose(eta_block, eta_single, rtol=1e-10)
+
+
 # -------------------------------------------------------------------------------------------- calibration
 def _calibration_case(scale, offset, modes, seed=0):
     traj = lawnmower(rate=2.0)
@@ -245,6 +272,24 @@ def test_summarised_isam2_stays_consistent():
         e = est.position - SOURCE
         nees.append(e @ np.linalg.solve(est.covariance, e))
     assert 24.43 / 20 < np.mean(nees) < 59.34 / 20
+
+
+def test_summarised_calibrated_isam2_equals_batch():
+    traj = lawnmower(rate=20.0)
+    source = np.array([5.0, 2.0])
+    rng = np.random.default_rng(1)
+    ranges = 1.07 * true_ranges(traj, source) + 0.2 + 0.1 * rng.standard_normal(len(traj))
+    out = {}
+    for kind in SMOOTHERS:
+        backend = build_backend({"type": kind, "calibration": "scale"})
+        out[kind] = feed(backend, traj, ranges, 0.1, landmark="beacon")
+        if kind == "isam2":
+            assert backend.summaries >= 1
+    a, b = out["isam2"], out["batch"]
+    assert np.hypot(*(a.position - b.position)) < 1e-3
+    np.testing.assert_allclose(a.covariance, b.covariance, rtol=0.02, atol=0.02 * np.max(np.diag(b.covariance)))
+    assert a.info["calibration"]["scale"] == pytest.approx(b.info["calibration"]["scale"], abs=2e-4)
+    assert a.info["calibration"]["scale_sigma"] == pytest.approx(b.info["calibration"]["scale_sigma"], rel=0.02)
 
 
 # ------------------------------------------------------------------------------- indeterminate, bad input
@@ -374,3 +419,36 @@ def test_shipped_config_builds_and_matches_the_declared_defaults(kind):
 def test_each_bad_config_key_gives_a_config_error(kind, config, message):
     with pytest.raises(ConfigError, match=message.replace("(", r"\(").replace(")", r"\)")):
         build_backend({"type": kind, **config})
+
+
+class _FailingOnce:
+    """Wraps an ISAM2 so that its next ``update`` raises as gtsam does on an indeterminate system."""
+
+    def __init__(self, isam):
+        self._isam = isam
+
+    def update(self, *args, **kwargs):
+        self._isam.update(*args, **kwargs)  # the failure happens mid-update: the real state is touched
+        raise RuntimeError("Indeterminant linear system detected while working near variable 0 (injected)")
+
+    def __getattr__(self, name):
+        return getattr(self._isam, name)
+
+
+def test_isam2_failure_after_commits_rebuilds_and_matches_a_clean_run():
+    traj = circle(rate=1.0)
+    ranges = true_ranges(traj, SOURCE) + 0.1 * np.random.default_rng(4).standard_normal(len(traj))
+    ms = [RangeMeasurement(t, p, abs(r), 0.1, OFFSET) for t, p, r in zip(traj.times, traj.poses, ranges)]
+    clean, flaky = build_backend({"type": "isam2"}), build_backend({"type": "isam2"})
+    for k, m in enumerate(ms):
+        clean.update(m)
+        if k == 100:
+            flaky._isam = _FailingOnce(flaky._isam)
+            with pytest.warns(RuntimeWarning, match="injected"):
+                est = flaky.update(m)
+            assert est.info["status"] == "indeterminate"
+        else:
+            est = flaky.update(m)
+    assert flaky.failures == 1 and est.info["status"] == "ok"
+    assert np.hypot(*(est.position - clean.estimate().position)) < 1e-4
+    np.testing.assert_allclose(est.covariance, clean.estimate().covariance, rtol=1e-3)

@@ -23,6 +23,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    import os
     from pathlib import Path
 
     from mono_ssl.paths import find_config
@@ -33,6 +34,8 @@ def run(args: argparse.Namespace) -> int:
     out = Path(args.out) if args.out else Path("runs") / path.stem
     result = train(cfg, out, resume=args.resume, device=args.device, epochs=args.epochs,
                    progress=not args.quiet, finalize_after=not args.no_finalize)
+    if int(os.environ.get("RANK", "0")) != 0:  # under torchrun only the first process reports and ships
+        return 0
     if result.history:
         best = min(result.history, key=lambda h: h["val_mae"])
         print(f"best validation MAE {best['val_mae']:.4f} m at epoch {best['epoch']}; checkpoints in {out}")

@@ -1,0 +1,97 @@
+"""Inference speed of the Filter-Attention front-end: eager vs folded (vs TorchScript), and SeldNet.
+
+Prints per-segment latency at batch 1 on one thread (best of several repeats, 0.2 s segments) and
+batched throughput, for random weights (speed does not depend on them). Outputs of every variant
+are checked against the eager model. Usage::
+
+    python benchmarks/frontend.py [--seconds 0.2] [--batch 64] [--repeats 200] [--threads 1]
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import platform
+import time
+import warnings
+from collections.abc import Callable
+
+import numpy as np
+import torch
+
+from frontends.checkpoint import save_checkpoint
+from frontends.filter_attention import FilterAttentionNet
+from frontends.fused import fuse
+from frontends.seldnet import SeldNet
+
+
+def best_time(fn: Callable[[], object], repeats: int, rounds: int = 5) -> float:
+    """Best mean wall time (s) of ``fn`` over ``rounds`` rounds of ``repeats`` calls, after a warm-up."""
+    for _ in range(max(3, repeats // 10)):
+        fn()
+    best = float("inf")
+    for _ in range(rounds):
+        start = time.perf_counter()
+        for _ in range(repeats):
+            fn()
+        best = min(best, (time.perf_counter() - start) / repeats)
+    return best
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--seconds", type=float, default=0.2)
+    parser.add_argument("--batch", type=int, default=64)
+    parser.add_argument("--repeats", type=int, default=100)
+    parser.add_argument("--threads", type=int, default=1, help="torch threads for the batch-1 latency")
+    parser.add_argument("--batch-threads", type=int, default=2, help="torch threads for batched throughput")
+    args = parser.parse_args()
+    samples = int(round(args.seconds * 16000))
+    torch.manual_seed(0)
+    model = FilterAttentionNet().eval()
+    literal = FilterAttentionNet().eval()
+    literal.load_state_dict(model.state_dict())
+    literal.literal = True
+    fused = fuse(model)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", DeprecationWarning)
+        scripted = torch.jit.freeze(torch.jit.script(fused).eval())
+    seld = SeldNet().eval()
+    one = torch.randn(1, samples, generator=torch.Generator().manual_seed(1))
+    many = torch.randn(args.batch, samples, generator=torch.Generator().manual_seed(2))
+    variants = {"eager literal ops": literal, "eager fast ops": model, "fused": fused,
+                "fused TorchScript (frozen)": scripted, "SeldNet eager": seld}
+    rows = []
+    with torch.inference_mode():
+        reference = model(many)
+        for name, net in variants.items():
+            delta = float((net(many) - reference).abs().max()) if "SeldNet" not in name else float("nan")
+            torch.set_num_threads(args.threads)
+            latency = best_time(lambda net=net: net(one), args.repeats)
+            torch.set_num_threads(args.batch_threads)
+            throughput = args.batch / best_time(lambda net=net: net(many), max(3, args.repeats // 20), rounds=3)
+            rows.append((name, latency * 1e3, throughput, delta))
+    # The whole front-end call (segment checks + fused network) at batch 1.
+    from mono_ssl import build_frontend
+
+    torch.set_num_threads(args.threads)
+    path = save_checkpoint(os.path.join(os.environ.get("TMPDIR", "/tmp"), f"bench_frontend_{os.getpid()}.pt"),
+                           model, extra={"sigma_calibration": {"kind": "affine", "intercept": 0.2, "slope": 0.05,
+                                                               "min": 0.1}})
+    try:
+        frontend = build_frontend({"type": "neural", "checkpoint": str(path)})
+        audio = np.random.default_rng(0).standard_normal(samples) * 0.1
+        fe_latency = best_time(lambda: frontend.estimate(audio, 16000), args.repeats)
+    finally:
+        os.unlink(path)
+    print(f"# inference, {args.seconds} s segments, batch-1 latency on {args.threads} thread(s), batch "
+          f"{args.batch} throughput on {args.batch_threads} thread(s); torch {torch.__version__}, "
+          f"{platform.processor() or platform.machine()}, {os.cpu_count()} CPUs")
+    print(f"{'variant':<30} {'ms/segment (b=1)':>17} {'segments/s (batched)':>21} {'max |delta| m':>14}")
+    for name, ms, rate, delta in rows:
+        print(f"{name:<30} {ms:>17.3f} {rate:>21.0f} {delta:>14.2e}")
+    print(f"{'NeuralFrontend.estimate (fused)':<30} {fe_latency * 1e3:>17.3f}")
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,184 @@
+"""Neural range front-ends: the paper's Filter-Attention network (``neural``) and SeldNet (``seldnet``).
+
+Both load a checkpoint (:mod:`frontends.checkpoint`), check each segment (:mod:`frontends.audio`:
+silence, clipping, too short -> ``None``; NaN/inf, bad shapes -> MeasurementError; other rates are
+resampled to 16 kHz) and return a :class:`~mono_ssl.types.RangeEstimate` in metres.
+
+sigma: from the checkpoint's ``sigma_calibration`` (``max(min, intercept + slope * range)``, fitted
+on validation data by the training code). A checkpoint without one falls back to the constant
+``fallback_sigma`` (1.0 m by default, deliberately conservative), the front-end's
+``sigma_calibrated`` is then False and a warning says so once.
+"""
+
+from __future__ import annotations
+
+import warnings
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+
+from mono_ssl.config import Param, positive
+from mono_ssl.errors import ConfigError, UserError
+from mono_ssl.types import RangeEstimate
+
+from .audio import MIN_SAMPLES, SegmentChecks, prepare_segment
+from .base import RangeFrontend, SegmentContext
+from .checkpoint import build_model, load_checkpoint
+
+#: The shipped Filter-Attention model (written by the training code; see frontends/models/).
+SHIPPED_CHECKPOINT = Path(__file__).resolve().parent / "models" / "filter_attention.pt"
+
+_COMMON_PARAMS: dict[str, Param] = {
+    "channel": Param(None, "int", "channel to use for (samples, channels) input; null: mono input only",
+                     nullable=True),
+    "device": Param("cpu", "str", "torch device to run on, e.g. cpu or cuda:0"),
+    "fallback_sigma": Param(1.0, "float", "sigma (m) when the checkpoint has no sigma calibration",
+                            check=positive, check_doc="> 0"),
+    "silence_level": Param(1e-5, "float", "peak amplitude (full scale 1) below which a segment is silence",
+                           check=lambda v: v >= 0, check_doc=">= 0"),
+    "clip_fraction": Param(0.05, "float", "fraction of samples at the peak above which a segment is clipped",
+                           check=lambda v: 0 < v <= 1, check_doc="in (0, 1]"),
+}
+
+
+def _device(name: str, owner: str) -> torch.device:
+    try:
+        device = torch.device(name)
+    except (RuntimeError, ValueError):
+        raise ConfigError(f"<config>: key 'device' of {owner} must be a torch device such as 'cpu' or "
+                          f"'cuda:0', got {name!r}") from None
+    if device.type == "cuda" and not torch.cuda.is_available():
+        raise ConfigError(f"<config>: key 'device' of {owner} is {name!r} but CUDA is not available here")
+    return device
+
+
+class _CheckpointFrontend(RangeFrontend):
+    """Shared logic: load a checkpoint of ``model_class``, check segments, batch by length, map sigma."""
+
+    model_class = ""
+
+    def __init__(self, checkpoint: str | None, channel: int | None, device: str, fallback_sigma: float,
+                 silence_level: float, clip_fraction: float, fused: bool = False) -> None:
+        owner = f"type {self.type_name!r}"
+        self.device = _device(device, owner)
+        self.channel = channel
+        self.checks = SegmentChecks(silence_level=silence_level, clip_fraction=clip_fraction,
+                                    min_samples=MIN_SAMPLES)
+        path = Path(checkpoint) if checkpoint is not None else self._default_checkpoint()
+        self.checkpoint_path = path
+        ckpt = load_checkpoint(path)
+        if ckpt["model_class"] != self.model_class:
+            raise UserError(f"checkpoint {path} holds a {ckpt['model_class']}, but the {self.type_name!r} "
+                            f"front-end runs a {self.model_class}")
+        model = build_model(ckpt, str(path))
+        self.model_args = dict(ckpt["model_args"])
+        self.metrics = ckpt.get("metrics")
+        self.calibration = ckpt["sigma_calibration"]
+        self.sigma_calibrated = self.calibration is not None
+        self.fallback_sigma = float(fallback_sigma)
+        if not self.sigma_calibrated:
+            warnings.warn(f"checkpoint {path} has no sigma calibration; the {self.type_name!r} front-end "
+                          f"states the constant fallback sigma {self.fallback_sigma} m", stacklevel=3)
+        self.fused = bool(fused)
+        if self.fused:
+            from .fused import fuse
+
+            model = fuse(model)
+        self.model = model.to(self.device).eval()
+
+    def _default_checkpoint(self) -> Path:
+        raise UserError(f"the {self.type_name!r} front-end needs a 'checkpoint' path")
+
+    def sigma_for(self, rng: float) -> float:
+        """The stated standard deviation (m) of a predicted range ``rng`` (m)."""
+        cal = self.calibration
+        if cal is None:
+            return self.fallback_sigma
+        return max(cal["min"], cal["intercept"] + cal["slope"] * rng)
+
+    def _to_estimate(self, rng: float) -> RangeEstimate:
+        rng = max(0.0, float(rng))
+        return RangeEstimate(rng, self.sigma_for(rng))
+
+    def predict(self, segments: Sequence[np.ndarray]) -> np.ndarray:
+        """Raw network output (m) for prepared 16 kHz segments, batched by equal length."""
+        out = np.empty(len(segments))
+        by_length: dict[int, list[int]] = {}
+        for i, seg in enumerate(segments):
+            by_length.setdefault(len(seg), []).append(i)
+        with torch.inference_mode():
+            for idx in by_length.values():
+                batch = torch.from_numpy(np.stack([segments[i] for i in idx])).to(self.device)
+                out[idx] = self.model(batch).double().cpu().numpy()
+        return out
+
+    def estimate(self, audio: np.ndarray, fs: int, context: SegmentContext | None = None) -> RangeEstimate | None:
+        """Range and sigma (m) of one segment sampled at ``fs`` Hz, or None if it has no usable signal."""
+        segment, _ = prepare_segment(audio, fs, self.channel, self.checks)
+        if segment is None:
+            return None
+        return self._to_estimate(self.predict([segment])[0])
+
+    def estimate_batch(self, segments: Sequence[np.ndarray], fs: int,
+                       contexts: Sequence[SegmentContext | None] | None = None) -> list[RangeEstimate | None]:
+        """Like :meth:`estimate` for many segments, in one forward pass per distinct length."""
+        prepared = [prepare_segment(seg, fs, self.channel, self.checks)[0] for seg in segments]
+        valid = [i for i, seg in enumerate(prepared) if seg is not None]
+        results: list[RangeEstimate | None] = [None] * len(prepared)
+        if valid:
+            ranges = self.predict([prepared[i] for i in valid])  # type: ignore[misc]
+            for i, rng in zip(valid, ranges):
+                results[i] = self._to_estimate(rng)
+        return results
+
+    def describe(self) -> dict[str, Any]:
+        """What the front-end runs: checkpoint, model, sigma source and calibration."""
+        return {"type": self.type_name, "checkpoint": str(self.checkpoint_path), "model_class": self.model_class,
+                "fused": self.fused, "sigma": "calibrated" if self.sigma_calibrated else "fallback constant",
+                "sigma_calibration": self.calibration, "fallback_sigma": self.fallback_sigma,
+                "metrics": self.metrics}
+
+
+class NeuralFrontend(_CheckpointFrontend):
+    """The paper's Filter-Attention network (:class:`~frontends.filter_attention.FilterAttentionNet`).
+
+    ``checkpoint: null`` loads the model shipped in ``frontends/models/filter_attention.pt``;
+    ``fused: true`` runs the folded inference network (:mod:`frontends.fused`, same outputs, faster).
+    """
+
+    type_name = "neural"
+    model_class = "FilterAttentionNet"
+    params = {
+        "checkpoint": Param(None, "str", "checkpoint path; null: the shipped model", nullable=True),
+        **_COMMON_PARAMS,
+        "fused": Param(True, "bool", "run the folded inference network (same outputs, faster)"),
+    }
+
+    def __init__(self, checkpoint: str | None = None, channel: int | None = None, device: str = "cpu",
+                 fallback_sigma: float = 1.0, silence_level: float = 1e-5, clip_fraction: float = 0.05,
+                 fused: bool = True) -> None:
+        super().__init__(checkpoint, channel, device, fallback_sigma, silence_level, clip_fraction, fused)
+
+    def _default_checkpoint(self) -> Path:
+        if not SHIPPED_CHECKPOINT.is_file():
+            raise UserError(f"the shipped model {SHIPPED_CHECKPOINT} is not installed; train one "
+                            f"(mono-ssl train) and pass its path as the front-end's 'checkpoint'")
+        return SHIPPED_CHECKPOINT
+
+
+class SeldNetFrontend(_CheckpointFrontend):
+    """The SeldNet baseline (:class:`~frontends.seldnet.SeldNet`); ``checkpoint`` is required."""
+
+    type_name = "seldnet"
+    model_class = "SeldNet"
+    params = {
+        "checkpoint": Param(doc="checkpoint path of a trained SeldNet", kind="str"),
+        **_COMMON_PARAMS,
+    }
+
+    def __init__(self, checkpoint: str, channel: int | None = None, device: str = "cpu",
+                 fallback_sigma: float = 1.0, silence_level: float = 1e-5, clip_fraction: float = 0.05) -> None:
+        super().__init__(checkpoint, channel, device, fallback_sigma, silence_level, clip_fraction, fused=False)
