@@ -16,9 +16,11 @@ One graph, two solvers. Variables (keys from gtsam symbol shorthands):
 Each measurement adds a range factor from the sensor (the robot pose composed with the sensor offset,
 paper eq. 2) to the landmark, with a Gaussian noise model of the measurement's sigma, optionally wrapped
 in ``gtsam.noiseModel.Robust`` (Huber, Cauchy or Tukey). With calibration the factor is a
-``CustomFactor`` with analytic Jacobians; with known poses and Gaussian noise the solvers merge committed
-ones into blocks of ``BLOCK_SIZE`` (one vectorised ``CustomFactor`` each, exactly the same cost function),
-so that relinearising costs one Python call per block rather than one per measurement.
+``CustomFactor`` with analytic Jacobians. With known poses and Gaussian noise the solvers merge committed
+single range factors into blocks of ``BLOCK_SIZE`` (one vectorised ``CustomFactor`` each, exactly the
+same cost function): relinearising then costs one Python call per block rather than one per measurement.
+``isam2`` merges only calibrated factors (its uncalibrated singles are C++ and it summarises them
+anyway); ``batch`` merges both.
 
 Initialisation: a landmark's measurements are held back until linear least-squares multilateration
 (:func:`mono_ssl.geometry.multilaterate`) over their sensor positions succeeds (``result.ok``); the
@@ -206,7 +208,7 @@ def calibrated_pose_range_factor(pose_key: int, landmark_key: int, calibration_k
     return gtsam.CustomFactor(noise, [pose_key, landmark_key, calibration_key], error)
 
 
-#: Known poses with calibration and Gaussian noise: committed single range factors are merged into
+#: Known poses and Gaussian noise: committed single range factors are merged into
 #: blocks of this many (one vectorised CustomFactor each), so relinearising costs one Python call per
 #: block rather than per measurement.
 BLOCK_SIZE = 25
@@ -222,11 +224,12 @@ class RangeSpec:
     sigma: float  # m
 
 
-def calibrated_range_block(calibration_key: int, calibration: str, specs: list[RangeSpec]) -> gtsam.CustomFactor:
-    """Many calibrated known-pose ranges to one landmark as ONE factor (vectorised error and Jacobians).
+def range_block(calibration_key: int | None, calibration: str, specs: list[RangeSpec]) -> gtsam.CustomFactor:
+    """Many known-pose ranges to one landmark as ONE factor (vectorised error and Jacobians).
 
-    Exactly the sum of the single factors with Gaussian noise (a diagonal model of their sigmas); not
-    for robust models, whose m-estimator would act on the whole block's norm.
+    ``calibration`` ``none`` (keys ``[L]``, ``calibration_key`` unused) or a calibration mode (keys
+    ``[L, C]``). Exactly the sum of the single factors with Gaussian noise (a diagonal model of their
+    sigmas); not for robust models, whose m-estimator would act on the whole block's norm.
     """
     landmark_key = specs[0].landmark_key
     if any(sp.landmark_key != landmark_key for sp in specs):
@@ -235,9 +238,11 @@ def calibrated_range_block(calibration_key: int, calibration: str, specs: list[R
     measured = np.array([sp.range for sp in specs])
     noise = gtsam.noiseModel.Diagonal.Sigmas(np.array([sp.sigma for sp in specs]))
     ones = np.ones((len(specs), 1))
+    calibrated = calibration != "none"
 
     def error(this: gtsam.CustomFactor, values: gtsam.Values, jacobians: list | None) -> np.ndarray:
-        scale, offset = _calibration_terms(calibration, values.atVector(calibration_key))
+        scale, offset = (_calibration_terms(calibration, values.atVector(calibration_key)) if calibrated
+                         else (1.0, 0.0))
         delta = np.asarray(values.atPoint2(landmark_key)) - sensors
         d = np.hypot(delta[:, 0], delta[:, 1])
         if jacobians is not None:
@@ -247,11 +252,12 @@ def calibrated_range_block(calibration_key: int, calibration: str, specs: list[R
                 jacobians[1] = d[:, None]
             elif calibration == "offset":
                 jacobians[1] = ones
-            else:
+            elif calibrated:
                 jacobians[1] = np.column_stack([d, ones[:, 0]])
         return scale * d + offset - measured
 
-    return gtsam.CustomFactor(noise, [landmark_key, calibration_key], error)
+    keys = [landmark_key, calibration_key] if calibrated else [landmark_key]
+    return gtsam.CustomFactor(noise, keys, error)
 
 
 @dataclass
@@ -458,12 +464,13 @@ class FactorGraphBackend(Backend):
             return calibrated_pose_range_factor(pose_key, landmark_key, self._ensure_calibration(),
                                                 self.calibration, m.sensor_offset, m.range, noise), None
         sensor = m.sensor_position
+        spec = (RangeSpec(landmark_key, (float(sensor[0]), float(sensor[1])), m.range, m.sigma)
+                if self.robust == "none" else None)
         if self.calibration == "none":
             return gtsam.RangeFactorWithTransform2D(self._ensure_anchor(), landmark_key, m.range, noise,
-                                                    gtsam.Pose2(sensor[0], sensor[1], 0.0)), None
-        spec = RangeSpec(landmark_key, (float(sensor[0]), float(sensor[1])), m.range, m.sigma)
-        return (calibrated_range_factor(landmark_key, self._ensure_calibration(), self.calibration, sensor,
-                                        m.range, noise), spec if self.robust == "none" else None)
+                                                    gtsam.Pose2(sensor[0], sensor[1], 0.0)), spec
+        return calibrated_range_factor(landmark_key, self._ensure_calibration(), self.calibration, sensor,
+                                       m.range, noise), spec
 
     def _ensure_anchor(self) -> int:
         if self._anchor_key is None:
@@ -473,7 +480,7 @@ class FactorGraphBackend(Backend):
         return self._anchor_key
 
     def _ensure_calibration(self) -> int:
-        # The key is fixed; the variable and its priors enter the graph with the first landmark (see _initialise).
+        # The key is fixed; the variable and its priors enter the graph with the first landmark (_try_initialise).
         if self._calibration_key is None:
             self._calibration_key = C(0)
         return self._calibration_key

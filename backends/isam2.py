@@ -26,7 +26,7 @@ import numpy as np
 from mono_ssl.config import Param, positive
 from mono_ssl.errors import EstimationError
 
-from .factor_graph import BLOCK_SIZE, GRAPH_PARAMS, FactorGraphBackend, RangeSpec, calibrated_range_block
+from .factor_graph import BLOCK_SIZE, GRAPH_PARAMS, FactorGraphBackend, RangeSpec, range_block
 
 #: Forced relinearisations after a landmark enters the graph: iSAM2 takes one Gauss-Newton step per
 #: update, and the multilateration guess can be decimetres off with noisy ranges.
@@ -89,7 +89,7 @@ class ISAM2Backend(FactorGraphBackend):
             raise
         for i, index in enumerate(result.getNewFactorsIndices()):
             self._factors[index] = factors.at(i)
-            if specs[i] is not None:
+            if specs[i] is not None and self.calibration != "none":  # uncalibrated singles are C++ already
                 self._singles.append((index, specs[i]))
         self._theta.insert(values)
         self._active += factors.size()
@@ -111,7 +111,7 @@ class ISAM2Backend(FactorGraphBackend):
             by_landmark.setdefault(spec.landmark_key, []).append(spec)
         blocks = gtsam.NonlinearFactorGraph()
         for group in by_landmark.values():
-            blocks.add(calibrated_range_block(self._calibration_key, self.calibration, group))
+            blocks.add(range_block(self._calibration_key, self.calibration, group))
         removed = [index for index, _ in self._singles]
         try:
             result = self._isam.update(blocks, gtsam.Values(), removed)

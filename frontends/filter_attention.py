@@ -132,16 +132,16 @@ class _LastDimPReLU(torch.autograd.Function):
     def backward(ctx, grad: Tensor) -> tuple[Tensor, Tensor]:
         x, weight = ctx.saved_tensors
         grad = grad.contiguous()
-        positive = torch.relu(x)
-        passed = torch.ops.aten.threshold_backward(grad, x, 0.0)  # grad where x > 0, else 0
+        negative = torch.minimum(x, x.new_zeros(()))  # min(x, 0): d/dw = sum grad * min(x, 0)
         c = weight.numel()
-        w = weight.reshape(()) if c == 1 else weight  # a 0-dim tensor is broadcast as a scalar: much faster
-        # d/dx = 1 (x > 0) or w (x <= 0):  grad * w + (1 - w) * passed
-        grad_x = torch.addcmul(grad * w, passed, 1.0 - w)
-        if c == 1:  # d/dw = sum grad * min(x, 0)
-            grad_w = (torch.dot(grad.view(-1), x.reshape(-1)) - torch.dot(grad.view(-1), positive.view(-1))).view(1)
+        if c == 1:
+            # One slope: torch's leaky-ReLU backward is a single fast pass for d/dx.
+            grad_x = torch.ops.aten.leaky_relu_backward(grad, x, float(weight), False)
+            grad_w = torch.dot(grad.view(-1), negative.view(-1)).view(1)
         else:
-            grad_w = (grad * (x - positive)).view(-1, c).sum(0)
+            passed = torch.ops.aten.threshold_backward(grad, x, 0.0)  # grad where x > 0, else 0
+            grad_x = torch.addcmul(passed, grad - passed, weight)  # grad (x > 0) or w * grad (x <= 0)
+            grad_w = (grad * negative).view(-1, c).sum(0)
         return grad_x, grad_w
 
 

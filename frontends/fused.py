@@ -6,9 +6,11 @@ depth-wise branches and their grouped fusion are linear, so (per block)
 * 1x1 conv + BN             -> one matrix product (BN folded into the weights),
 * 1x3, 3x7, 7x15 depth-wise + grouped 3->1 fusion + BN -> one 7x15 depth-wise convolution,
 
-and activations stay time-major (B, T, F, C) so every 1x1 conv is a plain matrix product and the
-depth-wise conv runs on a channels-last view. The attention normalisations depend on the data and
-stay. Outputs equal the eager model's to float rounding (tests check |delta| < 1e-4 m).
+and the Q, K and V convolutions of all heads become one matrix product. Activations stay
+channel-major (B, C, F, T): each head's Q, K and V is then a contiguous block, so attention needs no
+reshuffling (at batch 1 the op count, not arithmetic, sets the latency). The attention
+normalisations depend on the data and stay. Outputs equal the eager model's to float rounding
+(tests check |delta| < 1e-4 m).
 :class:`FusedFilterAttentionNet` is TorchScript-compatible (``torch.jit.script``).
 """
 
@@ -61,7 +63,7 @@ class FusedFilterAttentionNet(nn.Module):
         self.channels = model.input_conv.out_channels
         self.qk_channels = 2 * first.query.out_channels
         kh, kw = model.blocks[0].filter.big_kernel
-        self.pad_t, self.pad_f = kw // 2, kh // 2
+        self.pad_f, self.pad_t = kh // 2, kw // 2
         self.norm_eps = first.query_norm.eps
         self.channel_eps = model.blocks[0].norm.eps
         with torch.no_grad():
@@ -70,8 +72,8 @@ class FusedFilterAttentionNet(nn.Module):
             self.register_buffer("in_w", w)
             self.register_buffer("in_b", b)
             self.register_buffer("in_a", model.input_act.weight.reshape(()).clone())
-            names = ("pw_w", "pw_b", "pw_a", "dw_w", "dw_b", "dw_a", "qk_w", "qk_b", "qk_s", "qk_g", "qk_h",
-                     "v_w", "v_b", "v_s", "v_g", "v_h", "pr_w", "pr_b", "pr_a", "pr_g", "pr_h", "cn_g", "cn_h")
+            names = ("pw_w", "pw_b", "pw_a", "dw_w", "dw_b", "dw_a", "qkv_w", "qkv_b", "qkv_s", "qk_g", "qk_h",
+                     "v_g", "v_h", "pr_w", "pr_b", "pr_a", "pr_g", "pr_h", "cn_g", "cn_h")
             stacks: dict[str, list[Tensor]] = {n: [] for n in names}
             for block in model.blocks:
                 fp, at = block.filter, block.attention
@@ -81,18 +83,15 @@ class FusedFilterAttentionNet(nn.Module):
                 stacks["pw_a"].append(fp.pointwise_act.weight.reshape(()))
                 dw, db = fp.folded_depthwise()
                 scale, shift = _bn_scale_shift(fp.fusion_bn)
-                stacks["dw_w"].append((dw * scale.view(-1, 1, 1, 1)).transpose(2, 3).contiguous())  # (C,1,T,F)
+                stacks["dw_w"].append((dw * scale.view(-1, 1, 1, 1)).contiguous())  # (C, 1, kF, kT)
                 stacks["dw_b"].append(db * scale + shift)
                 stacks["dw_a"].append(fp.fusion_act.weight.reshape(()))
-                stacks["qk_w"].append(torch.cat((at.query.weight, at.key.weight)).flatten(1))
-                stacks["qk_b"].append(torch.cat((at.query.bias, at.key.bias)))
-                stacks["qk_s"].append(torch.cat((at.query_act.per_channel(), at.key_act.per_channel())))
+                stacks["qkv_w"].append(torch.cat((at.query.weight, at.key.weight, at.value.weight)).flatten(1))
+                stacks["qkv_b"].append(torch.cat((at.query.bias, at.key.bias, at.value.bias)))
+                stacks["qkv_s"].append(torch.cat((at.query_act.per_channel(), at.key_act.per_channel(),
+                                                  at.value_act.per_channel())))
                 stacks["qk_g"].append(torch.cat((at.query_norm.weight, at.key_norm.weight)))
                 stacks["qk_h"].append(torch.cat((at.query_norm.bias, at.key_norm.bias)))
-                w, b = _fold_pointwise(at.value)
-                stacks["v_w"].append(w)
-                stacks["v_b"].append(b)
-                stacks["v_s"].append(at.value_act.per_channel())
                 stacks["v_g"].append(at.value_norm.weight)
                 stacks["v_h"].append(at.value_norm.bias)
                 w, b = _fold_pointwise(at.project)
@@ -114,9 +113,26 @@ class FusedFilterAttentionNet(nn.Module):
             p.requires_grad_(False)
         self.eval()
 
-    def _heads(self, x: Tensor) -> Tensor:
-        b, t, f, _ = x.shape
-        return x.reshape(b, t, f, self.n_heads, -1).permute(0, 3, 1, 2, 4).reshape(b, self.n_heads, t, -1)
+    def _pointwise(self, x: Tensor, weight: Tensor, bias: Tensor) -> Tensor:
+        """A folded 1x1 conv on (B, C, F, T): one matrix product over the channel dim."""
+        b, _, f, t = x.shape
+        out = torch.baddbmm(bias.view(1, -1, 1).expand(b, -1, f * t), weight.expand(b, -1, -1), x.reshape(b, -1, f * t))
+        return out.view(b, -1, f, t)
+
+    def _normalise(self, g: Tensor, eps: float) -> Tensor:
+        """(N, n, T) -> zero mean, unit variance over dim 1. The statistics are matrix products with a
+        ones vector: strided reductions over a non-last dim are several times slower at these sizes."""
+        n = g.shape[1]
+        ones = torch.full((1, 1, n), 1.0 / n, dtype=g.dtype, device=g.device).expand(g.shape[0], 1, n)
+        centred = g - torch.bmm(ones, g)
+        var = torch.bmm(ones, centred * centred)
+        return centred * torch.rsqrt(var + eps)
+
+    def _frame_norm(self, x: Tensor, groups: int, gain: Tensor, shift: Tensor) -> Tensor:
+        """Normalise each group of channels over (channels, F) per frame; gain and shift per channel."""
+        b, c, f, t = x.shape
+        g = self._normalise(x.reshape(b * groups, -1, t), self.norm_eps)
+        return torch.addcmul(shift.view(1, c, 1, 1), g.view(b, c, f, t), gain.view(1, c, 1, 1))
 
     def frame_distances(self, audio: Tensor) -> Tensor:
         """Distance per STFT frame (batch, frames) in metres."""
@@ -126,34 +142,33 @@ class FusedFilterAttentionNet(nn.Module):
                                       power=self.power)
         b, t = x.shape[0], x.shape[-1]
         f, c = self.subband_bins, self.channels
-        h = x.reshape(b, 4 * self.n_subbands, f, t).permute(0, 3, 2, 1)  # (B, T, F, 4N)
-        h = F.prelu(F.linear(h, self.in_w, self.in_b), self.in_a)
+        # Channel-major (B, C, F, T) throughout: every head's Q, K and V is then a contiguous
+        # (channels * F, T) block, so attention needs no reshuffling, and 1x1 convs are plain GEMMs.
+        h = F.prelu(self._pointwise(x.reshape(b, 4 * self.n_subbands, f, t), self.in_w, self.in_b), self.in_a)
         nqk = self.qk_channels
         half = nqk // 2
+        heads = self.n_heads
         for i in range(self.n_blocks):
             # Filter Process: 1x1 conv + BN, PReLU, folded depth-wise + fusion + BN, PReLU, residual.
-            y = F.prelu(F.linear(h, self.pw_w[i], self.pw_b[i]), self.pw_a[i])
-            z = F.conv2d(y.permute(0, 3, 1, 2), self.dw_w[i], self.dw_b[i], padding=(self.pad_t, self.pad_f),
-                         groups=c)
-            h = h + F.prelu(z, self.dw_a[i]).permute(0, 2, 3, 1)
-            # Self-attention along time.
-            qk = F.prelu(F.linear(h, self.qk_w[i], self.qk_b[i]).permute(0, 3, 1, 2), self.qk_s[i])
-            qk = F.group_norm(qk.permute(0, 2, 3, 1).reshape(b * t, f, 1, nqk).permute(0, 3, 1, 2),
-                              2 * self.n_heads, self.qk_g[i], self.qk_h[i], self.norm_eps)
-            qk = qk.permute(0, 2, 3, 1).reshape(b, t, f, nqk)
-            v = F.prelu(F.linear(h, self.v_w[i], self.v_b[i]).permute(0, 3, 1, 2), self.v_s[i])
-            v = F.group_norm(v.permute(0, 2, 3, 1).reshape(b * t, f, 1, c).permute(0, 3, 1, 2), self.n_heads,
-                             self.v_g[i], self.v_h[i], self.norm_eps)
-            v = v.permute(0, 2, 3, 1).reshape(b, t, f, c)
-            att = F.scaled_dot_product_attention(self._heads(qk[..., :half]), self._heads(qk[..., half:]),
-                                                 self._heads(v))
-            att = att.reshape(b, self.n_heads, t, f, -1).permute(0, 2, 3, 1, 4).reshape(b, t, f, c)
-            p = F.prelu(F.linear(att, self.pr_w[i], self.pr_b[i]), self.pr_a[i])
-            p = F.group_norm(p.reshape(b * t, f, 1, c).permute(0, 3, 1, 2), 1, self.pr_g[i], self.pr_h[i],
-                             self.norm_eps)
-            h = h + p.permute(0, 2, 3, 1).reshape(b, t, f, c)
-            h = F.layer_norm(h, [c], self.cn_g[i], self.cn_h[i], self.channel_eps)
-        y = F.linear(h, self.out_w, self.out_b).squeeze(-1)  # (B, T, F)
+            y = F.prelu(self._pointwise(h, self.pw_w[i], self.pw_b[i]), self.pw_a[i])
+            # mkldnn's depth-wise conv is ~15x faster on channels-last input than on NCHW here.
+            z = F.conv2d(y.contiguous(memory_format=torch.channels_last), self.dw_w[i], self.dw_b[i],
+                         padding=(self.pad_f, self.pad_t), groups=c)
+            h = h + F.prelu(z, self.dw_a[i]).contiguous()
+            # Self-attention along time: Q, K and V of all heads from one matrix product.
+            qkv = F.prelu(self._pointwise(h, self.qkv_w[i], self.qkv_b[i]), self.qkv_s[i])
+            qk = self._frame_norm(qkv[:, :nqk], 2 * heads, self.qk_g[i], self.qk_h[i])
+            v = self._frame_norm(qkv[:, nqk:], heads, self.v_g[i], self.v_h[i]).reshape(b, heads, -1, t)
+            q = qk[:, :half].reshape(b, heads, -1, t)
+            k = qk[:, half:].reshape(b, heads, -1, t)
+            scores = torch.matmul(q.transpose(-1, -2), k) * (q.shape[2] ** -0.5)  # (B, H, T, T)
+            att = torch.matmul(v, torch.softmax(scores, dim=-1).transpose(-1, -2))  # (B, H, C/H * F, T)
+            p = F.prelu(self._pointwise(att.reshape(b, c, f, t), self.pr_w[i], self.pr_b[i]), self.pr_a[i])
+            h = h + self._frame_norm(p, 1, self.pr_g[i], self.pr_h[i])
+            # Channel norm: over C at every (f, t).
+            hn = self._normalise(h.reshape(b, c, f * t), self.channel_eps).view(b, c, f, t)
+            h = torch.addcmul(self.cn_h[i].view(1, c, 1, 1), hn, self.cn_g[i].view(1, c, 1, 1))
+        y = self._pointwise(h, self.out_w, self.out_b).reshape(b, f, t).transpose(1, 2)  # (B, T, F)
         out, _ = self.gru(y)
         return F.relu(self.regressor(out)).squeeze(-1)
 

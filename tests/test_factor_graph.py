@@ -11,13 +11,13 @@ import warnings
 import gtsam
 import numpy as np
 import pytest
-from gtsam.symbol_shorthand import C, L, X
+from gtsam.symbol_shorthand import A, C, L, X
 
 from backends.factor_graph import (
     RangeSpec,
     calibrated_pose_range_factor,
-    calibrated_range_block,
     calibrated_range_factor,
+    range_block,
     robust_noise,
 )
 from mono_ssl import (
@@ -169,25 +169,37 @@ def test_calibrated_range_jacobian_matches_finite_differences():
     np.testing.assert_allclose(jac[0], numeric, atol=1e-5)
 
 
-@pytest.mark.parametrize("mode", ["scale", "offset", "scale_offset"])
+@pytest.mark.parametrize("mode", ["none", "scale", "offset", "scale_offset"])
 def test_range_block_equals_the_sum_of_its_single_factors(mode):
     rng = np.random.default_rng(2)
     sensors, ranges, sigmas = rng.uniform(-1, 1, (7, 2)), rng.uniform(2, 3, 7), rng.uniform(0.05, 0.2, 7)
-    dim = 2 if mode == "scale_offset" else 1
     values = gtsam.Values()
     values.insert(L(0), np.array([2.0, 2.5]))
-    values.insert(C(0), np.array([1.07, 0.2][:dim] if mode != "offset" else [0.2]))
+    values.insert(C(0), {"none": [1.0], "scale": [1.07], "offset": [0.2], "scale_offset": [1.07, 0.2]}[mode])
+    values.insert(A(0), gtsam.Pose2())
     singles = gtsam.NonlinearFactorGraph()
     for m, r, sg in zip(sensors, ranges, sigmas):
-        singles.add(calibrated_range_factor(L(0), C(0), mode, m, r, gtsam.noiseModel.Isotropic.Sigma(1, sg)))
+        noise = gtsam.noiseModel.Isotropic.Sigma(1, sg)
+        if mode == "none":  # the anchored C++ factor the backends use without calibration
+            singles.add(gtsam.RangeFactorWithTransform2D(A(0), L(0), r, noise, gtsam.Pose2(m[0], m[1], 0.0)))
+        else:
+            singles.add(calibrated_range_factor(L(0), C(0), mode, m, r, noise))
     block = gtsam.NonlinearFactorGraph()
-    block.add(calibrated_range_block(C(0), mode, [RangeSpec(L(0), tuple(m), r, sg)
-                                                  for m, r, sg in zip(sensors, ranges, sigmas)]))
+    block.add(range_block(C(0), mode, [RangeSpec(L(0), tuple(m), r, sg) for m, r, sg in zip(sensors, ranges, sigmas)]))
     assert block.error(values) == pytest.approx(singles.error(values), rel=1e-12)
-    h_single, eta_single = singles.linearize(values).hessian()
-    h_block, eta_block = block.linearize(values).hessian()
-    np.testing.assert_allclose(h_block, h_single, rtol=1e-10)
-    np.testing.assert_allclose(eta_block, eta_single, rtol=1e-10)
+    keys = [L(0)] if mode == "none" else [L(0), C(0)]  # compare on the block's own variables
+    h_single, eta_single = singles.linearize(values).hessian(_ordering(keys + ([A(0)] if mode == "none" else [])))
+    h_block, eta_block = block.linearize(values).hessian(_ordering(keys))
+    n = h_block.shape[0]
+    np.testing.assert_allclose(h_block, h_single[:n, :n], rtol=1e-10)
+    np.testing.assert_allclose(eta_block, eta_single[:n], rtol=1e-10)
+
+
+def _ordering(keys):
+    order = gtsam.Ordering()
+    for key in keys:
+        order.push_back(key)
+    return order
 
 
 # -------------------------------------------------------------------------------------------- calibration
@@ -412,6 +424,12 @@ def test_shipped_config_builds_and_matches_the_declared_defaults(kind):
         ("isam2", {"summarize_every": -1}, "key 'summarize_every' of type 'isam2' must be >= 0"),
         ("isam2", {"summarize_tolerance": 0.0}, "key 'summarize_tolerance' of type 'isam2' must be > 0"),
         ("batch", {"max_iterations": 0}, "key 'max_iterations' of type 'batch' must be >= 1"),
+        ("batch", {"relative_tolerance": -1.0}, "key 'relative_tolerance' of type 'batch' must be > 0"),
+        ("batch", {"absolute_tolerance": 0.0}, "key 'absolute_tolerance' of type 'batch' must be > 0"),
+        ("isam2", {"initial_pose": [0.0, 0.0]}, "key 'initial_pose' of type 'isam2' must be a list of 3"),
+        ("batch", {"min_spread": 0.0}, "key 'min_spread' of type 'batch' must be > 0"),
+        ("isam2", {"max_condition": -5.0}, "key 'max_condition' of type 'isam2' must be > 0"),
+        ("isam2", {"poses": 1}, "key 'poses' of type 'isam2' must be a string"),
         ("batch", {"summarize_every": 100}, "unknown key 'summarize_every' for type 'batch'; allowed keys:"),
         ("isam2", {"max_iterations": 5}, "unknown key 'max_iterations' for type 'isam2'; allowed keys:"),
     ],
@@ -452,3 +470,13 @@ def test_isam2_failure_after_commits_rebuilds_and_matches_a_clean_run():
     assert flaky.failures == 1 and est.info["status"] == "ok"
     assert np.hypot(*(est.position - clean.estimate().position)) < 1e-4
     np.testing.assert_allclose(est.covariance, clean.estimate().covariance, rtol=1e-3)
+
+
+def test_config_error_from_a_file_says_where(tmp_path):
+    path = tmp_path / "smoother.yaml"
+    path.write_text("type: isam2\nrobust: none\nrobust_param: 2.0\n")
+    with pytest.raises(ConfigError, match=r"smoother\.yaml:3: key 'robust_param' of type 'isam2' is 2\.0"):
+        build_backend(load_config(path))
+    path.write_text("type: batch\ncalibration: scale\nscale_prior_sigma: 0\n")
+    with pytest.raises(ConfigError, match=r"smoother\.yaml:3: key 'scale_prior_sigma' of type 'batch' must be > 0"):
+        build_backend(load_config(path))

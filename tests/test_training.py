@@ -237,3 +237,17 @@ def test_shipped_model_is_weights_only_with_its_description(tiny_run, tmp_path):
     assert info["training"]["segments_seen"] == 2 * info["train_config"]["epoch_samples"]
     assert info["metrics"]["test"]["synthetic"]["n"] == info["train_config"]["test_samples"]
     assert info["parameters"] == sum(p.numel() for p in result.model.parameters())
+
+
+def test_compare_frontends_trains_both_with_one_recipe(tmp_path, capsys):
+    rc = main(["compare-frontends", "--config", str(TINY), "--out", str(tmp_path), "--quiet", "--epochs", "1",
+               "--device", "cpu"])
+    assert rc == 0
+    printed = capsys.readouterr().out
+    rows = {r["model"]: r for r in json.loads((tmp_path / "comparison.json").read_text())["rows"]}
+    assert set(rows) == {"filter_attention", "seldnet"}
+    assert rows["filter_attention"]["parameters"] == sum(
+        p.numel() for p in build_network("filter_attention", load_train_config(TINY)["model_args"]).parameters())
+    assert rows["seldnet"]["parameters"] > 100 * rows["filter_attention"]["parameters"]
+    assert all(r["epochs"] == 1 and r["test_samples"] == 32 and r["macs"] > 0 for r in rows.values())
+    assert "Table II comparison on synthetic" in printed and "seldnet" in printed

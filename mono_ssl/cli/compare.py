@@ -132,7 +132,6 @@ def units(plan: Mapping[str, Any]) -> list[tuple[int, str, str, int]]:
 
 
 _FRONTEND_CACHE: dict[str, Any] = {}
-_IN_WORKER = False
 
 
 def _frontend(cfg: Mapping[str, Any]) -> Any:
@@ -144,8 +143,10 @@ def _frontend(cfg: Mapping[str, Any]) -> Any:
     key = repr(sorted(cfg.items()))
     if key not in _FRONTEND_CACHE:
         _FRONTEND_CACHE[key] = build_frontend(cfg)
-        if _IN_WORKER and "torch" in sys.modules:
-            sys.modules["torch"].set_num_threads(1)  # one worker per core: intra-op threads would oversubscribe
+        if "torch" in sys.modules:
+            # Per-segment work is too small to share between threads (see demo.limit_threads), and
+            # workers already occupy the cores.
+            sys.modules["torch"].set_num_threads(1)
     return _FRONTEND_CACHE[key]
 
 
@@ -197,11 +198,6 @@ def run_unit(plan: Mapping[str, Any], unit: tuple[int, str, str, int]) -> list[d
                 "frontend_ms_per_segment": 1e3 * stats.frontend_seconds / max(stats.segments, 1),
             })
     return rows
-
-
-def _init_worker() -> None:
-    global _IN_WORKER
-    _IN_WORKER = True
 
 
 def _run_unit_star(job: tuple[Mapping[str, Any], tuple[int, str, str, int]]) -> list[dict[str, Any]]:
@@ -308,7 +304,7 @@ def run(args: argparse.Namespace) -> int:
         for job in tqdm(jobs, desc="compare", unit="rec"):
             rows += run_unit(*job)
     else:
-        with mp.get_context("spawn").Pool(args.workers, initializer=_init_worker) as pool:
+        with mp.get_context("spawn").Pool(args.workers) as pool:
             for part in tqdm(pool.imap_unordered(_run_unit_star, jobs), total=len(jobs), desc="compare", unit="rec"):
                 rows += part
     elapsed = time.perf_counter() - tic

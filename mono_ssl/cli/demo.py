@@ -26,6 +26,26 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--out", default="out/demo", metavar="DIR", help="output directory (default: out/demo)")
     parser.add_argument("--backend", nargs="+", metavar="NAME", dest="backends",
                         help="run only these backends of the config (labels under 'backends:')")
+    parser.add_argument("--threads", type=int, default=1, metavar="N",
+                        help="torch threads for the front-end (default 1: per-segment work is too small to share)")
+
+
+def limit_threads(n: int) -> None:
+    """Run torch (if a front-end loaded it) on ``n`` intra-op threads.
+
+    One 0.2 s segment is about 17 M multiply-accumulates: splitting that over threads costs more in
+    synchronisation than it saves (measured here: 63 ms per segment on 2 threads of a loaded 2-core
+    machine against 9 ms on 1), so the online loop runs single-threaded by default.
+    """
+    import sys
+
+    from mono_ssl.errors import UserError
+
+    if n < 1:
+        raise UserError(f"--threads must be >= 1, got {n}")
+    torch = sys.modules.get("torch")
+    if torch is not None:
+        torch.set_num_threads(n)
 
 
 # --------------------------------------------------------------------------- config sections
@@ -409,6 +429,7 @@ def run(args: argparse.Namespace) -> int:
     truth = source["position"]
     backend_cfgs = select_backends(plan["backends"], args.backends)
     frontend = build_frontend(plan["frontend"])
+    limit_threads(args.threads)
     backends = build_backends(backend_cfgs)
     out_dir = Path(args.out)
     setup_s = time.perf_counter() - tic

@@ -29,10 +29,14 @@ def export_module(model: Any, fmt: str, out: Path, seconds: float = 0.2) -> Path
     UserError when the ONNX packages are missing; the TorchScript file is checked by reloading it
     and comparing its output on a random segment.
     """
+    import warnings
+
     import torch
 
     from mono_ssl.errors import UserError
 
+    # torch 2.13 marks torch.jit as deprecated; TorchScript still loads in C++ (libtorch) on a robot.
+    warnings.filterwarnings("ignore", category=DeprecationWarning, module=r"torch\.jit")
     model = model.eval()
     example = torch.randn(1, int(round(seconds * 16000)), generator=torch.Generator().manual_seed(0))
     out.parent.mkdir(parents=True, exist_ok=True)

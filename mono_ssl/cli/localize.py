@@ -24,6 +24,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--out", default="out/localize", metavar="DIR", help="output directory (default: out/localize)")
     parser.add_argument("--backend", nargs="+", metavar="NAME", dest="backends",
                         help="run only these backends of the config (labels under 'backends:')")
+    parser.add_argument("--threads", type=int, default=1, metavar="N", help="torch threads for the front-end "
+                        "(default 1)")
 
 
 def _params() -> dict[str, dict[str, Any]]:
@@ -54,6 +56,7 @@ def run(args: argparse.Namespace) -> int:
         build_backends,
         check_keys,
         frontend_config,
+        limit_threads,
         parse_section,
         results_table,
         score_traces,
@@ -78,6 +81,7 @@ def run(args: argparse.Namespace) -> int:
     backend_cfgs = select_backends(backend_configs(config, owner), args.backends)
     fe_cfg = frontend_config(config, owner, truth=truth)
     frontend = build_frontend(fe_cfg)
+    limit_threads(args.threads)
     backends = build_backends(backend_cfgs)
 
     audio, fs = read_wav(args.audio, channel=audio_cfg["channel"])
