@@ -16,6 +16,11 @@ import time
 import warnings
 from collections.abc import Callable
 
+# Idle OpenMP threads spin by default. On a shared 2-core machine a spinning thread steals the core
+# its partner needs: measured here, 2 threads gave 17.5 samples/s with spinning and 135 with passive
+# waiting. Must be set before torch loads OpenMP; an explicit OMP_WAIT_POLICY in the environment wins.
+os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
+
 import numpy as np
 import torch
 

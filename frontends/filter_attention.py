@@ -18,12 +18,23 @@ output conv 33, GRU 4,800, linear 33    4,866
 total: 2,145 + 4 x 8,975 + 4,866       42,911
 =====================================  ======
 
-Every normalisation has one gain and one bias per channel. Two forward paths compute the same
-function: the *literal* one runs each operation as the paper describes it (used to count MACs and
-as the reference in tests); the default *fast* one, for training, folds the three depth-wise
-branches and their grouped fusion (all linear) into one 7x15 depth-wise convolution built from the
-same parameters at every step, runs the four heads' Q/K/V convolutions as one, and uses
-``F.scaled_dot_product_attention``. Both have the same parameters and gradients.
+Every normalisation has one gain and one bias per channel (the count above depends on it). The
+"normalisation over channels and frequency" is taken per frame; the final channel normalisation
+is over channels at every (frequency, frame) bin. Subband stacking puts feature k of subband n in
+channel k * N + n, which makes it a view.
+
+Two forward paths compute the same function with the same parameters and gradients:
+
+* *literal* (``model.literal = True``): each operation as the paper lists it, on (B, C, F, T)
+  tensors; used to count MACs and as the reference in tests; about 43 samples per CPU-second
+  for training here (batch 84, 0.2 s);
+* *fast* (default, for training): activations time-major (B, T, F, C), so 1x1 convs are matrix
+  products and the norms are torch's fused group/layer norms; the three depth-wise branches and
+  their grouped fusion (all linear) are folded into one 7x15 depth-wise conv built from the same
+  parameters at every step, run on a channels-last view (mkldnn's fast path); every head's Q and
+  K come from one matrix product; attention is ``F.scaled_dot_product_attention``; PReLU has a
+  hand-written backward. About 175 samples per CPU-second, 4x the literal path
+  (``benchmarks/model_step.py``).
 """
 
 from __future__ import annotations

@@ -10,8 +10,13 @@ and the Q, K and V convolutions of all heads become one matrix product. Activati
 channel-major (B, C, F, T): each head's Q, K and V is then a contiguous block, so attention needs no
 reshuffling (at batch 1 the op count, not arithmetic, sets the latency). The attention
 normalisations depend on the data and stay. Outputs equal the eager model's to float rounding
-(tests check |delta| < 1e-4 m).
-:class:`FusedFilterAttentionNet` is TorchScript-compatible (``torch.jit.script``).
+(tests check |delta| < 1e-4 m). :class:`FusedFilterAttentionNet` is TorchScript-compatible
+(``torch.jit.script``); the ``neural`` front-end runs it frozen.
+
+Measured with ``benchmarks/frontend.py`` (0.2 s, batch 1, one thread, shared 2-core machine): eager
+literal ops 11.8 ms, eager fast ops 4.2 ms, folded 2.8 ms, folded TorchScript 2.1 ms per segment.
+Of the folded network's time about 0.3 ms is the GRU's 26 sequential steps and 0.15 ms the STFT
+features; the rest is ~25 small ops per block, each costing more in dispatch than in arithmetic.
 """
 
 from __future__ import annotations

@@ -28,6 +28,8 @@ from .audio import MIN_SAMPLES, SegmentChecks, prepare_segment
 from .base import RangeFrontend, SegmentContext
 from .checkpoint import build_model, load_checkpoint
 
+#: Batches up to this size run the folded network when ``fused`` is on.
+SMALL_BATCH = 4
 #: The shipped Filter-Attention model (written by the training code; see frontends/models/).
 SHIPPED_CHECKPOINT = Path(__file__).resolve().parent / "models" / "filter_attention.pt"
 
@@ -55,13 +57,32 @@ def _device(name: str, owner: str) -> torch.device:
     return device
 
 
+def _frozen_script(model: torch.nn.Module, device: torch.device) -> torch.nn.Module:
+    """``model`` as frozen TorchScript, warmed up on two 0.2 s segments (TorchScript optimises on its
+    first calls, about a second, so that cost is paid here rather than on the first live segment)."""
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", DeprecationWarning)  # torch.jit is deprecated in favour of torch.export
+        try:
+            scripted = torch.jit.freeze(torch.jit.script(model).eval())
+        except RuntimeError as exc:  # pragma: no cover - a torch without TorchScript support
+            warnings.warn(f"TorchScript unavailable ({str(exc).splitlines()[0]}); running the eager folded network",
+                          stacklevel=3)
+            return model
+        example = torch.zeros(1, 3200, device=device)
+        example[0, ::7] = 0.5
+        with torch.inference_mode():
+            for _ in range(2):
+                scripted(example)
+    return scripted
+
+
 class _CheckpointFrontend(RangeFrontend):
     """Shared logic: load a checkpoint of ``model_class``, check segments, batch by length, map sigma."""
 
     model_class = ""
 
     def __init__(self, checkpoint: str | None, channel: int | None, device: str, fallback_sigma: float,
-                 silence_level: float, clip_fraction: float, fused: bool = False) -> None:
+                 silence_level: float, clip_fraction: float, fused: bool = False, torchscript: bool = False) -> None:
         owner = f"type {self.type_name!r}"
         self.device = _device(device, owner)
         self.channel = channel
@@ -83,11 +104,16 @@ class _CheckpointFrontend(RangeFrontend):
             warnings.warn(f"checkpoint {path} has no sigma calibration; the {self.type_name!r} front-end "
                           f"states the constant fallback sigma {self.fallback_sigma} m", stacklevel=3)
         self.fused = bool(fused)
+        self.model = model.to(self.device).eval()
+        # The folded network wins at small batches (op count dominates); beyond a few segments the
+        # eager network's fused norms are faster on CPU. Both give the same ranges (< 1e-4 m).
+        self.small_batch_model = self.model
         if self.fused:
             from .fused import fuse
 
-            model = fuse(model)
-        self.model = model.to(self.device).eval()
+            self.small_batch_model = fuse(model).to(self.device)
+            if torchscript:
+                self.small_batch_model = _frozen_script(self.small_batch_model, self.device)
 
     def _default_checkpoint(self) -> Path:
         raise UserError(f"the {self.type_name!r} front-end needs a 'checkpoint' path")
@@ -112,7 +138,8 @@ class _CheckpointFrontend(RangeFrontend):
         with torch.inference_mode():
             for idx in by_length.values():
                 batch = torch.from_numpy(np.stack([segments[i] for i in idx])).to(self.device)
-                out[idx] = self.model(batch).double().cpu().numpy()
+                model = self.small_batch_model if len(idx) <= SMALL_BATCH else self.model
+                out[idx] = model(batch).double().cpu().numpy()
         return out
 
     def estimate(self, audio: np.ndarray, fs: int, context: SegmentContext | None = None) -> RangeEstimate | None:
@@ -137,7 +164,8 @@ class _CheckpointFrontend(RangeFrontend):
     def describe(self) -> dict[str, Any]:
         """What the front-end runs: checkpoint, model, sigma source and calibration."""
         return {"type": self.type_name, "checkpoint": str(self.checkpoint_path), "model_class": self.model_class,
-                "fused": self.fused, "sigma": "calibrated" if self.sigma_calibrated else "fallback constant",
+                "fused": self.fused, "small_batch_runner": type(self.small_batch_model).__name__,
+                "sigma": "calibrated" if self.sigma_calibrated else "fallback constant",
                 "sigma_calibration": self.calibration, "fallback_sigma": self.fallback_sigma,
                 "metrics": self.metrics}
 
@@ -146,7 +174,8 @@ class NeuralFrontend(_CheckpointFrontend):
     """The paper's Filter-Attention network (:class:`~frontends.filter_attention.FilterAttentionNet`).
 
     ``checkpoint: null`` loads the model shipped in ``frontends/models/filter_attention.pt``;
-    ``fused: true`` runs the folded inference network (:mod:`frontends.fused`, same outputs, faster).
+    ``fused: true`` runs the folded inference network (:mod:`frontends.fused`, same outputs, faster) for
+    batches of up to :data:`SMALL_BATCH` segments, as frozen TorchScript when ``torchscript: true``.
     """
 
     type_name = "neural"
@@ -154,13 +183,17 @@ class NeuralFrontend(_CheckpointFrontend):
     params = {
         "checkpoint": Param(None, "str", "checkpoint path; null: the shipped model", nullable=True),
         **_COMMON_PARAMS,
-        "fused": Param(True, "bool", "run the folded inference network (same outputs, faster)"),
+        "fused": Param(True, "bool", "run the folded inference network for batches of up to 4 segments "
+                                     "(same outputs, faster)"),
+        "torchscript": Param(True, "bool", "run the folded network as frozen TorchScript (about 2x faster at "
+                                           "batch 1; about 1 s of compilation when the front-end is built)"),
     }
 
     def __init__(self, checkpoint: str | None = None, channel: int | None = None, device: str = "cpu",
                  fallback_sigma: float = 1.0, silence_level: float = 1e-5, clip_fraction: float = 0.05,
-                 fused: bool = True) -> None:
-        super().__init__(checkpoint, channel, device, fallback_sigma, silence_level, clip_fraction, fused)
+                 fused: bool = True, torchscript: bool = True) -> None:
+        super().__init__(checkpoint, channel, device, fallback_sigma, silence_level, clip_fraction, fused,
+                         torchscript)
 
     def _default_checkpoint(self) -> Path:
         if not SHIPPED_CHECKPOINT.is_file():

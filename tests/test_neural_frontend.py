@@ -188,3 +188,16 @@ def test_clipping_threshold_is_relative_to_the_peak():
     seg, reason = prepare_segment(np.clip(2 * sine, -0.9, 0.9), 16000, checks=checks)
     assert seg is None and reason.startswith("clipped")
     assert math.isclose(checks.clip_fraction, 0.05)
+
+
+def test_large_batches_run_the_eager_network_with_the_same_ranges(checkpoints, frontend):
+    segments = [chirp(0.2, amplitude=a) * np.cos(np.arange(3200) * a) for a in np.linspace(0.1, 0.9, 6)]
+    assert len(segments) > 4  # beyond SMALL_BATCH: the eager network runs
+    batch = frontend.estimate_batch(segments, 16000)
+    eager = build_frontend({"type": "neural", "checkpoint": checkpoints["calibrated"], "fused": False})
+    for seg, est in zip(segments, batch):
+        assert abs(est.range - eager.estimate(seg, 16000).range) < 1e-4
+    assert frontend.describe()["small_batch_runner"] == "RecursiveScriptModule"
+    plain = build_frontend({"type": "neural", "checkpoint": checkpoints["calibrated"], "torchscript": False})
+    assert plain.describe()["small_batch_runner"] == "FusedFilterAttentionNet"
+    assert abs(plain.estimate(segments[0], 16000).range - batch[0].range) < 1e-4
