@@ -33,5 +33,6 @@ backends:
   ukf: ukf
   isam2: isam2
   batch: batch
+  isam2-scale: {type: isam2, calibration: scale}   # + a shared range scale (see configs/demo.yaml)
 scoring:
   radius: 0.5

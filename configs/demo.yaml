@@ -34,5 +34,8 @@ backends:                       # label: a shipped configs/backends/<name>.yaml,
   ukf: ukf
   isam2: isam2
   batch: batch
+  # iSAM2 that also estimates a range scale shared by all ranges: a learned distance estimator in a room it
+  # has not heard makes distance-proportional errors, which a filter cannot absorb and a smoother can.
+  isam2-scale: {type: isam2, calibration: scale}
 scoring:
   radius: 0.5                   # converged = error stays within this many metres, m

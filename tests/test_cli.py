@@ -152,11 +152,11 @@ def test_shipped_configs_parse_and_every_key_is_declared():
     from mono_ssl.cli.compare import parse_plan
     from mono_ssl.cli.demo import parse_demo
 
-    for name in ("demo", "demo_tiny"):
+    for name, backends in (("demo", [*BACKENDS, "isam2-scale"]), ("demo_tiny", BACKENDS)):
         path = configs_dir() / f"{name}.yaml"
         plan = parse_demo(load_config(path), str(path))
         assert plan["source"]["position"] == SOURCE and plan["room"]["dim"] == (5.9, 6.9, 2.9)
-        assert list(plan["backends"]) == BACKENDS
+        assert list(plan["backends"]) == backends
     demo = parse_demo(load_config(configs_dir() / "demo.yaml"), "demo.yaml")
     assert demo["frontend"]["type"] == "neural" and demo["room"]["rt60"] == 0.6
     assert demo["trajectory"].duration == pytest.approx(2 * np.pi / 0.04, abs=0.1)
