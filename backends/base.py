@@ -23,14 +23,18 @@ class Backend(Configurable, ABC):
 
     def update(self, measurement: RangeMeasurement) -> Estimate:
         """Fuse one measurement; return the estimate of that measurement's landmark."""
+        self._check(measurement)
+        estimate = self._update(measurement)
+        self._last_time = measurement.time
+        return estimate
+
+    def _check(self, measurement: RangeMeasurement) -> None:
+        """Reject a non-measurement or one earlier than the previous one, before any state changes."""
         if not isinstance(measurement, RangeMeasurement):
             raise MeasurementError(f"expected a RangeMeasurement, got {type(measurement).__name__}")
         if measurement.time < self._last_time:
             raise MeasurementError(f"time went backwards: measurement at t={measurement.time:.6f} s after "
                                    f"t={self._last_time:.6f} s; the state is unchanged")
-        estimate = self._update(measurement)
-        self._last_time = measurement.time
-        return estimate
 
     def update_many(self, measurements: Iterable[RangeMeasurement]) -> list[Estimate]:
         """Fuse measurements in order; one estimate per measurement."""

@@ -55,7 +55,7 @@ from gtsam.symbol_shorthand import A, C, L, X
 from mono_ssl.config import Param, parse_params, positive, where
 from mono_ssl.errors import ConfigError, MeasurementError, UnknownLandmarkError
 from mono_ssl.geometry import multilaterate
-from mono_ssl.types import Estimate, LandmarkId, RangeMeasurement
+from mono_ssl.types import Estimate, LandmarkId, RangeMeasurement, finite_float
 
 from .base import Backend
 
@@ -358,13 +358,6 @@ class FactorGraphBackend(Backend):
         self._ingest(measurement)
         self._last_time = measurement.time
 
-    def _check(self, measurement: RangeMeasurement) -> None:
-        if not isinstance(measurement, RangeMeasurement):
-            raise MeasurementError(f"expected a RangeMeasurement, got {type(measurement).__name__}")
-        if measurement.time < self._last_time:
-            raise MeasurementError(f"time went backwards: measurement at t={measurement.time:.6f} s after "
-                                   f"t={self._last_time:.6f} s; the state is unchanged")
-
     def _update(self, measurement: RangeMeasurement) -> Estimate:
         self._ingest(measurement)
         self._flush()
@@ -391,7 +384,7 @@ class FactorGraphBackend(Backend):
         if self.poses_mode != "odometry":
             raise MeasurementError(f"add_odometry needs poses: odometry; this {self.type_name} backend has "
                                    f"poses: {self.poses_mode!r}")
-        t = _finite("time", time)
+        t = finite_float("time", time)
         delta = _finite_vector("delta_pose", delta_pose, 3)
         sig = _finite_vector("sigmas", sigmas, 3)
         if np.any(sig <= 0):
@@ -613,15 +606,6 @@ def _component_prior(key: int, dim: int, index: int, mean: float, sigma: float) 
 
     return gtsam.CustomFactor(gtsam.noiseModel.Isotropic.Sigma(1, sigma), [key], error)
 
-
-def _finite(name: str, value: Any) -> float:
-    try:
-        out = float(value)
-    except (TypeError, ValueError):
-        raise MeasurementError(f"{name} must be a number, got {value!r}") from None
-    if not math.isfinite(out):
-        raise MeasurementError(f"{name} must be finite, got {out!r}")
-    return out
 
 
 def _finite_vector(name: str, value: Any, length: int) -> np.ndarray:

@@ -29,7 +29,8 @@ def _finite_tuple(name: str, value: Any, length: int) -> tuple[float, ...]:
     return values
 
 
-def _finite_float(name: str, value: Any) -> float:
+def finite_float(name: str, value: Any) -> float:
+    """``float(value)``, or MeasurementError naming ``name`` if it is not a finite number."""
     try:
         out = float(value)
     except (TypeError, ValueError):
@@ -71,10 +72,10 @@ class RangeMeasurement:
 
     def __post_init__(self) -> None:
         set_ = object.__setattr__
-        set_(self, "time", _finite_float("time", self.time))
+        set_(self, "time", finite_float("time", self.time))
         set_(self, "robot_pose", _finite_tuple("robot_pose", self.robot_pose, 3))
         set_(self, "sensor_offset", _finite_tuple("sensor_offset", self.sensor_offset, 2))
-        rng = _finite_float("range", self.range)
+        rng = finite_float("range", self.range)
         if rng < 0.0:
             raise MeasurementError(f"range must be >= 0 m, got {rng!r}")
         set_(self, "range", rng)
@@ -128,10 +129,10 @@ class RangeEstimate:
     sigma: float
 
     def __post_init__(self) -> None:
-        rng = _finite_float("range", self.range)
+        rng = finite_float("range", self.range)
         if rng < 0.0:
             raise MeasurementError(f"range must be >= 0 m, got {rng!r}")
-        sigma = _finite_float("sigma", self.sigma)
+        sigma = finite_float("sigma", self.sigma)
         if sigma <= 0.0:
             raise MeasurementError(f"sigma must be > 0 m, got {sigma!r}")
         object.__setattr__(self, "range", rng)

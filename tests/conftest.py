@@ -47,3 +47,14 @@ def simulate_ranges():
 def paper_circle() -> Trajectory:
     """The paper's trajectory: a 1 m circle from the origin heading +x, counter-clockwise, 0.04 m/s, 10 Hz."""
     return circle()
+
+
+@pytest.fixture
+def one_torch_thread():
+    """Run a test on one torch thread (the 2 CPU cores are shared; results must not depend on threading)."""
+    import torch
+
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(threads)

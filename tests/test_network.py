@@ -25,12 +25,7 @@ from mono_ssl.errors import UserError  # noqa: E402
 CALIBRATION = {"kind": "affine", "intercept": 0.2, "slope": 0.05, "min": 0.1}
 
 
-@pytest.fixture(autouse=True)
-def _one_thread():
-    threads = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(threads)
+pytestmark = pytest.mark.usefixtures("one_torch_thread")
 
 
 def _audio(batch: int, samples: int, seed: int = 0) -> torch.Tensor:

@@ -21,12 +21,7 @@ from mono_ssl import ConfigError, MeasurementError, RangeEstimate, UserError, bu
 CALIBRATION = {"kind": "affine", "intercept": 0.3, "slope": 0.1, "min": 0.25}
 
 
-@pytest.fixture(autouse=True)
-def _one_thread():
-    threads = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(threads)
+pytestmark = pytest.mark.usefixtures("one_torch_thread")
 
 
 @pytest.fixture(scope="module")
