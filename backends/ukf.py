@@ -15,9 +15,15 @@ innovation: exact moves 1.34 m, ``beta = 0`` 1.59 m, ``beta = 2`` 0.90 m, the EK
 difference of numbers a million times larger than itself, the cancellation behind filterpy users'
 "not positive definite" errors.
 
-Known limitation (measured, tests/test_backends.py): from the paper's prior the UKF's linear-MMSE
-update pulls the mean inside the range ring early on and accumulates information there, so on one lap
-of the paper's circle with exact ranges it ends about 6.5 cm off where the EKF ends within 2 mm.
+Predicted range (``predicted_range``): by default (``central``) the innovation is taken about ``h(x̂)``,
+the range of the current estimate (Merwe's central sigma point), while the innovation variance and the
+cross covariance still come from all sigma points about it. The textbook ``weighted`` sigma-point mean
+of the range is, from a prior as wide as the distances, larger than ``h(x̂)`` by about half the prior's
+spread across the line of sight divided by the distance (0.3 m at the paper's prior); the filter then
+under-corrects radially while its covariance shrinks, and on one lap of the paper's circle with exact
+ranges it ends 65 mm off (central: 1.9 mm). Measured over 50 seeds of 300 ranges with sigma 0.1 m:
+central 0.021 m mean final error, average NEES 2.03 (consistent); weighted 0.068 m, NEES 16.7. With
+``central``, ``beta`` has no effect (the central point deviates by zero from itself).
 """
 
 from __future__ import annotations
@@ -25,7 +31,7 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from filterpy.kalman import MerweScaledSigmaPoints, UnscentedKalmanFilter
+from filterpy.kalman import MerweScaledSigmaPoints, UnscentedKalmanFilter, unscented_transform
 
 from mono_ssl.config import Param, non_negative
 from mono_ssl.errors import MeasurementError
@@ -37,6 +43,25 @@ from .ekf import FILTER_PARAMS, gate_threshold, unknown_landmark
 #: Eigenvalue floor (relative to the largest) when a covariance has to be repaired, and the absolute floor (m²).
 _EIG_FLOOR_REL = 1e-9
 _EIG_FLOOR_ABS = 1e-12
+
+
+PREDICTED_RANGE_MODES = ("central", "weighted")
+
+
+def central_transform(sigmas: np.ndarray, Wm: np.ndarray, Wc: np.ndarray, noise_cov: np.ndarray | None = None,
+                      mean_fn: object = None, residual_fn: object = None) -> tuple[np.ndarray, np.ndarray]:
+    """filterpy's unscented transform, but centred on the central sigma point's image ``h(x̂)``.
+
+    Merwe's first sigma point is the mean itself, so ``sigmas[0]`` is the range of the current estimate
+    (eq. 8); the covariance is the weighted spread of the sigma-point ranges about it, plus the noise.
+    ``Wm``, ``mean_fn`` and ``residual_fn`` are unused (scalar range residuals) but keep filterpy's signature.
+    """
+    mean = np.array(sigmas[0], dtype=float)
+    d = np.asarray(sigmas, dtype=float) - mean
+    cov = (Wc[:, None] * d).T @ d
+    if noise_cov is not None:
+        cov = cov + noise_cov
+    return mean, cov
 
 
 class NotPositiveDefiniteError(np.linalg.LinAlgError):
@@ -129,12 +154,15 @@ class UnscentedKalmanBackend(Backend):
                       check=non_negative, check_doc=">= 0"),
         "kappa": Param(1.0, "float", "Merwe secondary scaling kappa (n + kappa = 3 for the 2-D state)",
                        check=lambda k: k > -2.0, check_doc="> -2 (so that n + kappa > 0 for the 2-D state)"),
+        "predicted_range": Param("central", "str", "predicted range: 'central' = h(x̂), the central sigma point's "
+                                 "image; 'weighted' = the textbook weighted sigma-point mean",
+                                 choices=PREDICTED_RANGE_MODES),
     }
 
     def __init__(self, initial_position: tuple[float, float] = (1.0, 1.0),
                  initial_covariance: tuple[tuple[float, float], tuple[float, float]] = ((1.0, 0.0), (0.0, 1.0)),
                  process_noise: float = 0.0, gate: float | None = None, alpha: float = 1.0, beta: float = 0.0,
-                 kappa: float = 1.0) -> None:
+                 kappa: float = 1.0, predicted_range: str = "central") -> None:
         super().__init__()
         self.initial_position = np.array(initial_position, dtype=float)
         self.initial_covariance = np.array(initial_covariance, dtype=float)
@@ -142,6 +170,8 @@ class UnscentedKalmanBackend(Backend):
         self.gate = gate
         self._gate_threshold = gate_threshold(gate)
         self.alpha, self.beta, self.kappa = float(alpha), float(beta), float(kappa)
+        self.predicted_range = predicted_range
+        self._transform = central_transform if predicted_range == "central" else unscented_transform
         self.points = MerweScaledSigmaPoints(2, alpha=alpha, beta=beta, kappa=kappa, sqrt_method=cholesky_2x2_upper)
         self._filters: dict[LandmarkId, _LandmarkFilter] = {}
         self._last: _LandmarkFilter | None = None
@@ -214,7 +244,7 @@ class UnscentedKalmanBackend(Backend):
         try:
             self._draw_sigmas(lf)
             x_prior, P_prior = ukf.x, ukf.P
-            ukf.update(m.range, R=m.sigma * m.sigma, sensor=sensor)
+            ukf.update(m.range, R=m.sigma * m.sigma, UT=self._transform, sensor=sensor)
             innov, innov_var = float(ukf.y[0]), float(ukf.S[0, 0])
             if innov * innov > self._gate_threshold * innov_var:  # causal gate: undo this correction
                 ukf.x, ukf.P = x_prior, P_prior

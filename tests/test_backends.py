@@ -23,10 +23,10 @@ CONFIG_DIR = Path(__file__).resolve().parents[1] / "configs" / "backends"
 
 #: Final-error bounds on exact ranges from one lap of the paper's circle (m).
 NOISE_FREE_BOUND = {"ekf": 0.01, "ukf": 0.01, "isam2": 1e-3, "batch": 1e-3}
-#: What the UKF does reach there (measured 0.065 m; see the known limitation in backends/ukf.py).
-UKF_NOISE_FREE_REACHED = 0.10
-#: Loose bounds on the 50-seed mean final error with sigma 0.1 m (measured: ekf 0.050, ukf 0.069).
-NOISY_MEAN_BOUND = {"ekf": 0.08, "ukf": 0.10, "isam2": 0.05, "batch": 0.05}
+#: Loose bounds on the 50-seed mean final error with sigma 0.1 m (measured: ekf 0.050, ukf 0.021).
+NOISY_MEAN_BOUND = {"ekf": 0.08, "ukf": 0.04, "isam2": 0.05, "batch": 0.05}
+#: Backends whose average NEES must lie in the 95 % interval (the EKF is overconfident: measured 33.9).
+CONSISTENT = ("ukf", "isam2", "batch")
 N_SEEDS = 50
 N_NOISY = 300
 
@@ -69,10 +69,6 @@ def assert_valid_covariance(cov: np.ndarray) -> None:
 
 # -- convergence ------------------------------------------------------------------------------------------
 
-UKF_LIMITATION = pytest.mark.xfail(strict=True, reason="known UKF limitation from the paper's 1 m prior: ends "
-                                   "~6.5 cm off (backends/ukf.py docstring; test_ukf_noise_free_reaches_10_cm)")
-
-
 def noise_free_final(name, trajectory, simulate_ranges):
     final = feed(make_backend(name), simulate_ranges(trajectory, PAPER_SOURCE, sigma=0.1, noise=0.0, n=N_NOISY))
     print(f"\n{name}: noise-free final error {final.error_to(PAPER_SOURCE) * 1000:.3f} mm")
@@ -80,14 +76,18 @@ def noise_free_final(name, trajectory, simulate_ranges):
     return final
 
 
-@pytest.mark.parametrize("name", ["ekf", pytest.param("ukf", marks=UKF_LIMITATION), "isam2", "batch"])
+@pytest.mark.parametrize("name", BACKENDS)
 def test_noise_free_circle_converges(name, paper_circle, simulate_ranges):
     final = noise_free_final(name, paper_circle, simulate_ranges)
     assert final.error_to(PAPER_SOURCE) < NOISE_FREE_BOUND[name]
 
 
-def test_ukf_noise_free_reaches_10_cm(paper_circle, simulate_ranges):
-    assert noise_free_final("ukf", paper_circle, simulate_ranges).error_to(PAPER_SOURCE) < UKF_NOISE_FREE_REACHED
+def test_ukf_weighted_predicted_range_is_what_stalls_it(paper_circle, simulate_ranges):
+    """The textbook weighted sigma-point mean of the range, from the paper's 1 m prior, ends centimetres off."""
+    ranges = simulate_ranges(paper_circle, PAPER_SOURCE, sigma=0.1, noise=0.0, n=N_NOISY)
+    weighted = feed(make_backend("ukf", predicted_range="weighted"), ranges).error_to(PAPER_SOURCE)
+    central = feed(make_backend("ukf"), ranges).error_to(PAPER_SOURCE)
+    assert weighted > 0.03 > 0.01 > central
 
 
 @pytest.fixture(scope="module")
@@ -109,7 +109,7 @@ def test_noisy_mean_error_and_consistency(name, noisy_runs, record_property):
     record_property("mean_final_error_m", float(errors.mean()))
     record_property("average_nees", average_nees)
     assert errors.mean() < NOISY_MEAN_BOUND[name]
-    if name in SMOOTHERS:
+    if name in CONSISTENT:
         assert low <= average_nees <= high
 
 
@@ -258,6 +258,9 @@ def test_shipped_config_has_every_key_and_the_defaults(name):
     assert set(config) - {"type"} == set(cls.params)  # every key is declared, so read; none is missing
     shipped, default = build_backend(config), build_backend({"type": name})
     for key in cls.params:
+        if isinstance(getattr(default, key), str):
+            assert getattr(shipped, key) == getattr(default, key)
+            continue
         np.testing.assert_array_equal(np.asarray(getattr(shipped, key), dtype=float),
                                       np.asarray(getattr(default, key), dtype=float))
         assert getattr(shipped, key) is not None or key == "gate"
@@ -375,12 +378,14 @@ def test_process_noise_grows_the_covariance_with_elapsed_time(name):
 
 
 def test_ukf_default_beta_is_closer_to_the_exact_linear_mmse_step():
-    # The docstring's justification of beta = 0: from the paper's prior N((1, 1), I), one exact range from
+    # The docstring's justification of beta = 0 (it matters with the weighted predicted range; the central one
+    # has no centre deviation for beta to weight): from the paper's prior N((1, 1), I), one exact range from
     # (0.1, 0) to the source (2, 2.5); the exact linear-MMSE step by Monte Carlo vs the UKF's with beta 0 and 2.
     sensor, z, r = np.array([0.1, 0.0]), math.hypot(1.9, 2.5), 0.01
     s = np.random.default_rng(0).standard_normal((200_000, 2)) + 1.0
     d = np.linalg.norm(s - sensor, axis=1)
     exact = 1.0 + ((s - s.mean(0)) * (d - d.mean())[:, None]).mean(0) / (d.var() + r) * (z - d.mean())
     m = RangeMeasurement(0.0, (0.0, 0.0, 0.0), z, math.sqrt(r), sensor_offset=(0.1, 0.0))
-    step = {beta: build_backend({"type": "ukf", "beta": beta}).update(m).position for beta in (0.0, 2.0)}
+    step = {beta: build_backend({"type": "ukf", "beta": beta, "predicted_range": "weighted"}).update(m).position
+            for beta in (0.0, 2.0)}
     assert np.linalg.norm(step[0.0] - exact) < 0.75 * np.linalg.norm(step[2.0] - exact)  # 0.25 m vs 0.44 m

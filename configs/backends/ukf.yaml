@@ -11,3 +11,7 @@ gate: null                            # chi-square probability of a causal innov
 alpha: 1.0
 beta: 0.0
 kappa: 1.0
+# The predicted range: central = h(x̂), the range of the current estimate (the central sigma point), with the
+# innovation and cross covariances from the sigma points; weighted = the textbook weighted sigma-point mean,
+# which from the paper's wide prior over-predicts the range and stalls the filter (see backends/ukf.py).
+predicted_range: central
