@@ -27,7 +27,7 @@ from typing import Any
 import numpy as np
 
 from .errors import MeasurementError, MonoSSLError
-from .types import Estimate, LandmarkId, RangeMeasurement
+from .types import Estimate, LandmarkId, RangeMeasurement, finite_float
 
 
 @dataclass
@@ -171,12 +171,7 @@ class RangeStream:
             bad = int(np.argmax(~np.isfinite(audio)))
             raise MeasurementError(f"audio chunk has a non-finite sample at index {bad} ({audio[bad]!r}); "
                                    f"the stream is unchanged")
-        try:
-            start = float(start_time)
-        except (TypeError, ValueError):
-            raise MeasurementError(f"start_time must be a number of seconds, got {start_time!r}") from None
-        if not math.isfinite(start):
-            raise MeasurementError(f"start_time must be finite, got {start_time!r}")
+        start = finite_float("start_time", start_time)
         end = self.audio_end_time
         if end is not None and start < end - self.time_tolerance:
             raise MeasurementError(f"audio chunk starts at t={start:.6f} s, before the end of the previous chunk "
