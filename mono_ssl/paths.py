@@ -34,3 +34,20 @@ def find_config(name_or_path: str | Path, subdir: str = "") -> Path:
     shipped = sorted(p.stem for p in base.glob("*.yaml")) if base.is_dir() else []
     raise ConfigError(f"config {str(name_or_path)!r} not found (not a file, and not one of the shipped "
                       f"{subdir or 'top-level'} configs: {', '.join(shipped) or 'none'})")
+
+
+def resolve_backend_config(name: str) -> dict | None:
+    """The backend config that ``name`` stands for: a YAML path or a shipped ``configs/backends/<name>.yaml``,
+    else ``{"type": name}`` for a registered backend type; ``None`` when it is neither (callers word the error).
+
+    A path ending in ``.yaml``/``.yml`` that cannot be read raises its ConfigError.
+    """
+    from .config import load_config
+    from .registry import names
+
+    try:
+        return load_config(find_config(name, "backends"))
+    except ConfigError:
+        if name.endswith((".yaml", ".yml")):
+            raise
+    return {"type": name} if name in names("backend") else None

@@ -213,12 +213,7 @@ class RangeStream:
         the stream unchanged.
         """
         self._check_open()
-        try:
-            t = float(time)
-        except (TypeError, ValueError):
-            raise MeasurementError(f"pose time must be a number of seconds, got {time!r}") from None
-        if not math.isfinite(t):
-            raise MeasurementError(f"pose time must be finite, got {time!r}")
+        t = finite_float("pose time", time)
         try:
             p = tuple(float(v) for v in pose)
         except (TypeError, ValueError):

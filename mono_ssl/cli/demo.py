@@ -158,9 +158,9 @@ def build_trajectory(config: Mapping[str, Any], owner: str = "the trajectory") -
 def backend_configs(config: Mapping[str, Any], owner: str) -> dict[str, Mapping[str, Any]]:
     """The ``backends:`` section: label -> backend config. A value is a mapping with ``type:``, or a string:
     a YAML file, a shipped ``configs/backends/<name>.yaml``, or a backend type."""
-    from mono_ssl.config import load_config, section, where
+    from mono_ssl.config import section, where
     from mono_ssl.errors import ConfigError
-    from mono_ssl.paths import find_config
+    from mono_ssl.paths import resolve_backend_config
     from mono_ssl.registry import names
 
     sec = section(config, "backends", owner)
@@ -175,16 +175,11 @@ def backend_configs(config: Mapping[str, Any], owner: str) -> dict[str, Mapping[
         if not isinstance(value, str):
             raise ConfigError(f"{where(sec, label)}: backend {label!r} must be a mapping with 'type' or the name "
                               f"of a backend config, got {value!r}")
-        try:
-            out[str(label)] = load_config(find_config(value, "backends"))
-            continue
-        except ConfigError:
-            if value.endswith((".yaml", ".yml")):
-                raise
-        if value not in names("backend"):
+        resolved = resolve_backend_config(value)
+        if resolved is None:
             raise ConfigError(f"{where(sec, label)}: backend {label!r}: {value!r} is neither a backend config nor "
                               f"a backend type; types: {', '.join(names('backend'))}")
-        out[str(label)] = {"type": value}
+        out[str(label)] = resolved
     return out
 
 

@@ -41,20 +41,15 @@ class ExampleRow:
 
 def backend_config(name: str):
     """The backend config for ``name``: a YAML file, a shipped ``configs/backends/<name>.yaml``, or its type."""
-    from mono_ssl.config import load_config
-    from mono_ssl.errors import ConfigError, UserError
-    from mono_ssl.paths import find_config
+    from mono_ssl.errors import UserError
+    from mono_ssl.paths import resolve_backend_config
     from mono_ssl.registry import names
 
-    try:
-        return load_config(find_config(name, "backends"))
-    except ConfigError:
-        if name.endswith((".yaml", ".yml")):
-            raise
-    if name not in names("backend"):
+    resolved = resolve_backend_config(name)
+    if resolved is None:
         raise UserError(f"--backend {name!r} is neither a YAML file nor a backend type; "
                         f"types: {', '.join(names('backend'))}")
-    return {"type": name}
+    return resolved
 
 
 def simulate_ranges(seed: int = 0, sigma: float = 0.1, count: int = 300):
