@@ -20,7 +20,7 @@ in ``gtsam.noiseModel.Robust`` (Huber, Cauchy or Tukey). With calibration the fa
 single range factors into blocks of ``BLOCK_SIZE`` (one vectorised ``CustomFactor`` each, exactly the
 same cost function): relinearising then costs one Python call per block rather than one per measurement.
 ``isam2`` merges only calibrated factors (its uncalibrated singles are C++ and it summarises them
-anyway); ``batch`` merges both.
+anyway); ``batch`` merges both, into one block per landmark (rebuilt every ``BLOCK_SIZE`` new ranges).
 
 Initialisation: a landmark's measurements are held back until linear least-squares multilateration
 (:func:`mono_ssl.geometry.multilaterate`) over their sensor positions succeeds (``result.ok``); the
@@ -234,10 +234,20 @@ def range_block(calibration_key: int | None, calibration: str, specs: list[Range
     landmark_key = specs[0].landmark_key
     if any(sp.landmark_key != landmark_key for sp in specs):
         raise ValueError("a range block must hold ranges to one landmark")
-    sensors = np.array([sp.sensor for sp in specs])
-    measured = np.array([sp.range for sp in specs])
-    noise = gtsam.noiseModel.Diagonal.Sigmas(np.array([sp.sigma for sp in specs]))
-    ones = np.ones((len(specs), 1))
+    return range_block_arrays(landmark_key, calibration_key, calibration, np.array([sp.sensor for sp in specs]),
+                              np.array([sp.range for sp in specs]), np.array([sp.sigma for sp in specs]))
+
+
+def range_block_arrays(landmark_key: int, calibration_key: int | None, calibration: str, sensors: np.ndarray,
+                       measured: np.ndarray, sigmas: np.ndarray) -> gtsam.CustomFactor:
+    """:func:`range_block` from arrays: sensor positions (n, 2), measured ranges (n,) and sigmas (n,), m.
+
+    Each row keeps its own sigma (a diagonal noise model), so ranges of different sigmas share a block.
+    """
+    sensors = np.array(sensors, dtype=float).reshape(-1, 2)
+    measured = np.array(measured, dtype=float).reshape(-1)
+    noise = gtsam.noiseModel.Diagonal.Sigmas(np.array(sigmas, dtype=float).reshape(-1))
+    ones = np.ones((len(measured), 1))
     calibrated = calibration != "none"
 
     def error(this: gtsam.CustomFactor, values: gtsam.Values, jacobians: list | None) -> np.ndarray:

@@ -6,6 +6,14 @@ the mean wall-clock cost of one update around 100, 1,000 and 10,000 measurements
 of the updates before each mark), the ratios, and the final error. ``batch`` re-solves all n measurements
 on every update (O(n) each, O(n²) in total), so it is capped (``--batch-cap``) and reported n/a past it.
 
+``--sigma-model neural`` gives each range the neural front-end's sigma, ``max(0.02, 0.148 + 0.225 * range)``
+(m), instead of 0.1 m; ``--constant-range 0.3`` replaces every range by 0.3 m, what the shipped neural
+front-end returns on ``benchmarks/pipeline.py``'s chirp audio (biased ranges: large residuals). Together
+they replay the neural pipeline run for ``batch`` without the front-end::
+
+    python benchmarks/backends.py --backends batch --sizes 157 1570 --batch-cap 1570 \
+        --sigma-model neural --constant-range 0.3
+
 Run: ``python benchmarks/backends.py`` (about a minute on a laptop core).
 """
 
@@ -33,14 +41,31 @@ CONFIG_DIR = Path(__file__).resolve().parents[1] / "configs" / "backends"
 GOALS = {"ekf": "<= 20 us", "ukf": "<= 100 us", "isam2": "<= 1 ms, 10k/1k <= 1.5", "batch": "(reference)"}
 
 
-def measurements(n: int, sigma: float = 0.1, seed: int = 0) -> list[RangeMeasurement]:
-    """``n`` noisy ranges at 10 Hz along the paper's circle, repeated lap after lap."""
+SIGMA_MODELS = ("constant", "neural")
+
+
+def neural_sigma(ranges: np.ndarray) -> np.ndarray:
+    """The neural front-end's sigma (m) of each range (m)."""
+    return np.maximum(0.02, 0.148 + 0.225 * np.asarray(ranges, dtype=float))
+
+
+def measurements(n: int, sigma: float = 0.1, seed: int = 0, sigma_model: str = "constant",
+                 constant_range: float | None = None) -> list[RangeMeasurement]:
+    """``n`` noisy ranges at 10 Hz along the paper's circle, repeated lap after lap.
+
+    ``sigma_model`` ``constant``: every sigma is ``sigma`` (m); ``neural``: :func:`neural_sigma` of the
+    range. ``constant_range`` (m): every range is this instead (the noise is then not added).
+    """
     lap_seconds = 2 * math.pi * 1.0 / 0.04
     traj = circle(laps=math.ceil(n / (10.0 * lap_seconds)) + 0.01)
     poses, times = traj.poses[:n], traj.times[:n]
     true = np.linalg.norm(sensor_positions(poses, OFFSET) - np.asarray(SOURCE), axis=1)
     ranges = np.maximum(true + sigma * np.random.default_rng(seed).standard_normal(n), 0.0)
-    return [RangeMeasurement(float(t), tuple(p), float(r), sigma, OFFSET) for t, p, r in zip(times, poses, ranges)]
+    if constant_range is not None:
+        ranges = np.full(n, float(constant_range))
+    sigmas = neural_sigma(ranges) if sigma_model == "neural" else np.full(n, float(sigma))
+    return [RangeMeasurement(float(t), tuple(p), float(r), float(sg), OFFSET)
+            for t, p, r, sg in zip(times, poses, ranges, sigmas)]
 
 
 def backend_config(name: str) -> tuple[dict, str]:
@@ -79,6 +104,10 @@ def _seconds(seconds: float) -> str:
     return f"{seconds * 1e6:.1f} us" if seconds < 1e-3 else f"{seconds * 1e3:.2f} ms"
 
 
+def _count(n: int) -> str:
+    return f"{n // 1000}k" if n >= 1000 and n % 1000 == 0 else str(n)
+
+
 def format_cost(cost: tuple[float, float] | None) -> str:
     if cost is None:
         return "n/a"
@@ -106,17 +135,23 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--sizes", nargs="+", type=int, default=[100, 1000, 10000])
     parser.add_argument("--batch-cap", type=int, default=1000, help="largest n fed to batch (default 1000)")
     parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--sigma-model", choices=SIGMA_MODELS, default="constant",
+                        help="constant: sigma 0.1 m; neural: max(0.02, 0.148 + 0.225 * range) m")
+    parser.add_argument("--constant-range", type=float, default=None,
+                        help="replace every range by this, m (0.3: the neural front-end on chirp audio)")
     args = parser.parse_args(argv)
     sizes = sorted(args.sizes)
-    data = measurements(sizes[-1], seed=args.seed)
+    data = measurements(sizes[-1], seed=args.seed, sigma_model=args.sigma_model, constant_range=args.constant_range)
+    sigma_text = "sigma 0.1 m" if args.sigma_model == "constant" else "sigma max(0.02, 0.148 + 0.225 r) m"
+    range_text = "" if args.constant_range is None else f", every range {args.constant_range} m"
 
     print(f"# backend per-update cost: {platform.processor() or platform.machine()}, {os.cpu_count()} CPUs, "
           f"{platform.system()} {platform.release()}, load average {os.getloadavg()[0]:.1f} at start")
     print(f"# python {platform.python_version()}, numpy {np.__version__}, filterpy {version('filterpy')}, "
-          f"gtsam {version('gtsam')}; one landmark, circle trajectory, sigma 0.1 m, seed {args.seed}")
+          f"gtsam {version('gtsam')}; one landmark, circle trajectory, {sigma_text}{range_text}, seed {args.seed}")
     print("# cost at n = median (mean) wall time of one update() over updates [0.9 n, n); ratios of the medians")
-    head = ["backend", "config"] + [f"n={n:,}" for n in sizes] + [f"{sizes[-1] // 1000}k/{sizes[0]}",
-                                                                 f"{sizes[-1] // 1000}k/{sizes[-2] // 1000}k",
+    head = ["backend", "config"] + [f"n={n:,}" for n in sizes] + [f"{_count(sizes[-1])}/{_count(sizes[0])}",
+                                                                 f"{_count(sizes[-1])}/{_count(sizes[-2])}",
                                                                  "final err", "goal"]
     rows = [head]
     notes = []
@@ -134,6 +169,7 @@ def main(argv: list[str] | None = None) -> int:
         ratio_tail = f"{at[-1][0] / at[-2][0]:.2f}" if at[-1] is not None and at[-2] is not None else "n/a"
         rows.append([name, label] + [format_cost(c) for c in at] + [ratio_all, ratio_tail, f"{error:.4f} m",
                                                                    GOALS.get(name, "")])
+        notes.append(f"{name}: mean over all {len(costs):,} updates {_seconds(float(np.mean(costs)))}")
         if cap < sizes[-1]:
             notes.append(f"{name}: n/a past n={cap:,}: it re-solves all n measurements on every update "
                          f"(O(n) per update, O(n^2) in total); raise --batch-cap to measure it")

@@ -19,15 +19,13 @@ Of the folded network's time about 0.3 ms is the GRU's 26 sequential steps and 0
 features; the rest is ~25 small ops per block, each costing more in dispatch than in arithmetic.
 """
 
-from __future__ import annotations
-
 import copy
 
 import torch
 import torch.nn.functional as F
 from torch import Tensor, nn
 
-from .features import filter_attention_features
+from .features import PEAK_EPS
 from .filter_attention import FilterAttentionNet
 
 
@@ -48,12 +46,26 @@ def _fold_pointwise(conv: nn.Conv2d, bn: nn.BatchNorm2d | None = None) -> tuple[
     return weight.contiguous(), bias.contiguous()
 
 
+def _per_frame(values: Tensor, heads: int, bins: int) -> Tensor:
+    """Per-channel values of the Q heads, (heads * c,) -> (heads, 1, bins * c): one row per head laid out
+    as a head's (bin, channel) vector."""
+    c = values.numel() // heads
+    return values.view(heads, 1, 1, c).expand(heads, 1, bins, c).reshape(heads, 1, -1)
+
+
 class FusedFilterAttentionNet(nn.Module):
     """The folded inference network; ``forward(audio)`` (batch, samples) -> distances (batch,) in m.
 
     Build it with :func:`fuse` from an eval-mode :class:`FilterAttentionNet`; it holds only folded
-    tensors (buffers) and a copy of the GRU and regressor, and it cannot be trained.
+    tensors (buffers), the PReLU slopes as numbers, and a copy of the GRU and regressor, and it
+    cannot be trained. See the module docstring for what is folded and how.
     """
+
+    # TorchScript types these attributes from the class annotations (so this module evaluates its
+    # annotations eagerly: no ``from __future__ import annotations``).
+    pw_a: list[float]
+    dw_a: list[float]
+    pr_a: list[float]
 
     def __init__(self, model: FilterAttentionNet) -> None:
         super().__init__()
@@ -64,117 +76,138 @@ class FusedFilterAttentionNet(nn.Module):
         self.n_subbands, self.subband_bins = model.n_subbands, model.subband_bins
         self.n_blocks = len(model.blocks)
         first = model.blocks[0].attention
-        self.n_heads = first.n_heads
+        heads, att_c, val_c = first.n_heads, first.att_channels, first.value_channels
+        self.n_heads, self.att_channels, self.value_channels = heads, att_c, val_c
         self.channels = model.input_conv.out_channels
-        self.qk_channels = 2 * first.query.out_channels
+        f, c, n = self.subband_bins, self.channels, self.n_subbands
         kh, kw = model.blocks[0].filter.big_kernel
         self.pad_f, self.pad_t = kh // 2, kw // 2
-        self.norm_eps = first.query_norm.eps
-        self.channel_eps = model.blocks[0].norm.eps
+        self.norm_eps = float(first.query_norm.eps)
+        self.channel_eps = float(model.blocks[0].norm.eps)
+        self.tiny = float(torch.finfo(torch.float32).tiny)
+        self.peak_eps = float(PEAK_EPS)
+        # Scalar PReLU slopes become leaky-ReLU slopes (plain numbers, fast kernels).
+        self.in_a = float(model.input_act.weight.detach())
+        self.pw_a, self.dw_a, self.pr_a = [], [], []
         with torch.no_grad():
             self.register_buffer("window", model.window.clone())
             w, b = _fold_pointwise(model.input_conv, model.input_bn)
-            self.register_buffer("in_w", w)
-            self.register_buffer("in_b", b)
-            self.register_buffer("in_a", model.input_act.weight.reshape(()).clone())
-            names = ("pw_w", "pw_b", "pw_a", "dw_w", "dw_b", "dw_a", "qkv_w", "qkv_b", "qkv_s", "qk_g", "qk_h",
-                     "v_g", "v_h", "pr_w", "pr_b", "pr_a", "pr_g", "pr_h", "cn_g", "cn_h")
-            stacks: dict[str, list[Tensor]] = {n: [] for n in names}
+            # The features arrive as rows (frame, bin) x columns (subband n, feature k) = n * 4 + k;
+            # the network's input channel is k * N + n, so the weight's columns are permuted once here.
+            w = w.view(c, 4, n).permute(0, 2, 1).reshape(c, 4 * n)
+            self.register_buffer("in_wt", w.t().contiguous())
+            self.register_buffer("in_b", b.clone())
+            stacks: dict[str, list[Tensor]] = {name: [] for name in (
+                "pw_wt", "pw_b", "dw_w", "dw_b", "qkv_wt", "qkv_b", "qkv_s", "q_g", "q_h", "pr_wt", "pr_b",
+                "pr_g", "pr_h", "cn_g", "cn_h")}
+            scale = float(f * att_c) ** -0.5  # the attention's 1 / sqrt(d), d = att_channels * F
             for block in model.blocks:
                 fp, at = block.filter, block.attention
                 w, b = _fold_pointwise(fp.pointwise, fp.pointwise_bn)
-                stacks["pw_w"].append(w)
+                stacks["pw_wt"].append(w.t())
                 stacks["pw_b"].append(b)
-                stacks["pw_a"].append(fp.pointwise_act.weight.reshape(()))
+                self.pw_a.append(float(fp.pointwise_act.weight.detach()))
                 dw, db = fp.folded_depthwise()
-                scale, shift = _bn_scale_shift(fp.fusion_bn)
-                stacks["dw_w"].append((dw * scale.view(-1, 1, 1, 1)).contiguous())  # (C, 1, kF, kT)
-                stacks["dw_b"].append(db * scale + shift)
-                stacks["dw_a"].append(fp.fusion_act.weight.reshape(()))
-                stacks["qkv_w"].append(torch.cat((at.query.weight, at.key.weight, at.value.weight)).flatten(1))
+                s, sh = _bn_scale_shift(fp.fusion_bn)
+                # Time-major activations are a channels-last (B, C, T, F) tensor: the kernel's axes swap.
+                stacks["dw_w"].append((dw * s.view(-1, 1, 1, 1)).transpose(2, 3))
+                stacks["dw_b"].append(db * s + sh)
+                self.dw_a.append(float(fp.fusion_act.weight.detach()))
+                wqkv = torch.cat((at.query.weight, at.key.weight, at.value.weight)).flatten(1)
+                stacks["qkv_wt"].append(wqkv.t())
                 stacks["qkv_b"].append(torch.cat((at.query.bias, at.key.bias, at.value.bias)))
                 stacks["qkv_s"].append(torch.cat((at.query_act.per_channel(), at.key_act.per_channel(),
                                                   at.value_act.per_channel())))
-                stacks["qk_g"].append(torch.cat((at.query_norm.weight, at.key_norm.weight)))
-                stacks["qk_h"].append(torch.cat((at.query_norm.bias, at.key_norm.bias)))
-                stacks["v_g"].append(at.value_norm.weight)
-                stacks["v_h"].append(at.value_norm.bias)
+                # Scores q'.k' with q' = g_q q^ + s_q and k' = g_k k^ (^: normalised) differ, per query
+                # frame, only by terms constant over the key frames, which softmax ignores; so all of the
+                # affine goes on the query side: q'' = g_q g_k q^ + s_q g_k, k'' = k^ (scale folded in).
+                gq, sq, gk = at.query_norm.weight, at.query_norm.bias, at.key_norm.weight
+                stacks["q_g"].append(_per_frame(gq * gk * scale, heads, f))
+                stacks["q_h"].append(_per_frame(sq * gk * scale, heads, f))
+                # Softmax rows sum to one, so V's affine passes through the attention and folds into
+                # the projection: W (g_v A v^ + s_v) + b = (W diag g_v) A v^ + (W s_v + b).
                 w, b = _fold_pointwise(at.project)
-                stacks["pr_w"].append(w)
-                stacks["pr_b"].append(b)
-                stacks["pr_a"].append(at.project_act.weight.reshape(()))
-                stacks["pr_g"].append(at.project_norm.weight)
-                stacks["pr_h"].append(at.project_norm.bias)
+                gv, sv = at.value_norm.weight, at.value_norm.bias
+                stacks["pr_wt"].append((w * gv.view(1, -1)).t())
+                stacks["pr_b"].append(b + w @ sv)
+                self.pr_a.append(float(at.project_act.weight.detach()))
+                # The projection norm is over (F, C) per frame: a layer norm over F * C values whose
+                # gain and shift repeat per channel.
+                stacks["pr_g"].append(at.project_norm.weight.repeat(f))
+                stacks["pr_h"].append(at.project_norm.bias.repeat(f))
                 stacks["cn_g"].append(block.norm.weight)
                 stacks["cn_h"].append(block.norm.bias)
             for name, tensors in stacks.items():
                 self.register_buffer(name, torch.stack([t.detach().clone() for t in tensors]).contiguous())
             w, b = _fold_pointwise(model.output_conv)
-            self.register_buffer("out_w", w)
-            self.register_buffer("out_b", b)
+            self.register_buffer("out_wt", w.t().contiguous())
+            self.register_buffer("out_b", b.clone())
         self.gru = copy.deepcopy(model.gru)
         self.regressor = copy.deepcopy(model.regressor)
         for p in self.parameters():
             p.requires_grad_(False)
         self.eval()
 
-    def _pointwise(self, x: Tensor, weight: Tensor, bias: Tensor) -> Tensor:
-        """A folded 1x1 conv on (B, C, F, T): one matrix product over the channel dim."""
-        b, _, f, t = x.shape
-        out = torch.baddbmm(bias.view(1, -1, 1).expand(b, -1, f * t), weight.expand(b, -1, -1), x.reshape(b, -1, f * t))
-        return out.view(b, -1, f, t)
+    def features(self, audio: Tensor) -> Tensor:
+        """The paper's input features as one row per (segment, frame, bin of the subband) and one column
+        per (subband, feature): (batch * T * F, 4 * N), for the input 1x1 conv as one matrix product."""
+        peak = audio.abs().amax(dim=-1, keepdim=True).clamp_min(self.peak_eps)
+        spec = torch.stft(audio / peak, n_fft=self.n_fft, hop_length=self.hop, window=self.window, center=True,
+                          pad_mode="reflect", return_complex=True)
+        ri = torch.view_as_real(spec[:, : self.n_bins])  # (B, bins, T, 2)
+        re, im = ri[..., 0], ri[..., 1]
+        power2 = re * re + im * im
+        zero = power2 == 0  # phase 0 there: sin 0, cos 1
+        power2 = power2.clamp_min(self.tiny)
+        unit = torch.rsqrt(power2)  # 1 / |X|
+        compressed = power2.pow((self.power - 1.0) / 2.0)  # |X|^(power - 1)
+        b, t = audio.shape[0], audio.shape[-1] // self.hop + 1
+        n, f = self.n_subbands, self.subband_bins
+        parts = [re * compressed, im * compressed, im * unit, torch.addcmul(zero.to(re.dtype), re, unit)]
+        # Stacking views ordered (B, T, F, N) writes the (row, column) layout in the one copy.
+        return torch.stack([p.view(b, n, f, t).permute(0, 3, 2, 1) for p in parts], dim=-1).view(b * t * f, 4 * n)
 
-    def _normalise(self, g: Tensor, eps: float) -> Tensor:
-        """(N, n, T) -> zero mean, unit variance over dim 1. The statistics are matrix products with a
-        ones vector: strided reductions over a non-last dim are several times slower at these sizes."""
-        n = g.shape[1]
-        ones = torch.full((1, 1, n), 1.0 / n, dtype=g.dtype, device=g.device).expand(g.shape[0], 1, n)
-        centred = g - torch.bmm(ones, g)
-        var = torch.bmm(ones, centred * centred)
-        return centred * torch.rsqrt(var + eps)
-
-    def _frame_norm(self, x: Tensor, groups: int, gain: Tensor, shift: Tensor) -> Tensor:
-        """Normalise each group of channels over (channels, F) per frame; gain and shift per channel."""
-        b, c, f, t = x.shape
-        g = self._normalise(x.reshape(b * groups, -1, t), self.norm_eps)
-        return torch.addcmul(shift.view(1, c, 1, 1), g.view(b, c, f, t), gain.view(1, c, 1, 1))
+    @torch.jit.export
+    def gru_input(self, audio: Tensor) -> Tensor:
+        """The network up to the GRU: one 16-dim vector per frame, (batch, frames, F)."""
+        if audio.dim() == 1:
+            audio = audio.unsqueeze(0)
+        b, t = audio.shape[0], audio.shape[-1] // self.hop + 1  # frames of the centred STFT
+        f, c, heads = self.subband_bins, self.channels, self.n_heads
+        att_c, val_c = self.att_channels, self.value_channels
+        nqk = 2 * heads * att_c
+        rows = b * t * f
+        x = self.features(audio)
+        # Activations are time-major rows (B * T * F, C): a 1x1 conv is one matrix product, and the
+        # same memory is a channels-last (B, C, T, F) image for the depth-wise conv (mkldnn's fast path).
+        h = F.leaky_relu(torch.addmm(self.in_b, x, self.in_wt), self.in_a)
+        for i in range(self.n_blocks):
+            # Filter Process: 1x1 conv + BN, PReLU, folded depth-wise + fusion + BN, PReLU, residual.
+            y = F.leaky_relu_(torch.addmm(self.pw_b[i], h, self.pw_wt[i]), self.pw_a[i])
+            z = F.conv2d(y.view(b, t, f, c).permute(0, 3, 1, 2), self.dw_w[i], self.dw_b[i],
+                         padding=(self.pad_t, self.pad_f), groups=c)
+            h = h + F.leaky_relu_(z.permute(0, 2, 3, 1).reshape(rows, c), self.dw_a[i])
+            # Self-attention along time: Q, K and V of all heads from one matrix product; each head's
+            # vectors gathered as (B, heads, T, F * channels) and normalised by one layer norm.
+            a = F.prelu(torch.addmm(self.qkv_b[i], h, self.qkv_wt[i]), self.qkv_s[i])
+            qk = a[:, :nqk].reshape(b, t, f, 2 * heads, att_c).permute(0, 3, 1, 2, 4)
+            qk = qk.reshape(b, 2 * heads, t, f * att_c)
+            qk = F.layer_norm(qk, (f * att_c,), eps=self.norm_eps)
+            v = a[:, nqk:].reshape(b, t, f, heads, val_c).permute(0, 3, 1, 2, 4).reshape(b, heads, t, f * val_c)
+            v = F.layer_norm(v, (f * val_c,), eps=self.norm_eps)
+            q = torch.addcmul(self.q_h[i], qk[:, :heads], self.q_g[i])
+            weights = torch.softmax(torch.matmul(q, qk[:, heads:].transpose(-1, -2)), dim=-1)  # (B, H, T, T)
+            o = torch.matmul(weights, v).view(b, heads, t, f, val_c).permute(0, 2, 3, 1, 4).reshape(rows, c)
+            p = F.leaky_relu_(torch.addmm(self.pr_b[i], o, self.pr_wt[i]), self.pr_a[i])
+            h = h + F.layer_norm(p.view(b * t, f * c), (f * c,), self.pr_g[i], self.pr_h[i],
+                                 self.norm_eps).view(rows, c)
+            # Channel norm: over C at every (frame, bin).
+            h = F.layer_norm(h, (c,), self.cn_g[i], self.cn_h[i], self.channel_eps)
+        return torch.addmm(self.out_b, h, self.out_wt).view(b, t, f)
 
     def frame_distances(self, audio: Tensor) -> Tensor:
         """Distance per STFT frame (batch, frames) in metres."""
-        if audio.dim() == 1:
-            audio = audio.unsqueeze(0)
-        x = filter_attention_features(audio, self.window, n_fft=self.n_fft, hop=self.hop, n_bins=self.n_bins,
-                                      power=self.power)
-        b, t = x.shape[0], x.shape[-1]
-        f, c = self.subband_bins, self.channels
-        # Channel-major (B, C, F, T) throughout: every head's Q, K and V is then a contiguous
-        # (channels * F, T) block, so attention needs no reshuffling, and 1x1 convs are plain GEMMs.
-        h = F.prelu(self._pointwise(x.reshape(b, 4 * self.n_subbands, f, t), self.in_w, self.in_b), self.in_a)
-        nqk = self.qk_channels
-        half = nqk // 2
-        heads = self.n_heads
-        for i in range(self.n_blocks):
-            # Filter Process: 1x1 conv + BN, PReLU, folded depth-wise + fusion + BN, PReLU, residual.
-            y = F.prelu(self._pointwise(h, self.pw_w[i], self.pw_b[i]), self.pw_a[i])
-            # mkldnn's depth-wise conv is ~15x faster on channels-last input than on NCHW here.
-            z = F.conv2d(y.contiguous(memory_format=torch.channels_last), self.dw_w[i], self.dw_b[i],
-                         padding=(self.pad_f, self.pad_t), groups=c)
-            h = h + F.prelu(z, self.dw_a[i]).contiguous()
-            # Self-attention along time: Q, K and V of all heads from one matrix product.
-            qkv = F.prelu(self._pointwise(h, self.qkv_w[i], self.qkv_b[i]), self.qkv_s[i])
-            qk = self._frame_norm(qkv[:, :nqk], 2 * heads, self.qk_g[i], self.qk_h[i])
-            v = self._frame_norm(qkv[:, nqk:], heads, self.v_g[i], self.v_h[i]).reshape(b, heads, -1, t)
-            q = qk[:, :half].reshape(b, heads, -1, t)
-            k = qk[:, half:].reshape(b, heads, -1, t)
-            scores = torch.matmul(q.transpose(-1, -2), k) * (q.shape[2] ** -0.5)  # (B, H, T, T)
-            att = torch.matmul(v, torch.softmax(scores, dim=-1).transpose(-1, -2))  # (B, H, C/H * F, T)
-            p = F.prelu(self._pointwise(att.reshape(b, c, f, t), self.pr_w[i], self.pr_b[i]), self.pr_a[i])
-            h = h + self._frame_norm(p, 1, self.pr_g[i], self.pr_h[i])
-            # Channel norm: over C at every (f, t).
-            hn = self._normalise(h.reshape(b, c, f * t), self.channel_eps).view(b, c, f, t)
-            h = torch.addcmul(self.cn_h[i].view(1, c, 1, 1), hn, self.cn_g[i].view(1, c, 1, 1))
-        y = self._pointwise(h, self.out_w, self.out_b).reshape(b, f, t).transpose(1, 2)  # (B, T, F)
-        out, _ = self.gru(y)
+        out, _ = self.gru(self.gru_input(audio))
         return F.relu(self.regressor(out)).squeeze(-1)
 
     def forward(self, audio: Tensor) -> Tensor:

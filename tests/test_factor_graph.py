@@ -13,6 +13,7 @@ import numpy as np
 import pytest
 from gtsam.symbol_shorthand import A, C, L, X
 
+from backends.batch import RangeArrays, fit_ranges
 from backends.factor_graph import (
     RangeSpec,
     calibrated_pose_range_factor,
@@ -302,6 +303,85 @@ def test_summarised_calibrated_isam2_equals_batch():
     np.testing.assert_allclose(a.covariance, b.covariance, rtol=0.02, atol=0.02 * np.max(np.diag(b.covariance)))
     assert a.info["calibration"]["scale"] == pytest.approx(b.info["calibration"]["scale"], abs=2e-4)
     assert a.info["calibration"]["scale_sigma"] == pytest.approx(b.info["calibration"]["scale_sigma"], rel=0.02)
+
+
+# ------------------------------------------------------------------------- batch against a from-scratch solve
+def neural_sigma(ranges):
+    """The neural front-end's sigma model (m): it grows with the range."""
+    return np.maximum(0.02, 0.148 + 0.225 * np.asarray(ranges))
+
+
+def _scratch_solve(measurements, start):
+    """One LM solve of single range factors from ``start``, run to convergence: (position, covariance)."""
+    graph = gtsam.NonlinearFactorGraph()
+    graph.add(gtsam.PriorFactorPose2(A(0), gtsam.Pose2(), gtsam.noiseModel.Isotropic.Sigma(3, 1e-6)))
+    graph.add(gtsam.PriorFactorPoint2(L(0), np.array([1.0, 1.0]), gtsam.noiseModel.Gaussian.Covariance(np.eye(2))))
+    for m in measurements:
+        s = m.sensor_position
+        graph.add(gtsam.RangeFactorWithTransform2D(A(0), L(0), m.range, gtsam.noiseModel.Isotropic.Sigma(1, m.sigma),
+                                                   gtsam.Pose2(s[0], s[1], 0.0)))
+    values = gtsam.Values()
+    values.insert(A(0), gtsam.Pose2())
+    values.insert(L(0), np.asarray(start, dtype=float))
+    params = gtsam.LevenbergMarquardtParams()
+    params.setMaxIterations(10000)
+    params.setRelativeErrorTol(1e-16)
+    params.setAbsoluteErrorTol(0.0)
+    result = gtsam.LevenbergMarquardtOptimizer(graph, values, params).optimize()
+    return np.asarray(result.atPoint2(L(0))), gtsam.Marginals(graph, result).marginalCovariance(L(0))
+
+
+@pytest.mark.parametrize("ranges", ["noisy", "biased"])
+def test_batch_updates_equal_a_from_scratch_solve_with_varying_sigmas(ranges):
+    # "biased": the constant range a front-end gives on uninformative audio, the large-residual case
+    # where Gauss-Newton steps converge only linearly.
+    times, poses, noisy = _long_circle(600, seed=5, sigma=0.1)
+    measured = np.abs(noisy) if ranges == "noisy" else np.full(len(times), 0.3)
+    ms = [RangeMeasurement(t, p, float(r), float(sg), OFFSET)
+          for t, p, r, sg in zip(times, poses, measured, neural_sigma(measured))]
+    batch = build_backend({"type": "batch"})
+    for m in ms:
+        est = batch.update(m)
+    assert est.info["status"] == "ok" and batch.lm_iterations == 0  # the exact fit left LM nothing to do
+    position, covariance = _scratch_solve(ms, SOURCE if ranges == "noisy" else (0.0, 1.0))
+    np.testing.assert_allclose(est.position, position, rtol=0, atol=1e-6)
+    np.testing.assert_allclose(est.covariance, covariance, rtol=1e-6, atol=1e-9 * np.max(np.diag(covariance)))
+
+
+def test_fit_ranges_reaches_a_zero_gradient_from_far_away():
+    rng = np.random.default_rng(3)
+    sensors = rng.uniform(-1, 1, (200, 2))
+    measured = np.full(200, 0.3)  # inconsistent ranges: large residuals
+    sigmas = neural_sigma(measured) * rng.uniform(0.5, 2.0, 200)
+    arrays = RangeArrays(sensors[:, 0], sensors[:, 1], measured, sigmas)
+    point, ok = fit_ranges(np.array([5.0, -4.0]), arrays, np.array([1.0, 1.0]), np.eye(2))
+    assert ok
+    d = np.hypot(*(point - sensors).T)
+    gradient = ((d - measured) / sigmas**2) @ ((point - sensors) / d[:, None]) + (point - 1.0)
+    assert np.max(np.abs(gradient)) < 1e-6 * np.sum(1.0 / sigmas**2)
+
+
+def test_fit_ranges_without_prior_on_a_single_sensor_position_gives_up_cleanly():
+    arrays = RangeArrays(np.zeros(10), np.zeros(10), np.full(10, 2.0), np.full(10, 0.1))
+    point, ok = fit_ranges(np.array([0.5, 0.5]), arrays)  # every point at distance 2 is a minimum
+    assert np.all(np.isfinite(point))
+    assert ok is False or abs(np.hypot(*point) - 2.0) < 1e-6
+
+
+@pytest.mark.parametrize("config", [{"robust": "huber"}, {"calibration": "offset"}])
+def test_batch_general_path_matches_one_solve_at_the_end(config):
+    # robust or calibrated: no exact fit; per-update solves warm-started must agree with one solve at the end
+    times, poses, noisy = _long_circle(300, seed=8, sigma=0.05)
+    sig = neural_sigma(np.abs(noisy))
+    ms = [RangeMeasurement(t, p, float(abs(r)), float(sg), OFFSET) for t, p, r, sg in zip(times, poses, noisy, sig)]
+    online, offline = build_backend({"type": "batch", **config}), build_backend({"type": "batch", **config})
+    for m in ms:
+        online.update(m)
+        offline.add(m)
+    assert not online.exact_fit
+    a, b = online.estimate(), offline.estimate()
+    np.testing.assert_allclose(a.position, b.position, atol=1e-5)
+    np.testing.assert_allclose(a.covariance, b.covariance, rtol=1e-4, atol=1e-10)
 
 
 # ------------------------------------------------------------------------------- indeterminate, bad input

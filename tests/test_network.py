@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import pickle
+import sys
 
 import pytest
 
@@ -262,15 +263,30 @@ def test_torchscript_export_matches_the_model(trained_model, tmp_path, capsys):
         assert float((scripted(audio) - trained_model(audio)).abs().max()) < 1e-4
 
 
-def test_onnx_export_without_onnx_names_the_extra(tmp_path, capsys):
-    try:
-        import onnx  # noqa: F401
-        import onnxscript  # noqa: F401
-    except ModuleNotFoundError:
-        pass
-    else:
-        pytest.skip("onnx is installed")
+def test_onnx_export_without_onnx_names_the_extra(tmp_path, capsys, monkeypatch):
+    monkeypatch.setitem(sys.modules, "onnxscript", None)  # import raises ModuleNotFoundError
     path = save_checkpoint(tmp_path / "m.pt", FilterAttentionNet())
-    assert cli_main(["export", "--format", "onnx", "--checkpoint", str(path), "--out",
-                     str(tmp_path / "m.onnx")]) == 1
+    out = tmp_path / "m.onnx"
+    assert cli_main(["export", "--format", "onnx", "--checkpoint", str(path), "--out", str(out)]) == 1
     assert "mono-ssl[onnx]" in capsys.readouterr().err
+    assert not out.exists()
+
+
+@pytest.mark.slow
+def test_onnx_export_runs_in_onnxruntime_with_the_same_output(trained_model, tmp_path, capsys):
+    pytest.importorskip("onnxscript")
+    ort = pytest.importorskip("onnxruntime")
+    path = save_checkpoint(tmp_path / "m.pt", trained_model)
+    out = tmp_path / "model.onnx"
+    assert cli_main(["export", "--format", "onnx", "--checkpoint", str(path), "--out", str(out),
+                     "--seconds", "0.3"]) == 0
+    assert "wrote" in capsys.readouterr().out
+    session = ort.InferenceSession(str(out), providers=["CPUExecutionProvider"])
+    assert session.get_inputs()[0].shape == [1, 4800]
+    for seed in range(3):
+        audio = _audio(1, 4800, seed=seed)
+        got = session.run(None, {"audio": audio.numpy()})[0]
+        with torch.no_grad():
+            expected = trained_model(audio).numpy()
+        assert got.shape == (1,)
+        assert float(abs(got - expected).max()) < 1e-4

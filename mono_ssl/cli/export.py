@@ -4,8 +4,13 @@ The exported module maps raw 16 kHz audio (batch, samples) to distances (batch,)
 not include the segment checks of :mod:`frontends.audio` (silence, clipping, resampling), which the
 deploying code must apply. A Filter-Attention model is exported in its folded inference form
 (:mod:`frontends.fused`, same outputs). TorchScript export needs nothing extra; ONNX export needs
-the ``onnx`` extra (``pip install 'mono-ssl[onnx]'``) plus ``onnxscript``, which torch's exporter
-imports.
+the ``onnx`` extra (``pip install 'mono-ssl[onnx]'``: onnx, onnxscript, which torch's exporter
+imports, and onnxruntime). Both formats are checked before the file is written: the TorchScript file
+is reloaded and run on other batch sizes and lengths than the example, the ONNX graph is run by
+onnxruntime, and each must match the model within 1e-4 m. The TorchScript module takes any batch
+and any length of at least 512 samples; the ONNX graph takes one segment of exactly ``--seconds``
+(the window a robot runs), because torch 2.13's ONNX exporter cannot decompose the GRU when the
+batch or length is symbolic.
 """
 
 from __future__ import annotations
@@ -20,7 +25,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--checkpoint", metavar="PATH",
                         help="checkpoint to export (default: the shipped Filter-Attention model)")
     parser.add_argument("--out", required=True, metavar="FILE", help="output file (.pt for TorchScript, .onnx)")
-    parser.add_argument("--seconds", type=float, default=0.2, help="example segment length for tracing (s)")
+    parser.add_argument("--seconds", type=float, default=0.2,
+                        help="segment length (s): the ONNX graph's fixed input length; TorchScript's example")
 
 
 def export_module(model: Any, fmt: str, out: Path, seconds: float = 0.2) -> Path:
@@ -49,26 +55,45 @@ def export_module(model: Any, fmt: str, out: Path, seconds: float = 0.2) -> Path
         tmp = out.with_name(f".{out.name}.tmp")
         torch.jit.save(scripted, str(tmp))
         reloaded = torch.jit.load(str(tmp))
+        other = torch.randn(3, example.shape[-1] + 1000, generator=torch.Generator().manual_seed(1))
         with torch.no_grad():
-            delta = float((reloaded(example) - model(example)).abs().max())
+            delta = max(float((reloaded(a) - model(a)).abs().max()) for a in (example, other))
         if not delta < 1e-4:
             tmp.unlink(missing_ok=True)
             raise UserError(f"the TorchScript module differs from the model by {delta:.3g} m; not written")
         tmp.replace(out)
         return out
-    for package in ("onnx", "onnxscript"):
+    for package in ("onnx", "onnxscript", "onnxruntime"):
         try:
             __import__(package)
         except ModuleNotFoundError:
             raise UserError(f"ONNX export needs the {package!r} package, which is not installed: "
-                            f"pip install 'mono-ssl[onnx]' onnxscript (or use --format torchscript)") from None
-    batch = torch.export.Dim("batch", min=1)
-    samples = torch.export.Dim("samples", min=512)
+                            f"pip install 'mono-ssl[onnx]' (or use --format torchscript)") from None
+    import numpy as np
+    import onnxruntime
+
+    tmp = out.with_name(f".{out.name}.tmp")
     try:
-        torch.onnx.export(model, (example,), str(out), dynamo=True, input_names=["audio"],
-                          output_names=["distance"], dynamic_shapes={"audio": {0: batch, 1: samples}})
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            torch.onnx.export(model, (example,), str(tmp), dynamo=True, input_names=["audio"],
+                              output_names=["distance"], verbose=False)
     except Exception as exc:  # the exporter raises many types; report one line
+        tmp.unlink(missing_ok=True)
         raise UserError(f"ONNX export failed: {type(exc).__name__}: {str(exc).splitlines()[0][:300]}") from None
+    session = onnxruntime.InferenceSession(str(tmp), providers=["CPUExecutionProvider"])
+    generator = torch.Generator().manual_seed(1)
+    delta = 0.0
+    for _ in range(3):
+        audio = torch.randn(example.shape, generator=generator) * torch.rand((), generator=generator)
+        with torch.no_grad():
+            expected = model(audio).numpy()
+        got = session.run(None, {"audio": audio.numpy()})[0]
+        delta = max(delta, float(np.abs(got - expected).max()))
+    if not delta < 1e-4:
+        tmp.unlink(missing_ok=True)
+        raise UserError(f"the ONNX graph differs from the model by {delta:.3g} m under onnxruntime; not written")
+    tmp.replace(out)
     return out
 
 
