@@ -2,12 +2,13 @@
 
 RTF = compute time / audio time, through :class:`mono_ssl.OnlineLocalizer` fed 0.1 s audio chunks and
 10 Hz poses as a robot would. Goal: <= 0.02 on one core (2 ms of compute per 100 ms hop). The audio is
-a chirp train (timing does not depend on the content); by default one lap of the paper's circle
-(157 s, 1,570 hops). A backend whose update re-solves every measurement so far (``batch``) costs more the
-longer the run: its figure is the mean over the run. Usage::
+the demo's simulated recording (the paper's room, Location A; the front-end's cost does not depend on
+the content, the backends' does), by default one lap of the paper's circle (157 s, 1,570 hops); the
+simulation itself is not timed. A backend whose update re-solves every measurement so far (``batch``)
+costs more the longer the run: its figure is the mean over the run. Usage::
 
     python benchmarks/pipeline.py [--frontend neural oracle] [--seconds 157] [--window 0.2] [--threads 1]
-                                  [--checkpoint PATH]
+                                  [--checkpoint PATH] [--audio demo|chirp]
 """
 
 from __future__ import annotations
@@ -36,15 +37,38 @@ def chirp_train(seconds: float, fs: int = 16000, period: float = 0.1) -> np.ndar
     return 0.1 * np.tile(one, reps)[: int(round(seconds * fs))]
 
 
-def run_once(frontend_cfg: dict, backend: str, seconds: float, window: float) -> dict:
-    from mono_ssl import OnlineLocalizer, build_backend, build_frontend
+def scene(kind: str, seconds: float) -> tuple[np.ndarray, np.ndarray, np.ndarray, float, tuple[float, float]]:
+    """(audio, pose times, poses, start time, source) of the benchmark run.
+
+    ``demo``: the demo's simulated recording (configs/demo.yaml: the paper's room, Location A, the
+    circle), cut to ``seconds``, so the backends see the ranges the shipped model really gives;
+    ``chirp``: the dry chirp train with no room (every range comes out alike: a worst case for batch
+    estimators, whose fit never settles).
+    """
     from mono_ssl.trajectories import circle
 
-    traj = circle(laps=min(1.0, seconds * 0.04 / (2 * np.pi)))
-    audio = chirp_train(traj.duration)
+    if kind == "chirp":
+        traj = circle(laps=min(1.0, seconds * 0.04 / (2 * np.pi)))
+        return chirp_train(traj.duration), traj.times, traj.poses, 0.0, (2.0, 2.5)
+    from mono_ssl.cli import demo
+    from mono_ssl.config import load_config
+    from mono_ssl.paths import find_config
+
+    plan = demo.parse_demo(load_config(find_config("demo")), "configs/demo.yaml")
+    rec = demo.simulate(plan["room"], plan["frame_origin"], plan["source"], plan["microphone"], plan["audio"],
+                        plan["trajectory"], plan["seed"])
+    n = min(len(rec.audio), int(round(seconds * rec.fs)))
+    t0 = float(rec.trajectory.times[0])
+    return rec.audio[:n], rec.trajectory.times, rec.trajectory.poses, t0, tuple(plan["source"]["position"])
+
+
+def run_once(frontend_cfg: dict, backend: str, window: float, data: tuple) -> dict:
+    from mono_ssl import OnlineLocalizer, build_backend, build_frontend
+
+    audio, times, poses, t0, _ = data
     loc = OnlineLocalizer(build_frontend(frontend_cfg), build_backend({"type": backend}), window=window, hop=0.1)
     tic = time.perf_counter()
-    loc.run(audio, traj.times, traj.poses)
+    loc.run(audio, times, poses, start_time=t0)
     wall = time.perf_counter() - tic
     n = loc.stats.measured
     return {"audio_s": len(audio) / 16000, "wall_s": wall, "hops": n,
@@ -62,24 +86,28 @@ def main() -> None:
     parser.add_argument("--window", type=float, default=0.2, help="segment length, s")
     parser.add_argument("--threads", type=int, default=1, help="torch threads (default 1: one core)")
     parser.add_argument("--checkpoint", default=None, help="neural front-end checkpoint (default: the shipped model)")
+    parser.add_argument("--audio", choices=("demo", "chirp"), default="demo",
+                        help="demo: the demo's simulated recording (default); chirp: a dry chirp train")
     args = parser.parse_args()
 
     import torch
 
     torch.set_num_threads(args.threads)
+    data = scene(args.audio, args.seconds)
     print(f"machine: {platform.processor() or platform.machine()}, {os.cpu_count()} CPUs, torch threads "
-          f"{torch.get_num_threads()}; window {args.window} s, hop 0.1 s, {args.seconds:.0f} s of audio")
+          f"{torch.get_num_threads()}; window {args.window} s, hop 0.1 s, {len(data[0]) / 16000:.0f} s of "
+          f"{args.audio} audio")
     head = (f"{'front-end':<10} {'backend':<8} {'hops':>5} {'front-end ms/hop':>17} {'backend us/upd':>15} "
             f"{'loop us/hop':>12} {'RTF':>8} {'goal 0.02':>10}")
     print(head)
     print("-" * len(head))
     for fe in args.frontend:
-        cfg = {"type": "oracle", "source": [2.0, 2.5], "seed": 0} if fe == "oracle" else {"type": "neural"}
+        cfg = {"type": "oracle", "source": list(data[4]), "seed": 0} if fe == "oracle" else {"type": "neural"}
         if fe == "neural" and args.checkpoint:
             cfg["checkpoint"] = args.checkpoint
         for backend in args.backends:
             try:
-                r = run_once(cfg, backend, args.seconds, args.window)
+                r = run_once(cfg, backend, args.window, data)
             except Exception as exc:  # a front-end not shipped yet, for example: report and go on
                 print(f"{fe:<10} {backend:<8} unavailable: {type(exc).__name__}: {exc}")
                 break
