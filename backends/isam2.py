@@ -2,22 +2,47 @@
 
 The factor graph is built by :mod:`backends.factor_graph`. Plain iSAM2 slows down linearly here: every
 range factor touches the one landmark variable, so each update re-eliminates a clique holding all of
-them. With known poses this backend therefore SUMMARISES: every ``summarize_every`` factors it checks
-whether the linearisation is stable, i.e. every landmark moved less than ``summarize_tolerance`` (m)
-since the previous check and its marginal sigma is below that tolerance too. If so, it linearises the
-whole active graph at the current estimate, folds it into one dense Gaussian (``HessianFactor``) on the
-landmarks, the calibration and the anchor, wraps it in a ``LinearContainerFactor`` (the marginal at a
-fixed linearisation point) and restarts iSAM2 on that one factor. The answer then differs from the full
-nonlinear solution only through the fixed linearisation of the summarised factors, whose range
-directions are off by about sigma / distance (measured: < 1e-5 m from ``batch`` on 2,000 ranges), and the
-robust weights of summarised factors are frozen at their values then. The per-update cost is then
-bounded by ``summarize_every`` factors. A landmark whose sigma never drops below the tolerance (poor
-geometry) is never summarised and costs what plain iSAM2 costs. In SLAM mode (``poses: odometry``)
-nothing is summarised.
+them. With known poses this backend therefore SUMMARISES: every ``summarize_every`` factors it
+linearises the active graph at the current estimate, folds it into one dense Gaussian
+(``HessianFactor``) on the landmarks, the calibration and the anchor, wraps it in a
+``LinearContainerFactor`` (the marginal at a fixed linearisation point) and restarts iSAM2 on that one
+factor, so iSAM2 never holds more than about ``summarize_every`` range factors.
+
+The answer then differs from the full nonlinear solution (``batch``) only through the fixed
+linearisation of the summarised factors. For a landmark that moved D (m) from the points where they
+were linearised (calibration shifts counted in range units and added to D), the summary's gradient is
+off by two terms, each read as a position error (m):
+
+- ``S D`` with ``S = |Sigma M|``: ``M = sum_i r_i / sigma_i² d²h_i/dl²`` is the residual-curvature
+  term of the Hessian that Gauss-Newton leaves out (:func:`residual_curvature`), Sigma the landmark's
+  marginal covariance. It is first order in D and dominates with biased ranges (S is 0.15-0.4 for the
+  neural front-end's, ~1e-3 for unbiased ones: the residuals' signs then cancel); it is also how far one
+  Gauss-Newton step falls short of the optimum, which is where iSAM2 stops.
+- ``D² / (2 d)``: the range's curvature, 1 / d across the line of sight at distance d from the nearest
+  sensor position.
+
+Once this estimate exceeds ``summarize_error`` the backend RE-FOLDS: it linearises all the original
+factors (kept in memory; the Gaussian known-pose ranges as arrays, linearised as one vectorised
+``range_block`` per landmark) at the current estimate into a fresh summary. A re-fold is one
+Gauss-Newton step on the whole problem, so successive re-folds follow the nonlinear solution, even
+across a change of basin, and the error stays near ``summarize_error`` (measured: 1.4e-3 m from
+``batch`` with the default 2e-3 on a lap of neural-like ranges, 2e-5 m with unbiased ones). A re-fold
+costs O(n) (~0.1 ms at n = 1,570), so its frequency sets the cost: once per D_max = the displacement at
+which the estimate reaches the bound, about ``summarize_error / S``. The marginal sigma plays no part:
+the old rule below waited for it to drop below 0.02 m, which neural ranges (sigmas 0.2-0.8 m) never
+reach within a lap, and then nothing was summarised at all. A landmark that keeps moving (biased
+ranges drift it ~4 mm per update) is re-folded every few updates; one on the trajectory (d ~ 0) is
+re-folded on every update, costing about what plain iSAM2 costs.
+
+``summarize_error: null`` restores the old rule: summarise only once every landmark moved less than
+``summarize_tolerance`` (m) since the previous check and its marginal sigma is below that too, and never
+re-fold. The robust weights of summarised factors are frozen between re-folds. In SLAM mode
+(``poses: odometry``) nothing is summarised.
 """
 
 from __future__ import annotations
 
+import math
 from typing import Any
 
 import gtsam
@@ -25,8 +50,17 @@ import numpy as np
 
 from mono_ssl.config import Param, positive
 from mono_ssl.errors import EstimationError
+from mono_ssl.types import RangeMeasurement
 
-from .factor_graph import BLOCK_SIZE, GRAPH_PARAMS, FactorGraphBackend, RangeSpec, range_block
+from .factor_graph import (
+    BLOCK_SIZE,
+    GRAPH_PARAMS,
+    FactorGraphBackend,
+    RangeSpec,
+    _calibration_terms,  # the calibration vector's layout, shared rather than copied
+    range_block,
+    range_block_arrays,
+)
 
 #: Forced relinearisations after a landmark enters the graph: iSAM2 takes one Gauss-Newton step per
 #: update, and the multilateration guess can be decimetres off with noisy ranges.
@@ -39,6 +73,10 @@ def _non_negative_int(x: Any) -> bool:
 
 def _at_least_one(x: Any) -> bool:
     return x >= 1
+
+
+def _optional_positive(x: Any) -> bool:
+    return x is None or x > 0
 
 
 class ISAM2Backend(FactorGraphBackend):
@@ -54,18 +92,23 @@ class ISAM2Backend(FactorGraphBackend):
         "summarize_every": Param(50, "int", "known poses: try to summarise the active graph every n factors; "
                                  "0 disables (plain iSAM2, cost grows with n)", check=_non_negative_int,
                                  check_doc=">= 0"),
-        "summarize_tolerance": Param(0.02, "float", "summarise only once every landmark moved less than "
-                                     "this since the previous check and its sigma is below it, m",
-                                     check=positive, check_doc="> 0"),
+        "summarize_error": Param(2e-3, "float", "known poses: largest position error (m) of the fixed "
+                                 "linearisation of summarised factors (see the module docstring); beyond it all "
+                                 "are re-folded at the current estimate; null: the old rule (summarize_tolerance)",
+                                 nullable=True, check=_optional_positive, check_doc="> 0"),
+        "summarize_tolerance": Param(0.02, "float", "with summarize_error null only: summarise only once every "
+                                     "landmark moved less than this since the previous check and its sigma is "
+                                     "below it, m; never re-fold", check=positive, check_doc="> 0"),
     }
 
     def __init__(self, relinearize_threshold: float, relinearize_skip: int, summarize_every: int,
-                 summarize_tolerance: float, **graph: Any) -> None:
+                 summarize_error: float | None, summarize_tolerance: float, **graph: Any) -> None:
         super().__init__(**graph)
         self._isam_params = gtsam.ISAM2Params()
         self._isam_params.setRelinearizeThreshold(relinearize_threshold)
         self._isam_params.relinearizeSkip = relinearize_skip
         self.summarize_every = summarize_every
+        self.summarize_error = summarize_error
         self.summarize_tolerance = summarize_tolerance
         self._isam = gtsam.ISAM2(self._isam_params)
         self._factors: dict[int, gtsam.NonlinearFactor] = {}  # iSAM2 factor index -> factor (rebuilds, summaries)
@@ -74,7 +117,24 @@ class ISAM2Backend(FactorGraphBackend):
         self._active = 0  # range and prior factors since the last summary
         self._next_check = summarize_every
         self._check_positions: dict[int, np.ndarray] | None = None
-        self.summaries = 0
+        # The original factors, for re-folds: known-pose Gaussian ranges as arrays per landmark (re-folded
+        # as one vectorised range_block each, ~10x cheaper to linearise than the single factors), others
+        # as factors; "unfolded" ones are committed but still active.
+        self._folded_ranges: dict[int, list[np.ndarray]] = {}  # landmark key -> (n, 4) chunks: sx, sy, range, sigma
+        self._folded_other = gtsam.NonlinearFactorGraph()
+        self._unfolded_ranges: list[RangeSpec] = []
+        self._unfolded_other: list[gtsam.NonlinearFactor] = []
+        self._linearised_at: dict[int, _Ball] = {}  # key -> where the summary's factors were linearised (m)
+        self._nearest: dict[int, _NearestSensor] = {}  # landmark key -> sensor positions of its ranges
+        self._curvature: dict[int, np.ndarray] = {}  # landmark key -> residual curvature M of its folded ranges
+        self._sensitivity: dict[int, float] = {}  # landmark key -> |Sigma M|, error per metre of displacement
+        self.summaries = 0  # folds into a summary, re-folds included
+        self.refolds = 0  # re-folds of all the original factors at a new linearisation point
+
+    @property
+    def active_factors(self) -> int:
+        """Factors in the active iSAM2 graph (a summary counts as one): what one update re-eliminates."""
+        return len(self._factors)
 
     # ------------------------------------------------------------------ solver
     def _commit(self, factors: gtsam.NonlinearFactorGraph, specs: list[RangeSpec | None],
@@ -91,11 +151,19 @@ class ISAM2Backend(FactorGraphBackend):
             self._factors[index] = factors.at(i)
             if specs[i] is not None and self.calibration != "none":  # uncalibrated singles are C++ already
                 self._singles.append((index, specs[i]))
+            if specs[i] is not None:
+                self._unfolded_ranges.append(specs[i])
+            else:
+                self._unfolded_other.append(factors.at(i))
         self._theta.insert(values)
         self._active += factors.size()
         if len(self._singles) >= BLOCK_SIZE:
             self._merge_singles()
-        if self.poses_mode == "known" and self.summarize_every > 0 and self._active >= self._next_check:
+        if self.poses_mode != "known" or self.summarize_every == 0:
+            return
+        if self.summarize_error is not None:
+            self._fold_or_refold()
+        elif self._active >= self._next_check:
             self._maybe_summarise()
 
     def _committed_graph(self) -> gtsam.NonlinearFactorGraph:
@@ -103,6 +171,11 @@ class ISAM2Backend(FactorGraphBackend):
         for index in sorted(self._factors):
             graph.add(self._factors[index])
         return graph
+
+    def _range_factor(self, m: RangeMeasurement, landmark_key: int) -> tuple[gtsam.NonlinearFactor, RangeSpec | None]:
+        if self.poses_mode == "known":  # the re-fold threshold needs the distance to the nearest sensor
+            self._nearest.setdefault(landmark_key, _NearestSensor()).add(m.sensor_position)
+        return super()._range_factor(m, landmark_key)
 
     def _merge_singles(self) -> None:
         """Replace the committed single calibrated range factors by one block factor per landmark."""
@@ -170,22 +243,115 @@ class ISAM2Backend(FactorGraphBackend):
         if not stable:
             self._next_check = self._active + max(1, self.summarize_every // 2)
             return
+        if not self._fold(estimate, refold=False):  # keep the full graph; try again later
+            self._next_check = self._active + self.summarize_every
+
+    def _fold_or_refold(self) -> None:
+        """``summarize_error`` set: re-fold everything if the summary's linearisation is too far from the
+        estimate, else fold the active factors into the summary every ``summarize_every`` factors."""
+        summarised = bool(self._linearised_at)
+        if not summarised and self._active < self._next_check:
+            return
+        estimate = self._isam.calculateEstimate()
+        if summarised and self._linearisation_error(estimate) > self.summarize_error:
+            if self._fold(estimate, refold=True):
+                self.refolds += 1
+            else:
+                self._next_check = self._active + self.summarize_every
+        elif self._active >= self._next_check and not self._fold(estimate, refold=False):
+            self._next_check = self._active + self.summarize_every
+
+    def _tangent_state(self, estimate: gtsam.Values) -> dict[int, np.ndarray]:
+        """The landmarks (m) and the calibration (in range units, m) of ``estimate``."""
+        state = {landmark.key: np.asarray(estimate.atPoint2(landmark.key)) for landmark in self._landmarks.values()
+                 if estimate.exists(landmark.key)}
+        key = self._calibration_key
+        if key is not None and estimate.exists(key):
+            state[key] = np.asarray(estimate.atVector(key)) * self._calibration_range_weights()
+        return state
+
+    def _linearisation_error(self, estimate: gtsam.Values) -> float:
+        """Estimated error (m) of the summary's fixed linearisation at ``estimate``, the worst landmark:
+        ``S D + D² / (2 d)`` for a displacement D from the linearisation points (see the module docstring)."""
+        state = self._tangent_state(estimate)
+        cal_key = self._calibration_key
+        cal_shift = (self._linearised_at[cal_key].farthest(state[cal_key])
+                     if cal_key in self._linearised_at and cal_key in state else 0.0)
+        worst = 0.0
+        for key, ball in self._linearised_at.items():
+            if key == cal_key or key not in state:
+                continue
+            shift = ball.farthest(state[key]) + cal_shift
+            nearest = self._nearest.get(key)
+            distance = nearest.distance(state[key]) if nearest is not None else math.inf
+            if distance <= 0.0:
+                return math.inf
+            worst = max(worst, self._sensitivity.get(key, 0.0) * shift + shift * shift / (2.0 * distance))
+        return worst
+
+    def _fold(self, estimate: gtsam.Values, refold: bool) -> bool:
+        """Restart iSAM2 on one summary linearised at ``estimate``: of the committed graph (the previous
+        summary and the active factors), or with ``refold`` of all the original factors. False if gtsam fails."""
+        new_rows = self._fold_originals()
         try:
-            linear = self._committed_graph().linearize(estimate)
-            summary = gtsam.LinearContainerFactor(gtsam.HessianFactor(linear), estimate)
+            graph = self._refold_graph() if refold else self._committed_graph()
+            summary = gtsam.LinearContainerFactor(gtsam.HessianFactor(graph.linearize(estimate)), estimate)
             graph = gtsam.NonlinearFactorGraph()
             graph.add(summary)
             isam = gtsam.ISAM2(self._isam_params)
             result = isam.update(graph, estimate)
-        except RuntimeError:  # keep the full graph; try again later
-            self._next_check = self._active + self.summarize_every
-            return
+        except RuntimeError:
+            return False
+        scale, offset = ((1.0, 0.0) if self._calibration_key is None or not estimate.exists(self._calibration_key)
+                         else _calibration_terms(self.calibration, estimate.atVector(self._calibration_key)))
+        if refold:
+            self._linearised_at = {}
+            self._curvature = {key: residual_curvature(chunks[0], estimate.atPoint2(key), scale, offset)
+                               for key, chunks in self._folded_ranges.items()}
+        else:
+            for key, rows in new_rows.items():
+                self._curvature[key] = (self._curvature.get(key, 0.0)
+                                        + residual_curvature(rows, estimate.atPoint2(key), scale, offset))
+        self._sensitivity = {key: float(np.linalg.norm(isam.marginalCovariance(key) @ m))
+                             for key, m in self._curvature.items()}
+        for key, point in self._tangent_state(estimate).items():
+            if key in self._linearised_at:
+                self._linearised_at[key].add(point)
+            else:
+                self._linearised_at[key] = _Ball(point)
         self._isam, self._theta = isam, estimate
         self._factors = {result.getNewFactorsIndices()[0]: summary}
         self._singles = []
         self._active = 0
         self._next_check = self.summarize_every
         self.summaries += 1
+        return True
+
+    def _fold_originals(self) -> dict[int, np.ndarray]:
+        """Move the committed active factors to the folded originals (a fold keeps them either way); the
+        range rows moved, per landmark key."""
+        by_landmark: dict[int, list[RangeSpec]] = {}
+        for spec in self._unfolded_ranges:
+            by_landmark.setdefault(spec.landmark_key, []).append(spec)
+        moved = {}
+        for key, group in by_landmark.items():
+            moved[key] = np.array([(sp.sensor[0], sp.sensor[1], sp.range, sp.sigma) for sp in group])
+            self._folded_ranges.setdefault(key, []).append(moved[key])
+        for factor in self._unfolded_other:
+            self._folded_other.add(factor)
+        self._unfolded_ranges, self._unfolded_other = [], []
+        return moved
+
+    def _refold_graph(self) -> gtsam.NonlinearFactorGraph:
+        """All the original factors: the non-range ones and one range block per landmark."""
+        graph = gtsam.NonlinearFactorGraph(self._folded_other)
+        for key, chunks in self._folded_ranges.items():
+            if len(chunks) > 1:
+                chunks[:] = [np.concatenate(chunks)]
+            rows = chunks[0]
+            graph.add(range_block_arrays(key, self._calibration_key, self.calibration, rows[:, :2], rows[:, 2],
+                                         rows[:, 3]))
+        return graph
 
     # ------------------------------------------------------------------ read-outs
     def _point(self, key: int) -> np.ndarray:
@@ -200,3 +366,74 @@ class ISAM2Backend(FactorGraphBackend):
 
     def _marginal_covariance(self, key: int) -> np.ndarray:
         return np.asarray(self._isam.marginalCovariance(key), dtype=float)
+
+
+def residual_curvature(rows: np.ndarray, point: np.ndarray, scale: float, offset: float) -> np.ndarray:
+    """The Hessian term Gauss-Newton leaves out, ``M = sum_i r_i / sigma_i² * d²h_i/dl²`` (2x2, 1/m²·m).
+
+    ``rows`` (n, 4): sensor x, y, measured range and sigma (m) of known-pose ranges to one landmark at
+    ``point`` (m), predicted ``h_i = scale * |l - s_i| + offset`` with residuals ``r_i = h_i - z_i``;
+    ``d²h_i/dl² = scale (I - u_i u_i^T) / d_i`` across the line of sight ``u_i`` at distance ``d_i``.
+    """
+    sx, sy, measured, sigma = rows.T
+    dx, dy = float(point[0]) - sx, float(point[1]) - sy
+    distance = np.sqrt(dx * dx + dy * dy)
+    safe = np.where(distance > 1e-9, distance, np.inf)  # no curvature where the direction is undefined
+    k = (scale * distance + offset - measured) * scale / (sigma * sigma * safe)
+    a = k / (safe * safe)  # 1-D dot products: ~5x faster than (n, 2) broadcasting here
+    total, cross = float(np.sum(k)), -float(a @ (dx * dy))
+    return np.array([[total - float(a @ (dx * dx)), cross], [cross, total - float(a @ (dy * dy))]])
+
+
+class _Ball:
+    """A ball (centre, radius; m) holding every point added: a bound on the distance to the farthest one.
+
+    Growing it to hold a new point moves the centre towards it (the usual one-pass enclosing ball), so a
+    bound costs O(1) however many folds went into the summary.
+    """
+
+    def __init__(self, point: np.ndarray) -> None:
+        self.centre = np.array(point, dtype=float)
+        self.radius = 0.0
+
+    def add(self, point: np.ndarray) -> None:
+        offset = np.asarray(point, dtype=float) - self.centre
+        distance = float(np.linalg.norm(offset))
+        if distance > self.radius:
+            grown = 0.5 * (self.radius + distance)
+            self.centre = self.centre + offset * ((grown - self.radius) / distance)
+            self.radius = grown
+
+    def farthest(self, point: np.ndarray) -> float:
+        """An upper bound on the distance from ``point`` to any point added (m)."""
+        return float(np.linalg.norm(np.asarray(point, dtype=float) - self.centre)) + self.radius
+
+
+class _NearestSensor:
+    """The sensor positions (m) of one landmark's ranges and a lower bound on their distance to a point.
+
+    The exact nearest distance is computed (O(n)) at a reference point and kept up to date as sensors
+    are added (O(1) each); the bound at a point q is that distance less |q - reference|, recomputed
+    at q once q is more than a quarter of the distance from the reference (so it is >= 3/4 of exact).
+    """
+
+    def __init__(self) -> None:
+        self._sensors: list[tuple[float, float]] = []
+        self._reference: np.ndarray | None = None
+        self._distance = math.inf
+
+    def add(self, sensor: Any) -> None:
+        x, y = float(sensor[0]), float(sensor[1])
+        self._sensors.append((x, y))
+        if self._reference is not None:
+            self._distance = min(self._distance, math.hypot(x - self._reference[0], y - self._reference[1]))
+
+    def distance(self, point: np.ndarray) -> float:
+        if not self._sensors:
+            return math.inf
+        point = np.asarray(point, dtype=float)
+        moved = 0.0 if self._reference is None else float(np.linalg.norm(point - self._reference))
+        if self._reference is None or moved > 0.25 * self._distance:
+            self._reference, moved = point.copy(), 0.0
+            self._distance = float(np.min(np.hypot(*(np.array(self._sensors) - point).T)))
+        return max(self._distance - moved, 0.0)

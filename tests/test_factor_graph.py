@@ -305,6 +305,62 @@ def test_summarised_calibrated_isam2_equals_batch():
     assert a.info["calibration"]["scale_sigma"] == pytest.approx(b.info["calibration"]["scale_sigma"], rel=0.02)
 
 
+def _lap_replay(range_of, sigma_of, config, n=1570, seed=0):
+    """One lap of the paper's circle (10 Hz) replayed through isam2 (``update``) and batch (``add``).
+
+    Returns the final isam2 and batch estimates and the largest active iSAM2 graph after any update
+    once the landmark entered the graph.
+    """
+    traj = circle(laps=1.01)
+    rng = np.random.default_rng(seed)
+    ranges = np.maximum(range_of(true_ranges(traj, SOURCE)[:n], rng), 0.0)
+    isam = build_backend({"type": "isam2", **config})
+    batch = build_backend({"type": "batch"})
+    largest = 0
+    for t, p, r in zip(traj.times[:n], traj.poses[:n], ranges):
+        m = RangeMeasurement(t, p, r, sigma_of(r), OFFSET)
+        est = isam.update(m)
+        batch.add(m)
+        if est.info["status"] == "ok":
+            largest = max(largest, isam.active_factors)
+    return isam, isam.estimate(), batch.estimate(), largest
+
+
+def _neural_like(true, rng):
+    """Biased, noisy ranges like the shipped neural front-end's on the demo's recording (m)."""
+    return 0.73 * true + 0.3 + 0.3 * rng.standard_normal(len(true))
+
+
+def test_summarised_isam2_equals_batch_on_a_lap_of_neural_like_ranges():
+    isam, a, b, largest = _lap_replay(_neural_like, lambda r: float(neural_sigma(r)), {})
+    assert isam.summaries >= 50 and isam.refolds >= 10  # the flat-cost path, re-folds included, was exercised
+    assert largest <= 50 + 1  # summarize_every factors and the summary: each update's work is bounded
+    assert np.hypot(*(a.position - b.position)) < 5e-3  # measured 1.4e-3 m (summarize_error 2e-3)
+    np.testing.assert_allclose(a.covariance, b.covariance, rtol=0.1, atol=0.1 * np.max(np.abs(b.covariance)))
+
+
+def test_a_smaller_summarize_error_brings_isam2_closer_to_batch_on_neural_like_ranges():
+    isam, a, b, largest = _lap_replay(_neural_like, lambda r: float(neural_sigma(r)), {"summarize_error": 5e-4})
+    assert largest <= 51
+    assert np.hypot(*(a.position - b.position)) < 1e-3  # measured 1.3e-4 m
+
+
+def test_summarised_isam2_equals_batch_on_a_lap_of_unbiased_ranges():
+    isam, a, b, largest = _lap_replay(lambda true, rng: true + 0.05 * rng.standard_normal(len(true)),
+                                      lambda r: 0.05, {})
+    assert isam.summaries >= 20
+    assert largest <= 51
+    assert np.hypot(*(a.position - b.position)) < 1e-3
+    np.testing.assert_allclose(a.covariance, b.covariance, rtol=0.1, atol=0.1 * np.max(np.abs(b.covariance)))
+
+
+def test_null_summarize_error_keeps_the_old_rule_that_never_summarises_neural_like_ranges():
+    isam, a, b, largest = _lap_replay(_neural_like, lambda r: float(neural_sigma(r)), {"summarize_error": None})
+    assert isam.summaries == 0 and isam.refolds == 0  # the marginal sigma never drops below 0.02 m
+    assert largest > 1000  # so plain iSAM2's graph (and cost) grows with n
+    assert np.hypot(*(a.position - b.position)) < 1e-3
+
+
 # ------------------------------------------------------------------------- batch against a from-scratch solve
 def neural_sigma(ranges):
     """The neural front-end's sigma model (m): it grows with the range."""

@@ -16,4 +16,5 @@ max_condition: 10000.0        # multilateration: largest condition number accept
 relinearize_threshold: 0.001  # ISAM2Params relinearisation threshold
 relinearize_skip: 1           # ISAM2Params relinearizeSkip
 summarize_every: 50           # known poses: summarise old factors into a Gaussian every n factors; 0: never
-summarize_tolerance: 0.02     # ... once every landmark moved less, and its sigma is below, this (m)
+summarize_error: 0.002        # known poses: re-fold the summary once its estimated linearisation error exceeds this (m); null: the old rule
+summarize_tolerance: 0.02     # only with summarize_error null: summarise once every landmark moved less, and its sigma is below, this (m)
