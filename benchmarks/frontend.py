@@ -87,6 +87,12 @@ def main() -> None:
         frontend = build_frontend({"type": "neural", "checkpoint": str(path)})
         audio = np.random.default_rng(0).standard_normal(samples) * 0.1
         fe_latency = best_time(lambda: frontend.estimate(audio, 16000), args.repeats)
+        try:
+            ort_frontend = build_frontend({"type": "neural", "checkpoint": str(path), "onnxruntime": True})
+            ort_latency = best_time(lambda: ort_frontend.estimate(audio, 16000), args.repeats)
+        except Exception as exc:  # the onnx extra is not installed
+            ort_latency = None
+            print(f"(no onnxruntime front-end: {exc})")
     finally:
         os.unlink(path)
     print(f"# inference, {args.seconds} s segments, batch-1 latency on {args.threads} thread(s), batch "
@@ -96,6 +102,36 @@ def main() -> None:
     for name, ms, rate, delta in rows:
         print(f"{name:<30} {ms:>17.3f} {rate:>21.0f} {delta:>14.2e}")
     print(f"{'NeuralFrontend.estimate (fused)':<30} {fe_latency * 1e3:>17.3f}")
+    if ort_latency is not None:
+        print(f"{'  ... with onnxruntime: true':<30} {ort_latency * 1e3:>17.3f}")
+    onnx_row(fused, one, args.repeats, args.threads)
+
+
+def onnx_row(fused: torch.nn.Module, one: torch.Tensor, repeats: int, threads: int) -> None:
+    """The exported ONNX graph (``mono-ssl export --format onnx``) under onnxruntime at batch 1, if installed."""
+    try:
+        import onnxruntime
+    except ModuleNotFoundError:
+        print("(onnxruntime not installed: no ONNX row; pip install 'mono-ssl[onnx]')")
+        return
+    from pathlib import Path
+
+    from mono_ssl.cli.export import export_module
+
+    out = Path(os.environ.get("TMPDIR", "/tmp")) / f"bench_frontend_{os.getpid()}.onnx"
+    try:
+        export_module(fused, "onnx", out, seconds=one.shape[-1] / 16000)
+        options = onnxruntime.SessionOptions()
+        options.intra_op_num_threads = threads
+        options.inter_op_num_threads = 1
+        session = onnxruntime.InferenceSession(str(out), options, providers=["CPUExecutionProvider"])
+    finally:
+        out.unlink(missing_ok=True)
+    feed = {"audio": one.numpy()}
+    with torch.inference_mode():
+        delta = float(abs(session.run(None, feed)[0] - fused(one).numpy()).max())
+    latency = best_time(lambda: session.run(None, feed), repeats)
+    print(f"{'ONNX Runtime (exported graph)':<30} {latency * 1e3:>17.3f} {'':>21} {delta:>14.2e}")
 
 
 if __name__ == "__main__":

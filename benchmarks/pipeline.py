@@ -8,7 +8,7 @@ simulation itself is not timed. A backend whose update re-solves every measureme
 costs more the longer the run: its figure is the mean over the run. Usage::
 
     python benchmarks/pipeline.py [--frontend neural oracle] [--seconds 157] [--window 0.2] [--threads 1]
-                                  [--checkpoint PATH] [--audio demo|chirp]
+                                  [--checkpoint PATH] [--audio demo|chirp] [--onnxruntime]
 """
 
 from __future__ import annotations
@@ -86,6 +86,8 @@ def main() -> None:
     parser.add_argument("--window", type=float, default=0.2, help="segment length, s")
     parser.add_argument("--threads", type=int, default=1, help="torch threads (default 1: one core)")
     parser.add_argument("--checkpoint", default=None, help="neural front-end checkpoint (default: the shipped model)")
+    parser.add_argument("--onnxruntime", action="store_true",
+                        help="neural front-end with onnxruntime: true (needs the onnx extra)")
     parser.add_argument("--audio", choices=("demo", "chirp"), default="demo",
                         help="demo: the demo's simulated recording (default); chirp: a dry chirp train")
     args = parser.parse_args()
@@ -105,6 +107,8 @@ def main() -> None:
         cfg = {"type": "oracle", "source": list(data[4]), "seed": 0} if fe == "oracle" else {"type": "neural"}
         if fe == "neural" and args.checkpoint:
             cfg["checkpoint"] = args.checkpoint
+        if fe == "neural" and args.onnxruntime:
+            cfg["onnxruntime"] = True
         for backend in args.backends:
             try:
                 r = run_once(cfg, backend, args.window, data)

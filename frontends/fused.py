@@ -139,6 +139,7 @@ class FusedFilterAttentionNet(nn.Module):
                 stacks["cn_h"].append(block.norm.bias)
             for name, tensors in stacks.items():
                 self.register_buffer(name, torch.stack([t.detach().clone() for t in tensors]).contiguous())
+            self.slopes_below_one = bool((self.qkv_s <= 1).all())
             w, b = _fold_pointwise(model.output_conv)
             self.register_buffer("out_wt", w.t().contiguous())
             self.register_buffer("out_b", b.clone())
@@ -149,8 +150,8 @@ class FusedFilterAttentionNet(nn.Module):
         self.eval()
 
     def features(self, audio: Tensor) -> Tensor:
-        """The paper's input features as one row per (segment, frame, bin of the subband) and one column
-        per (subband, feature): (batch * T * F, 4 * N), for the input 1x1 conv as one matrix product."""
+        """The paper's input features, time-major: (batch, T, F, 4 * N), the last dim ordered (subband,
+        feature), so that each (segment, frame, bin of the subband) is one row of the input 1x1 conv."""
         peak = audio.abs().amax(dim=-1, keepdim=True).clamp_min(self.peak_eps)
         spec = torch.stft(audio / peak, n_fft=self.n_fft, hop_length=self.hop, window=self.window, center=True,
                           pad_mode="reflect", return_complex=True)
@@ -165,19 +166,17 @@ class FusedFilterAttentionNet(nn.Module):
         n, f = self.n_subbands, self.subband_bins
         parts = [re * compressed, im * compressed, im * unit, torch.addcmul(zero.to(re.dtype), re, unit)]
         # Stacking views ordered (B, T, F, N) writes the (row, column) layout in the one copy.
-        return torch.stack([p.view(b, n, f, t).permute(0, 3, 2, 1) for p in parts], dim=-1).view(b * t * f, 4 * n)
+        return torch.stack([p.view(b, n, f, t).permute(0, 3, 2, 1) for p in parts], dim=-1).view(b, t, f, 4 * n)
 
-    @torch.jit.export
-    def gru_input(self, audio: Tensor) -> Tensor:
-        """The network up to the GRU: one 16-dim vector per frame, (batch, frames, F)."""
-        if audio.dim() == 1:
-            audio = audio.unsqueeze(0)
-        b, t = audio.shape[0], audio.shape[-1] // self.hop + 1  # frames of the centred STFT
+    def from_features(self, features: Tensor) -> Tensor:
+        """Distance per frame (batch, T) in metres from :meth:`features` (batch, T, F, 4 * N)."""
+        # Only the batch and frame counts are read from the input: traced for ONNX, they stay symbolic.
+        b, t = features.shape[0], features.shape[1]
         f, c, heads = self.subband_bins, self.channels, self.n_heads
         att_c, val_c = self.att_channels, self.value_channels
         nqk = 2 * heads * att_c
         rows = b * t * f
-        x = self.features(audio)
+        x = features.reshape(rows, 4 * self.n_subbands)
         # Activations are time-major rows (B * T * F, C): a 1x1 conv is one matrix product, and the
         # same memory is a channels-last (B, C, T, F) image for the depth-wise conv (mkldnn's fast path).
         h = F.leaky_relu(torch.addmm(self.in_b, x, self.in_wt), self.in_a)
@@ -189,7 +188,10 @@ class FusedFilterAttentionNet(nn.Module):
             h = h + F.leaky_relu_(z.permute(0, 2, 3, 1).reshape(rows, c), self.dw_a[i])
             # Self-attention along time: Q, K and V of all heads from one matrix product; each head's
             # vectors gathered as (B, heads, T, F * channels) and normalised by one layer norm.
-            a = F.prelu(torch.addmm(self.qkv_b[i], h, self.qkv_wt[i]), self.qkv_s[i])
+            a = torch.addmm(self.qkv_b[i], h, self.qkv_wt[i])
+            # PReLU with slopes <= 1 is max(a, slope * a): as fast in torch, and onnxruntime's PRelu
+            # with per-channel slopes is several times slower than Mul + Max.
+            a = torch.maximum(a, a * self.qkv_s[i]) if self.slopes_below_one else F.prelu(a, self.qkv_s[i])
             qk = a[:, :nqk].reshape(b, t, f, 2 * heads, att_c).permute(0, 3, 1, 2, 4)
             qk = qk.reshape(b, 2 * heads, t, f * att_c)
             qk = F.layer_norm(qk, (f * att_c,), eps=self.norm_eps)
@@ -203,16 +205,30 @@ class FusedFilterAttentionNet(nn.Module):
                                  self.norm_eps).view(rows, c)
             # Channel norm: over C at every (frame, bin).
             h = F.layer_norm(h, (c,), self.cn_g[i], self.cn_h[i], self.channel_eps)
-        return torch.addmm(self.out_b, h, self.out_wt).view(b, t, f)
+        out, _ = self.gru(torch.addmm(self.out_b, h, self.out_wt).view(b, t, f))
+        return F.relu(self.regressor(out)).squeeze(-1)
 
     def frame_distances(self, audio: Tensor) -> Tensor:
         """Distance per STFT frame (batch, frames) in metres."""
-        out, _ = self.gru(self.gru_input(audio))
-        return F.relu(self.regressor(out)).squeeze(-1)
+        if audio.dim() == 1:
+            audio = audio.unsqueeze(0)
+        return self.from_features(self.features(audio))
 
     def forward(self, audio: Tensor) -> Tensor:
         """Distance per segment (batch,) in metres."""
         return self.frame_distances(audio).mean(dim=-1)
+
+
+class FeatureBody(nn.Module):
+    """``features (batch, T, F, 4 * N) -> distances (batch,)`` of a folded network: everything but the
+    STFT, for runtimes without a fast STFT (the ``neural`` front-end's ``onnxruntime`` option)."""
+
+    def __init__(self, fused: FusedFilterAttentionNet) -> None:
+        super().__init__()
+        self.fused = fused
+
+    def forward(self, features: Tensor) -> Tensor:
+        return self.fused.from_features(features).mean(dim=-1)
 
 
 def fuse(model: FilterAttentionNet) -> FusedFilterAttentionNet:

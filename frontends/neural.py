@@ -82,7 +82,8 @@ class _CheckpointFrontend(RangeFrontend):
     model_class = ""
 
     def __init__(self, checkpoint: str | None, channel: int | None, device: str, fallback_sigma: float,
-                 silence_level: float, clip_fraction: float, fused: bool = False, torchscript: bool = False) -> None:
+                 silence_level: float, clip_fraction: float, fused: bool = False, torchscript: bool = False,
+                 onnxruntime: bool = False) -> None:
         owner = f"type {self.type_name!r}"
         self.device = _device(device, owner)
         self.channel = channel
@@ -112,7 +113,14 @@ class _CheckpointFrontend(RangeFrontend):
             from .fused import fuse
 
             self.small_batch_model = fuse(model).to(self.device)
-            if torchscript:
+            if onnxruntime:
+                if self.device.type != "cpu":
+                    raise ConfigError(f"<config>: key 'onnxruntime' of {owner} runs on the CPU; set device: cpu "
+                                      f"or onnxruntime: false")
+                from .onnxrt import OnnxRunner
+
+                self.small_batch_model = OnnxRunner(self.small_batch_model)
+            elif torchscript:
                 self.small_batch_model = _frozen_script(self.small_batch_model, self.device)
 
     def _default_checkpoint(self) -> Path:
@@ -187,13 +195,15 @@ class NeuralFrontend(_CheckpointFrontend):
                                      "(same outputs, faster)"),
         "torchscript": Param(True, "bool", "run the folded network as frozen TorchScript (about 2x faster at "
                                            "batch 1; about 1 s of compilation when the front-end is built)"),
+        "onnxruntime": Param(False, "bool", "run the folded network (after the STFT) in onnxruntime instead: "
+                                            "faster still at batch 1 on CPU; needs pip install 'mono-ssl[onnx]'"),
     }
 
     def __init__(self, checkpoint: str | None = None, channel: int | None = None, device: str = "cpu",
                  fallback_sigma: float = 1.0, silence_level: float = 1e-5, clip_fraction: float = 0.05,
-                 fused: bool = True, torchscript: bool = True) -> None:
+                 fused: bool = True, torchscript: bool = True, onnxruntime: bool = False) -> None:
         super().__init__(checkpoint, channel, device, fallback_sigma, silence_level, clip_fraction, fused,
-                         torchscript)
+                         torchscript, onnxruntime and fused)
 
     def _default_checkpoint(self) -> Path:
         if not SHIPPED_CHECKPOINT.is_file():

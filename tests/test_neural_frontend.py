@@ -65,6 +65,25 @@ def test_fused_and_eager_front_ends_agree(checkpoints, frontend):
         assert abs(eager.estimate(chirp(seconds), 16000).range - frontend.estimate(chirp(seconds), 16000).range) < 1e-4
 
 
+def test_onnxruntime_front_end_agrees_with_eager_at_every_length_and_batch(checkpoints):
+    pytest.importorskip("onnxruntime")
+    pytest.importorskip("onnx")
+    eager = build_frontend({"type": "neural", "checkpoint": checkpoints["calibrated"], "fused": False})
+    ort = build_frontend({"type": "neural", "checkpoint": checkpoints["calibrated"], "onnxruntime": True})
+    assert ort.describe()["small_batch_runner"] == "OnnxRunner"
+    for seconds in (0.05, 0.2, 0.8):  # one session: batch and frame counts are symbolic in the graph
+        assert abs(eager.estimate(chirp(seconds), 16000).range - ort.estimate(chirp(seconds), 16000).range) < 1e-4
+    segments = [chirp(0.2, amplitude=a) * np.linspace(1, 0.2, 3200) ** k for k, a in enumerate((0.5, 0.3, 0.9))]
+    got = [e.range for e in ort.estimate_batch(segments, 16000)]
+    assert max(abs(g - e.range) for g, e in zip(got, eager.estimate_batch(segments, 16000))) < 1e-4
+
+
+def test_onnxruntime_option_without_the_package_names_the_extra(checkpoints, monkeypatch):
+    monkeypatch.setitem(__import__("sys").modules, "onnxruntime", None)
+    with pytest.raises(UserError, match=r"pip install 'mono-ssl\[onnx\]'"):
+        build_frontend({"type": "neural", "checkpoint": checkpoints["calibrated"], "onnxruntime": True})
+
+
 @pytest.mark.parametrize(
     "audio",
     [np.zeros(3200), np.full(3200, 1e-7), np.array([]), chirp()[:511],
