@@ -22,8 +22,9 @@ off by two terms, each read as a position error (m):
   sensor position.
 
 Once this estimate exceeds ``summarize_error`` the backend RE-FOLDS: it linearises all the original
-factors (kept in memory; the Gaussian known-pose ranges as arrays, linearised as one vectorised
-``range_block`` per landmark) at the current estimate into a fresh summary. A re-fold is one
+factors (kept in memory; the Gaussian known-pose ranges as arrays, whose Hessian, information vector
+and residual curvature :func:`range_gaussian` builds in one numpy pass per landmark, without a gtsam
+factor) at the current estimate into a fresh summary. A re-fold is one
 Gauss-Newton step on the whole problem, so successive re-folds follow the nonlinear solution, even
 across a change of basin, and the error stays near ``summarize_error`` (measured: 1.4e-3 m from
 ``batch`` with the default 2e-3 on a lap of neural-like ranges, 2e-5 m with unbiased ones). A re-fold
@@ -53,13 +54,13 @@ from mono_ssl.errors import EstimationError
 from mono_ssl.types import RangeMeasurement
 
 from .factor_graph import (
+    _MIN_DISTANCE,
     BLOCK_SIZE,
     GRAPH_PARAMS,
     FactorGraphBackend,
     RangeSpec,
     _calibration_terms,  # the calibration vector's layout, shared rather than copied
     range_block,
-    range_block_arrays,
 )
 
 #: Forced relinearisations after a landmark enters the graph: iSAM2 takes one Gauss-Newton step per
@@ -118,8 +119,8 @@ class ISAM2Backend(FactorGraphBackend):
         self._next_check = summarize_every
         self._check_positions: dict[int, np.ndarray] | None = None
         # The original factors, for re-folds: known-pose Gaussian ranges as arrays per landmark (re-folded
-        # as one vectorised range_block each, ~10x cheaper to linearise than the single factors), others
-        # as factors; "unfolded" ones are committed but still active.
+        # as one numpy Gaussian each, range_gaussian, much cheaper than linearising factors), others as
+        # factors; "unfolded" ones are committed but still active.
         self._folded_ranges: dict[int, list[np.ndarray]] = {}  # landmark key -> (n, 4) chunks: sx, sy, range, sigma
         self._folded_other = gtsam.NonlinearFactorGraph()
         self._unfolded_ranges: list[RangeSpec] = []
@@ -294,21 +295,23 @@ class ISAM2Backend(FactorGraphBackend):
         summary and the active factors), or with ``refold`` of all the original factors. False if gtsam fails."""
         new_rows = self._fold_originals()
         try:
-            graph = self._refold_graph() if refold else self._committed_graph()
-            summary = gtsam.LinearContainerFactor(gtsam.HessianFactor(graph.linearize(estimate)), estimate)
+            if refold:
+                linear, curvature = self._refold_linear(estimate)
+            else:
+                linear = self._committed_graph().linearize(estimate)
+            summary = gtsam.LinearContainerFactor(gtsam.HessianFactor(linear), estimate)
             graph = gtsam.NonlinearFactorGraph()
             graph.add(summary)
             isam = gtsam.ISAM2(self._isam_params)
             result = isam.update(graph, estimate)
         except RuntimeError:
             return False
-        scale, offset = ((1.0, 0.0) if self._calibration_key is None or not estimate.exists(self._calibration_key)
-                         else _calibration_terms(self.calibration, estimate.atVector(self._calibration_key)))
         if refold:
             self._linearised_at = {}
-            self._curvature = {key: residual_curvature(chunks[0], estimate.atPoint2(key), scale, offset)
-                               for key, chunks in self._folded_ranges.items()}
+            self._curvature = curvature
         else:
+            scale, offset = ((1.0, 0.0) if self._calibration_key is None or not estimate.exists(self._calibration_key)
+                             else _calibration_terms(self.calibration, estimate.atVector(self._calibration_key)))
             for key, rows in new_rows.items():
                 self._curvature[key] = (self._curvature.get(key, 0.0)
                                         + residual_curvature(rows, estimate.atPoint2(key), scale, offset))
@@ -342,16 +345,24 @@ class ISAM2Backend(FactorGraphBackend):
         self._unfolded_ranges, self._unfolded_other = [], []
         return moved
 
-    def _refold_graph(self) -> gtsam.NonlinearFactorGraph:
-        """All the original factors: the non-range ones and one range block per landmark."""
-        graph = gtsam.NonlinearFactorGraph(self._folded_other)
+    def _refold_linear(self, estimate: gtsam.Values) -> tuple[gtsam.GaussianFactorGraph, dict[int, np.ndarray]]:
+        """All the original factors linearised at ``estimate`` (the non-range ones by gtsam, each landmark's
+        ranges as one :func:`range_gaussian`), and the residual curvature M of each landmark's ranges."""
+        linear = self._folded_other.linearize(estimate)
+        cal_key = self._calibration_key if self.calibration != "none" else None
+        cal = np.asarray(estimate.atVector(cal_key)) if cal_key is not None else None
+        curvature = {}
         for key, chunks in self._folded_ranges.items():
             if len(chunks) > 1:
                 chunks[:] = [np.concatenate(chunks)]
-            rows = chunks[0]
-            graph.add(range_block_arrays(key, self._calibration_key, self.calibration, rows[:, :2], rows[:, 2],
-                                         rows[:, 3]))
-        return graph
+            hessian, vector, constant, curvature[key] = range_gaussian(chunks[0], np.asarray(estimate.atPoint2(key)),
+                                                                       self.calibration, cal)
+            if cal_key is None:
+                linear.add(gtsam.HessianFactor(key, hessian, vector, constant))
+            else:
+                linear.add(gtsam.HessianFactor(key, cal_key, hessian[:2, :2], hessian[:2, 2:], vector[:2],
+                                               hessian[2:, 2:], vector[2:], constant))
+        return linear, curvature
 
     # ------------------------------------------------------------------ read-outs
     def _point(self, key: int) -> np.ndarray:
@@ -366,6 +377,46 @@ class ISAM2Backend(FactorGraphBackend):
 
     def _marginal_covariance(self, key: int) -> np.ndarray:
         return np.asarray(self._isam.marginalCovariance(key), dtype=float)
+
+
+def range_gaussian(rows: np.ndarray, point: np.ndarray, calibration: str,
+                   cal: np.ndarray | None) -> tuple[np.ndarray, np.ndarray, float, np.ndarray]:
+    """The Gauss-Newton Gaussian of known-pose Gaussian ranges to one landmark, in one vectorised pass.
+
+    ``rows`` (n, 4): sensor x, y, measured range and sigma (m); ``point`` the landmark (m); ``cal`` the
+    calibration vector of ``calibration`` (None for ``none``). Returns the Hessian ``G = J^T W J`` and
+    information vector ``g = -J^T W r`` over [landmark, calibration], the constant ``f = r^T W r`` (the
+    ``HessianFactor`` that gtsam makes by linearising :func:`range_block_arrays`, without building a
+    factor) and, from the same residuals, the residual curvature M of :func:`residual_curvature`.
+    """
+    scale, offset = _calibration_terms(calibration, cal) if calibration != "none" else (1.0, 0.0)
+    sx, sy, measured, sigma = rows.T
+    dx, dy = float(point[0]) - sx, float(point[1]) - sy
+    distance = np.sqrt(dx * dx + dy * dy)
+    inverse = 1.0 / np.where(distance > _MIN_DISTANCE, distance, np.inf)  # 0: no direction, no Jacobian
+    ux, uy = dx * inverse, dy * inverse
+    weight = 1.0 / (sigma * sigma)
+    residual = scale * distance + offset - measured
+    weighted_residual = residual * weight
+    # 1-D dot products throughout: several times faster than (n, k) matrix products at these sizes
+    columns = [scale * ux, scale * uy]
+    if calibration in ("scale", "scale_offset"):
+        columns.append(distance)
+    if calibration in ("offset", "scale_offset"):
+        columns.append(np.ones_like(distance))
+    weighted = [weight * c for c in columns]
+    dim = len(columns)
+    hessian = np.empty((dim, dim))
+    for i in range(dim):
+        for j in range(i, dim):
+            hessian[i, j] = hessian[j, i] = weighted[i] @ columns[j]
+    vector = -np.array([c @ weighted_residual for c in columns])
+    constant = float(residual @ weighted_residual)
+    # M = sum_i r_i / sigma_i² * scale (I - u_i u_i^T) / d_i
+    q = weighted_residual * inverse
+    total, cross = float(np.sum(q)), -float(q @ (ux * uy))
+    curvature = scale * np.array([[total - float(q @ (ux * ux)), cross], [cross, total - float(q @ (uy * uy))]])
+    return hessian, vector, constant, curvature
 
 
 def residual_curvature(rows: np.ndarray, point: np.ndarray, scale: float, offset: float) -> np.ndarray:

@@ -16,11 +16,14 @@ from gtsam.symbol_shorthand import A, C, L, X
 from backends.batch import RangeArrays, fit_ranges
 from backends.factor_graph import (
     RangeSpec,
+    _calibration_terms,
     calibrated_pose_range_factor,
     calibrated_range_factor,
     range_block,
+    range_block_arrays,
     robust_noise,
 )
+from backends.isam2 import residual_curvature
 from mono_ssl import (
     ConfigError,
     MeasurementError,
@@ -359,6 +362,35 @@ def test_null_summarize_error_keeps_the_old_rule_that_never_summarises_neural_li
     assert isam.summaries == 0 and isam.refolds == 0  # the marginal sigma never drops below 0.02 m
     assert largest > 1000  # so plain iSAM2's graph (and cost) grows with n
     assert np.hypot(*(a.position - b.position)) < 1e-3
+
+
+@pytest.mark.parametrize("calibration", ["none", "scale", "offset", "scale_offset"])
+def test_isam2_refold_gaussian_equals_gtsam_linearisation_of_the_range_blocks(calibration):
+    # The re-fold builds each landmark's Gaussian in numpy; it must be the factor that linearising
+    # range_block_arrays through gtsam gives, and M that of residual_curvature, away from the estimate too.
+    isam, _, _, _ = _lap_replay(_neural_like, lambda r: float(neural_sigma(r)), {"calibration": calibration}, n=400)
+    assert isam.summaries >= 1
+    cal_key = isam._calibration_key if calibration != "none" else None
+    estimate = isam._isam.calculateEstimate()
+    for shift in (0.0, 0.3):
+        point = gtsam.Values(estimate)
+        for key in isam._folded_ranges:
+            point.update(key, np.asarray(estimate.atPoint2(key)) + shift * np.array([1.0, -0.5]))
+        if cal_key is not None:
+            point.update(cal_key, np.asarray(estimate.atVector(cal_key)) * (1.0 + 0.2 * shift))
+        linear, curvature = isam._refold_linear(point)
+        reference = gtsam.NonlinearFactorGraph(isam._folded_other)
+        scale, offset = ((1.0, 0.0) if cal_key is None
+                         else _calibration_terms(calibration, point.atVector(cal_key)))
+        for key, chunks in isam._folded_ranges.items():
+            rows = chunks[0]
+            reference.add(range_block_arrays(key, cal_key, calibration, rows[:, :2], rows[:, 2], rows[:, 3]))
+            expected = residual_curvature(rows, point.atPoint2(key), scale, offset)
+            np.testing.assert_allclose(curvature[key], expected, rtol=1e-9, atol=1e-9 * np.max(np.abs(expected)))
+        fast, slow = gtsam.HessianFactor(linear), gtsam.HessianFactor(reference.linearize(point))
+        assert list(fast.keys()) == list(slow.keys())
+        want = slow.augmentedInformation()
+        np.testing.assert_allclose(fast.augmentedInformation(), want, rtol=1e-9, atol=1e-9 * np.max(np.abs(want)))
 
 
 # ------------------------------------------------------------------------- batch against a from-scratch solve
