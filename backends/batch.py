@@ -83,6 +83,8 @@ def fit_ranges(start: np.ndarray, ranges: RangeArrays, prior_mean: np.ndarray | 
     step was below ``step_tolerance`` (m); on a degenerate system it stops early and returns the best
     point so far, unconverged.
     """
+    # Written out rather than built on factor_graph.range_gaussian (the same Gauss-Newton terms and residual
+    # curvature): this loop runs on every update, and the fused no-calibration form is about 2x faster.
     sx, sy, measured = ranges.x, ranges.y, ranges.ranges
     weights = 1.0 / ranges.sigmas**2
     if prior_mean is None or prior_information is None:

@@ -270,6 +270,64 @@ def range_block_arrays(landmark_key: int, calibration_key: int | None, calibrati
     return gtsam.CustomFactor(noise, keys, error)
 
 
+def range_gaussian(rows: np.ndarray, point: np.ndarray, calibration: str,
+                   cal: np.ndarray | None) -> tuple[np.ndarray, np.ndarray, float, np.ndarray]:
+    """The Gauss-Newton Gaussian of known-pose Gaussian ranges to one landmark, in one vectorised pass.
+
+    ``rows`` (n, 4): sensor x, y, measured range and sigma (m); ``point`` the landmark (m); ``cal`` the
+    calibration vector of ``calibration`` (None for ``none``). Returns the Hessian ``G = J^T W J`` and
+    information vector ``g = -J^T W r`` over [landmark, calibration], the constant ``f = r^T W r`` (the
+    ``HessianFactor`` that gtsam makes by linearising :func:`range_block_arrays`, without building a
+    factor) and, from the same residuals, the residual curvature M of :func:`residual_curvature`.
+    """
+    scale, offset = _calibration_terms(calibration, cal) if calibration != "none" else (1.0, 0.0)
+    sx, sy, measured, sigma = rows.T
+    dx, dy = float(point[0]) - sx, float(point[1]) - sy
+    distance = np.sqrt(dx * dx + dy * dy)
+    inverse = 1.0 / np.where(distance > _MIN_DISTANCE, distance, np.inf)  # 0: no direction, no Jacobian
+    ux, uy = dx * inverse, dy * inverse
+    weight = 1.0 / (sigma * sigma)
+    residual = scale * distance + offset - measured
+    weighted_residual = residual * weight
+    # 1-D dot products throughout: several times faster than (n, k) matrix products at these sizes
+    columns = [scale * ux, scale * uy]
+    if calibration in ("scale", "scale_offset"):
+        columns.append(distance)
+    if calibration in ("offset", "scale_offset"):
+        columns.append(np.ones_like(distance))
+    weighted = [weight * c for c in columns]
+    dim = len(columns)
+    hessian = np.empty((dim, dim))
+    for i in range(dim):
+        for j in range(i, dim):
+            hessian[i, j] = hessian[j, i] = weighted[i] @ columns[j]
+    vector = -np.array([c @ weighted_residual for c in columns])
+    constant = float(residual @ weighted_residual)
+    return hessian, vector, constant, _curvature(weighted_residual * inverse, ux, uy, scale)
+
+
+def residual_curvature(rows: np.ndarray, point: np.ndarray, scale: float, offset: float) -> np.ndarray:
+    """The Hessian term Gauss-Newton leaves out, ``M = sum_i r_i / sigma_i² * d²h_i/dl²`` (2x2, 1/m²·m).
+
+    ``rows`` (n, 4): sensor x, y, measured range and sigma (m) of known-pose ranges to one landmark at
+    ``point`` (m), predicted ``h_i = scale * |l - s_i| + offset`` with residuals ``r_i = h_i - z_i``;
+    ``d²h_i/dl² = scale (I - u_i u_i^T) / d_i`` across the line of sight ``u_i`` at distance ``d_i``.
+    """
+    sx, sy, measured, sigma = rows.T
+    dx, dy = float(point[0]) - sx, float(point[1]) - sy
+    distance = np.sqrt(dx * dx + dy * dy)
+    inverse = 1.0 / np.where(distance > _MIN_DISTANCE, distance, np.inf)  # no curvature without a direction
+    weighted_residual = (scale * distance + offset - measured) / (sigma * sigma)
+    return _curvature(weighted_residual * inverse, dx * inverse, dy * inverse, scale)
+
+
+def _curvature(q: np.ndarray, ux: np.ndarray, uy: np.ndarray, scale: float) -> np.ndarray:
+    """``M = scale * sum_i q_i (I - u_i u_i^T)`` from ``q_i = r_i / (sigma_i² d_i)`` and the unit lines of
+    sight ``u_i`` (1-D dot products: several times faster than (n, 2) broadcasting at these sizes)."""
+    total, cross = float(np.sum(q)), -float(q @ (ux * uy))
+    return scale * np.array([[total - float(q @ (ux * ux)), cross], [cross, total - float(q @ (uy * uy))]])
+
+
 @dataclass
 class LandmarkState:
     """Book-keeping of one landmark: its index ``j`` (key ``L(j)``) and held-back measurements."""

@@ -54,13 +54,15 @@ from mono_ssl.errors import EstimationError
 from mono_ssl.types import RangeMeasurement
 
 from .factor_graph import (
-    _MIN_DISTANCE,
     BLOCK_SIZE,
     GRAPH_PARAMS,
     FactorGraphBackend,
     RangeSpec,
     _calibration_terms,  # the calibration vector's layout, shared rather than copied
+    _optional_positive,
     range_block,
+    range_gaussian,
+    residual_curvature,
 )
 
 #: Forced relinearisations after a landmark enters the graph: iSAM2 takes one Gauss-Newton step per
@@ -74,10 +76,6 @@ def _non_negative_int(x: Any) -> bool:
 
 def _at_least_one(x: Any) -> bool:
     return x >= 1
-
-
-def _optional_positive(x: Any) -> bool:
-    return x is None or x > 0
 
 
 class ISAM2Backend(FactorGraphBackend):
@@ -377,63 +375,6 @@ class ISAM2Backend(FactorGraphBackend):
 
     def _marginal_covariance(self, key: int) -> np.ndarray:
         return np.asarray(self._isam.marginalCovariance(key), dtype=float)
-
-
-def range_gaussian(rows: np.ndarray, point: np.ndarray, calibration: str,
-                   cal: np.ndarray | None) -> tuple[np.ndarray, np.ndarray, float, np.ndarray]:
-    """The Gauss-Newton Gaussian of known-pose Gaussian ranges to one landmark, in one vectorised pass.
-
-    ``rows`` (n, 4): sensor x, y, measured range and sigma (m); ``point`` the landmark (m); ``cal`` the
-    calibration vector of ``calibration`` (None for ``none``). Returns the Hessian ``G = J^T W J`` and
-    information vector ``g = -J^T W r`` over [landmark, calibration], the constant ``f = r^T W r`` (the
-    ``HessianFactor`` that gtsam makes by linearising :func:`range_block_arrays`, without building a
-    factor) and, from the same residuals, the residual curvature M of :func:`residual_curvature`.
-    """
-    scale, offset = _calibration_terms(calibration, cal) if calibration != "none" else (1.0, 0.0)
-    sx, sy, measured, sigma = rows.T
-    dx, dy = float(point[0]) - sx, float(point[1]) - sy
-    distance = np.sqrt(dx * dx + dy * dy)
-    inverse = 1.0 / np.where(distance > _MIN_DISTANCE, distance, np.inf)  # 0: no direction, no Jacobian
-    ux, uy = dx * inverse, dy * inverse
-    weight = 1.0 / (sigma * sigma)
-    residual = scale * distance + offset - measured
-    weighted_residual = residual * weight
-    # 1-D dot products throughout: several times faster than (n, k) matrix products at these sizes
-    columns = [scale * ux, scale * uy]
-    if calibration in ("scale", "scale_offset"):
-        columns.append(distance)
-    if calibration in ("offset", "scale_offset"):
-        columns.append(np.ones_like(distance))
-    weighted = [weight * c for c in columns]
-    dim = len(columns)
-    hessian = np.empty((dim, dim))
-    for i in range(dim):
-        for j in range(i, dim):
-            hessian[i, j] = hessian[j, i] = weighted[i] @ columns[j]
-    vector = -np.array([c @ weighted_residual for c in columns])
-    constant = float(residual @ weighted_residual)
-    # M = sum_i r_i / sigma_i² * scale (I - u_i u_i^T) / d_i
-    q = weighted_residual * inverse
-    total, cross = float(np.sum(q)), -float(q @ (ux * uy))
-    curvature = scale * np.array([[total - float(q @ (ux * ux)), cross], [cross, total - float(q @ (uy * uy))]])
-    return hessian, vector, constant, curvature
-
-
-def residual_curvature(rows: np.ndarray, point: np.ndarray, scale: float, offset: float) -> np.ndarray:
-    """The Hessian term Gauss-Newton leaves out, ``M = sum_i r_i / sigma_i² * d²h_i/dl²`` (2x2, 1/m²·m).
-
-    ``rows`` (n, 4): sensor x, y, measured range and sigma (m) of known-pose ranges to one landmark at
-    ``point`` (m), predicted ``h_i = scale * |l - s_i| + offset`` with residuals ``r_i = h_i - z_i``;
-    ``d²h_i/dl² = scale (I - u_i u_i^T) / d_i`` across the line of sight ``u_i`` at distance ``d_i``.
-    """
-    sx, sy, measured, sigma = rows.T
-    dx, dy = float(point[0]) - sx, float(point[1]) - sy
-    distance = np.sqrt(dx * dx + dy * dy)
-    safe = np.where(distance > 1e-9, distance, np.inf)  # no curvature where the direction is undefined
-    k = (scale * distance + offset - measured) * scale / (sigma * sigma * safe)
-    a = k / (safe * safe)  # 1-D dot products: ~5x faster than (n, 2) broadcasting here
-    total, cross = float(np.sum(k)), -float(a @ (dx * dy))
-    return np.array([[total - float(a @ (dx * dx)), cross], [cross, total - float(a @ (dy * dy))]])
 
 
 class _Ball:

@@ -46,23 +46,19 @@ def export_module(model: Any, fmt: str, out: Path, seconds: float = 0.2) -> Path
     model = model.eval()
     example = torch.randn(1, int(round(seconds * 16000)), generator=torch.Generator().manual_seed(0))
     out.parent.mkdir(parents=True, exist_ok=True)
+    tmp = out.with_name(f".{out.name}.tmp")  # checked before it becomes ``out``
     if fmt == "torchscript":
         try:
             scripted = torch.jit.script(model)
         except RuntimeError as exc:
             first = str(exc).strip().splitlines()[0]
             raise UserError(f"TorchScript cannot compile {type(model).__name__}: {first}") from None
-        tmp = out.with_name(f".{out.name}.tmp")
         torch.jit.save(scripted, str(tmp))
         reloaded = torch.jit.load(str(tmp))
         other = torch.randn(3, example.shape[-1] + 1000, generator=torch.Generator().manual_seed(1))
         with torch.no_grad():
             delta = max(float((reloaded(a) - model(a)).abs().max()) for a in (example, other))
-        if not delta < 1e-4:
-            tmp.unlink(missing_ok=True)
-            raise UserError(f"the TorchScript module differs from the model by {delta:.3g} m; not written")
-        tmp.replace(out)
-        return out
+        return _keep_if_equal(tmp, out, delta, "the TorchScript module")
     for package in ("onnx", "onnxscript", "onnxruntime"):
         try:
             __import__(package)
@@ -72,7 +68,6 @@ def export_module(model: Any, fmt: str, out: Path, seconds: float = 0.2) -> Path
     import numpy as np
     import onnxruntime
 
-    tmp = out.with_name(f".{out.name}.tmp")
     try:
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")
@@ -90,9 +85,17 @@ def export_module(model: Any, fmt: str, out: Path, seconds: float = 0.2) -> Path
             expected = model(audio).numpy()
         got = session.run(None, {"audio": audio.numpy()})[0]
         delta = max(delta, float(np.abs(got - expected).max()))
+    return _keep_if_equal(tmp, out, delta, "the ONNX graph under onnxruntime")
+
+
+def _keep_if_equal(tmp: Path, out: Path, delta: float, what: str) -> Path:
+    """Move the checked export ``tmp`` to ``out`` if it matches the model (``delta`` < 1e-4 m), else delete
+    it and raise UserError: a file that gives other ranges is never written."""
+    from mono_ssl.errors import UserError
+
     if not delta < 1e-4:
         tmp.unlink(missing_ok=True)
-        raise UserError(f"the ONNX graph differs from the model by {delta:.3g} m under onnxruntime; not written")
+        raise UserError(f"{what} differs from the model by {delta:.3g} m; not written")
     tmp.replace(out)
     return out
 
