@@ -3,7 +3,11 @@
 Three figures side by side on the same machine and run:
   data   the DataLoader alone (simulated segments generated on the fly by the workers),
   step   forward + backward + Adam step on one fixed batch (no data loading),
-  train  the real loop of mono_ssl.training: workers generating while the model steps.
+  train  the real loop of mono_ssl.training: workers generating while the model steps, every
+         segment new to the workers (the first pass over a split);
+  warm   the same, on segments whose room responses the workers have cached (``data_cache_mb``): what a
+         long run on a small split such as Sim1 (36,000 training samples, each drawn about 13 times in
+         an hour) runs at once its first pass is done.
 
     python benchmarks/training.py --dataset sim3 --batches 12 --workers 1 --threads 2
 """
@@ -26,6 +30,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--workers", type=int, nargs="+", default=[1], help="DataLoader workers to try")
     parser.add_argument("--threads", type=int, nargs="+", default=[1, 2], help="torch threads to try")
     parser.add_argument("--segment-seconds", type=float, default=0.2)
+    parser.add_argument("--cache-mb", type=float, default=512, help="data_cache_mb of the data set")
     args = parser.parse_args(argv)
 
     import torch
@@ -40,16 +45,29 @@ def main(argv: list[str] | None = None) -> int:
     )
 
     mode = {"false": False, "true": True, "mix": "mix"}[args.calibrate_t60]
-    data = make_dataset(args.dataset, "train", args.segment_seconds, None, mode)
+    def fresh():
+        # A new data set per measurement: no cache carried over (workers fork the main process's).
+        return make_dataset(args.dataset, "train", args.segment_seconds, None, mode, cache_mb=args.cache_mb)
+
+    n_split = len(fresh())
     n = args.batch * (args.batches + args.warmup)
 
     def loader(workers: int, epoch: int):
-        sampler = EpochSubsetSampler(len(data), n, seed=epoch)
+        sampler = EpochSubsetSampler(n_split, n, seed=epoch)
         sampler.set_epoch(epoch)
-        return make_loader(EpochIndexed(data), args.batch, sampler=sampler, num_workers=workers, drop_last=True)
+        return make_loader(EpochIndexed(fresh()), args.batch, sampler=sampler, num_workers=workers, drop_last=True)
 
-    def timed(batches, work) -> float:
+    def warm_loader(workers: int, epoch: int):
+        # Two passes over one draw in one loader (same workers, so the same caches): the first pass
+        # renders and caches every response, the timed second pass only crops.
+        draw = EpochSubsetSampler(n_split, n, seed=epoch).indices().tolist()
+        pairs = [(epoch, i) for i in draw] + [(epoch + 1, i) for i in draw]
+        return make_loader(EpochIndexed(fresh()), args.batch, sampler=pairs, num_workers=workers, drop_last=True)
+
+    def timed(batches, work, skip: int = 0) -> float:
         it = iter(batches)
+        for _ in range(skip):
+            next(it)
         for _ in range(args.warmup):
             work(*next(it))
         t0 = time.perf_counter()
@@ -86,6 +104,9 @@ def main(argv: list[str] | None = None) -> int:
         for workers in args.workers:
             rate = timed(loader(workers, 3), step)
             print(f"{'train':<8} {threads:>7} {workers:>7} {rate:>10.1f}")
+        for workers in args.workers:
+            rate = timed(warm_loader(workers, 5), step, skip=args.batches + args.warmup)
+            print(f"{'warm':<8} {threads:>7} {workers:>7} {rate:>10.1f}")
     print(f"load average {os.getloadavg()[0]:.2f} at the end (other processes share these cores)")
     return 0
 

@@ -71,6 +71,9 @@ TRAIN_PARAMS: dict[str, Param] = {
     "num_workers": Param(2, "int", "DataLoader worker processes per training process", check=non_negative,
                          check_doc=">= 0"),
     "prefetch_factor": Param(4, "int", "batches each worker prepares ahead", check=positive, check_doc="> 0"),
+    "data_cache_mb": Param(512, "float", "MiB of rendered room responses each process (and worker) keeps, so "
+                                         "a segment drawn again skips its RIR render (0: off)",
+                           check=non_negative, check_doc=">= 0"),
     "threads": Param(0, "int", "torch intra-op threads of the training process (0: torch's default)",
                      check=non_negative, check_doc=">= 0"),
     "compile": Param(False, "bool", "wrap the model in torch.compile for the training step"),
@@ -173,7 +176,7 @@ class SyntheticDistanceDataset:
 
 
 def make_dataset(name: str, split: str, segment_seconds: float, length: int | None,
-                 calibrate_t60: Any, seed: int = 0) -> Any:
+                 calibrate_t60: Any, seed: int = 0, cache_mb: float = 0.0) -> Any:
     """The torch Dataset of split ``split`` of data set ``name`` (``synthetic`` or a mono_ssl.sim data set)."""
     if name == "synthetic":
         return SyntheticDistanceDataset(split, segment_seconds, length, seed)
@@ -183,7 +186,7 @@ def make_dataset(name: str, split: str, segment_seconds: float, length: int | No
         raise UserError(f"the simulator (mono_ssl.sim) is not available: {exc}") from None
     spec = sim.load_dataset_spec(name)
     return sim.DistanceDataset(spec, split=split, segment_seconds=segment_seconds, length=length,
-                               calibrate_t60=calibrate_t60)
+                               calibrate_t60=calibrate_t60, cache_mb=cache_mb)
 
 
 class EpochIndexed:
@@ -496,9 +499,9 @@ def train(config: Mapping[str, Any], out_dir: str | Path, *, resume: bool = Fals
         say(f"resuming {last_path} after epoch {start_epoch - 1} (best validation MAE {best_mae:.4f} m)")
 
     train_set = make_dataset(cfg["dataset"], "train", cfg["segment_seconds"], None, cfg["calibrate_t60"],
-                             cfg["seed"])
+                             cfg["seed"], cfg["data_cache_mb"])
     val_set = make_dataset(cfg["dataset"], "val", cfg["segment_seconds"], cfg["val_samples"],
-                           cfg["calibrate_t60"], cfg["seed"])
+                           cfg["calibrate_t60"], cfg["seed"], cfg["data_cache_mb"])
     from torch.utils.data import Subset
 
     val_shard = Subset(val_set, range(ctx.rank, len(val_set), ctx.world))

@@ -127,6 +127,25 @@ def test_dataloader_workers_reproduce_single_process_samples():
     assert len({tuple(x[:8].tolist()) for x in batched}) == 6  # no two workers repeat a sample
 
 
+def test_response_cache_gives_the_same_segments_and_stops_growing_when_full():
+    plain = DistanceDataset("sim1", "train", segment_seconds=0.05, calibrate_t60="mix")
+    # Room for exactly 3 responses of 1,600 float64 samples.
+    cached = DistanceDataset("sim1", "train", segment_seconds=0.05, calibrate_t60="mix",
+                             cache_mb=3 * 1600 * 8 / 2**20)
+    for epoch in (0, 1):  # epoch 1 re-crops samples whose responses were cached in epoch 0
+        plain.set_epoch(epoch)
+        cached.set_epoch(epoch)
+        for i in range(5):
+            a, info_a = plain.item(i)
+            b, info_b = cached.item(i)
+            np.testing.assert_array_equal(a, b)
+            assert info_a == info_b
+    assert sorted(cached._responses) == [0, 1, 2]
+    assert plain._responses == {}
+    with pytest.raises(ConfigError, match="cache_mb must be a number of MiB >= 0, got -1"):
+        DistanceDataset("sim1", cache_mb=-1)
+
+
 @pytest.mark.parametrize(
     ("yaml_text", "message"),
     [

@@ -233,7 +233,9 @@ class DistanceDataset(Dataset):
     train / val / test; ``segment_seconds`` overrides the spec's sample length; ``length`` sets the
     number of samples per epoch, each drawn at random (with the epoch, see :meth:`set_epoch`) from the
     whole split; ``calibrate_t60`` overrides the spec's RIR mode (``False``, ``True`` or ``"mix"``: the
-    mode drawn per sample, fixed for that sample).
+    mode drawn per sample, fixed for that sample); ``cache_mb`` keeps up to that many MiB of rendered
+    steady-state responses in memory (per process), so a sample drawn again costs a crop instead of
+    an RIR render (about 1 ms): a training run draws each Sim1 sample about 13 times an hour.
 
     ``__getitem__(i)`` returns ``(audio, distance)``: a float32 tensor (n,) at ``spec.fs`` with an RMS
     drawn in ``spec.level_dbfs`` and a float32 0-d tensor in metres. The RIR of a sample depends on the
@@ -243,7 +245,7 @@ class DistanceDataset(Dataset):
     """
 
     def __init__(self, spec: DatasetSpec | str | Path, split: str = "train", segment_seconds: float | None = None,
-                 length: int | None = None, calibrate_t60: bool | str | None = None) -> None:
+                 length: int | None = None, calibrate_t60: bool | str | None = None, cache_mb: float = 0.0) -> None:
         self.spec = spec if isinstance(spec, DatasetSpec) else load_dataset_spec(spec)
         if split not in SPLITS:
             raise ConfigError(f"split must be one of {', '.join(SPLITS)}; got {split!r}")
@@ -267,6 +269,11 @@ class DistanceDataset(Dataset):
         self._chirp = chirp(self.spec.fs, self.spec.f0, self.spec.f1, self.spec.period)
         self._highpass = highpass_response(self.spec.fs, len(self._chirp))
         self._rooms: dict[int, tuple[np.ndarray, float]] = {}
+        if isinstance(cache_mb, bool) or not isinstance(cache_mb, (int, float)) or not cache_mb >= 0:
+            raise ConfigError(f"cache_mb must be a number of MiB >= 0, got {cache_mb!r}")
+        # One cached response is a float64 period of the chirp; the cache stops growing when full.
+        self._cache_limit = int(cache_mb * 2**20) // (8 * len(self._chirp))
+        self._responses: dict[int, np.ndarray] = {}
 
     def __len__(self) -> int:
         return self.n_split if self.length is None else self.length
@@ -317,14 +324,22 @@ class DistanceDataset(Dataset):
         return render(info["room_dim"], info["rt60"], src, mic, np.zeros(1, dtype=np.intp), mic, draws, s.fs,
                       info["calibrate_t60"], highpass_hz=HIGHPASS_HZ if highpass else None)[0]
 
+    def response(self, info: Mapping[str, Any]) -> np.ndarray:
+        """One period (float64, the chirp's length) of the steady-state microphone signal of a sample
+        described by :meth:`geometry`: the periodic chirp through its RIR."""
+        if self.spec.method == "fram":
+            return periodic_response(self.rir(info, highpass=False), self._chirp, self._highpass)
+        return periodic_response(self.rir(info), self._chirp)
+
     def item(self, index: int) -> tuple[np.ndarray, dict[str, Any]]:
         """Sample ``index`` as float32 numpy audio and a dict of its ground truth (JSON-friendly values)."""
         sample = self.sample_id(index)
         info = self.geometry(sample)
-        if self.spec.method == "fram":
-            period = periodic_response(self.rir(info, highpass=False), self._chirp, self._highpass)
-        else:
-            period = periodic_response(self.rir(info), self._chirp)
+        period = self._responses.get(sample)
+        if period is None:
+            period = self.response(info)
+            if len(self._responses) < self._cache_limit:
+                self._responses[sample] = period
         crop = np.random.default_rng([self.spec.seed, _CROP, _SPLIT_CODE[self.split], self.epoch, index])
         offset = int(crop.integers(len(period)))
         level = float(crop.uniform(*self.spec.level_dbfs))
