@@ -32,9 +32,9 @@ Two forward paths compute the same function with the same parameters and gradien
   products and the norms are torch's fused group/layer norms; the three depth-wise branches and
   their grouped fusion (all linear) are folded into one 7x15 depth-wise conv built from the same
   parameters at every step, run on a channels-last view (mkldnn's fast path); every head's Q and
-  K come from one matrix product; attention is ``F.scaled_dot_product_attention``; PReLU has a
-  hand-written backward. About 175 samples per CPU-second, 4x the literal path
-  (``benchmarks/model_step.py``).
+  K come from one matrix product; attention is ``F.scaled_dot_product_attention``; PReLU and the
+  depth-wise conv have hand-written backwards. About 175 samples per CPU-second, 4x the literal
+  path (``benchmarks/model_step.py``).
 """
 
 from __future__ import annotations
@@ -143,7 +143,7 @@ class _LastDimPReLU(torch.autograd.Function):
     def backward(ctx, grad: Tensor) -> tuple[Tensor, Tensor]:
         x, weight = ctx.saved_tensors
         grad = grad.contiguous()
-        negative = torch.minimum(x, x.new_zeros(()))  # min(x, 0): d/dw = sum grad * min(x, 0)
+        negative = x.clamp_max(0.0)  # min(x, 0): d/dw = sum grad * min(x, 0)
         c = weight.numel()
         if c == 1:
             # One slope: torch's leaky-ReLU backward is a single fast pass for d/dx.
@@ -154,6 +154,56 @@ class _LastDimPReLU(torch.autograd.Function):
             grad_x = torch.addcmul(passed, grad - passed, weight)  # grad (x > 0) or w * grad (x <= 0)
             grad_w = (grad * negative).view(-1, c).sum(0)
         return grad_x, grad_w
+
+
+class _DepthwiseConv(torch.autograd.Function):
+    """Depth-wise "same" convolution of a channels-last (B, C, T, F) view with a hand-written backward.
+
+    torch's (mkldnn's) weight gradient for this 7x15 depth-wise conv takes 10x the forward (17 ms of
+    a 430 ms step, four times per step). Here it is the correlation of each (segment, channel) plane
+    with its output gradient, run as one forward depth-wise conv with B * C channels (the gradient
+    plane as the kernel), then summed over the batch: 4.5 ms, most of it two channel-major copies.
+    The input gradient is the forward conv with the kernel flipped.
+    """
+
+    @staticmethod
+    def forward(ctx, x: Tensor, weight: Tensor, bias: Tensor | None, padding: tuple[int, int]) -> Tensor:
+        ctx.save_for_backward(x, weight)
+        ctx.padding = padding
+        ctx.has_bias = bias is not None
+        return F.conv2d(x, weight, bias, padding=padding, groups=x.shape[1])
+
+    @staticmethod
+    def backward(ctx, grad: Tensor) -> tuple[Tensor | None, Tensor | None, Tensor | None, None]:
+        x, weight = ctx.saved_tensors
+        b, c, t, f = x.shape
+        grad_x = grad_w = grad_b = None
+        if ctx.needs_input_grad[0]:
+            grad_x = F.conv2d(grad, weight.flip(2, 3), None, padding=ctx.padding, groups=c)
+        if ctx.needs_input_grad[1]:
+            # grad_w[c, i, j] = sum over (b, t, f) of x_padded[b, c, t + i, f + j] * grad[b, c, t, f].
+            planes = F.conv2d(_channel_major(x).view(1, c * b, t, f), _channel_major(grad).view(c * b, 1, t, f),
+                              None, padding=ctx.padding, groups=c * b)
+            grad_w = planes.view(c, b, *planes.shape[-2:]).sum(1, keepdim=True)
+        if ctx.has_bias and ctx.needs_input_grad[2]:
+            grad_b = grad.sum((0, 2, 3))
+        return grad_x, grad_w, grad_b, None
+
+
+def _channel_major(x: Tensor) -> Tensor:
+    """A (B, C, T, F) tensor as a contiguous (C, B * T * F) matrix. For a channels-last tensor the
+    product with an identity matrix is the fastest transpose torch has here (2x ``contiguous()``),
+    and exact."""
+    b, c, t, f = x.shape
+    rows = x.permute(0, 2, 3, 1)
+    if rows.is_contiguous():
+        return torch.mm(torch.eye(c, dtype=x.dtype, device=x.device), rows.reshape(-1, c).t())
+    return x.transpose(0, 1).reshape(c, -1)
+
+
+def _depthwise(x: Tensor, weight: Tensor, bias: Tensor | None, padding: tuple[int, int]) -> Tensor:
+    """``F.conv2d(x, weight, bias, padding=padding, groups=C)`` with the faster backward above."""
+    return _DepthwiseConv.apply(x, weight, bias, padding)
 
 
 def _prelu(h: Tensor, weight: Tensor) -> Tensor:
@@ -222,7 +272,7 @@ class FilterProcess(nn.Module):
         weight, bias = self.folded_depthwise()
         kh, kw = self.big_kernel
         # (B, C, T, F) view: the kernel's (freq, time) axes swap.
-        z = F.conv2d(y, weight.transpose(2, 3), bias, padding=(kw // 2, kh // 2), groups=y.shape[1])
+        z = _depthwise(y, weight.transpose(2, 3), bias, (kw // 2, kh // 2))
         return h + _prelu(_as_btfc(self.fusion_bn(z)), self.fusion_act.weight)
 
 

@@ -106,6 +106,27 @@ def test_fast_path_equals_literal_path_with_the_same_gradients():
         torch.testing.assert_close(grads[1][name], g, atol=1e-4, rtol=1e-3, msg=name)
 
 
+@pytest.mark.parametrize("channels_last_grad", [True, False])
+def test_depthwise_conv_backward_is_the_exact_gradient(channels_last_grad):
+    from frontends.filter_attention import _depthwise
+
+    gen = torch.Generator().manual_seed(4)
+    # A time-major (B, T, F, C) tensor seen as channels-last (B, C, T, F), as in the fast path.
+    x = torch.randn(2, 9, 6, 3, dtype=torch.float64, generator=gen).permute(0, 3, 1, 2).requires_grad_()
+    weight = torch.randn(3, 1, 5, 3, dtype=torch.float64, generator=gen, requires_grad=True)
+    bias = torch.randn(3, dtype=torch.float64, generator=gen, requires_grad=True)
+    probe = torch.randn(2, 3, 9, 6, dtype=torch.float64, generator=gen)
+    if channels_last_grad:
+        probe = probe.contiguous(memory_format=torch.channels_last)
+    (_depthwise(x, weight, bias, (2, 1)) * probe).sum().backward()
+    expected = torch.autograd.grad((torch.nn.functional.conv2d(x, weight, bias, padding=(2, 1), groups=3)
+                                    * probe).sum(), (x, weight, bias))
+    for got, want in zip((x.grad, weight.grad, bias.grad), expected):
+        torch.testing.assert_close(got, want, atol=1e-10, rtol=0)
+    assert torch.autograd.gradcheck(lambda a, w, b: _depthwise(a, w, b, (2, 1)),
+                                    (x.detach().requires_grad_(), weight, bias))
+
+
 @pytest.mark.parametrize(("batch", "samples"), [(1, 3200), (3, 5000)])
 def test_fused_network_equals_the_eager_one(trained_model, batch, samples):
     fused = fuse(trained_model)
