@@ -25,6 +25,7 @@ import os
 import platform
 import sys
 import time
+import warnings
 from collections.abc import Callable, Iterator, Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -76,6 +77,11 @@ TRAIN_PARAMS: dict[str, Param] = {
                            check=non_negative, check_doc=">= 0"),
     "threads": Param(0, "int", "torch intra-op threads of the training process (0: torch's default)",
                      check=non_negative, check_doc=">= 0"),
+    "omp_wait_policy": Param(None, "str", "OpenMP's OMP_WAIT_POLICY for the training process: 'active' (idle "
+                                          "threads spin: fastest with 2 threads on an otherwise idle machine), "
+                                          "'passive', or null (leave the environment as it is)",
+                             check=lambda v: v in ("active", "passive"), check_doc="'active' or 'passive'",
+                             nullable=True),
     "compile": Param(False, "bool", "wrap the model in torch.compile for the training step"),
     "seed": Param(0, "int", "seed of the weights and of the per-epoch segment draw"),
     "max_minutes": Param(None, "float", "training time budget: no epoch starts that would overrun it (null: none)",
@@ -438,6 +444,19 @@ def _progress(total: int, desc: str, enabled: bool) -> Any:
                 mininterval=0.5 if tty else 30.0, file=sys.stderr)
 
 
+def apply_omp_wait_policy(policy: str | None) -> None:
+    """Set ``OMP_WAIT_POLICY`` to ``policy`` (``active``/``passive``; None: leave it). OpenMP reads it once,
+    when torch loads, so it is set only while torch is not loaded yet, else a warning says it had no effect."""
+    if policy is None or os.environ.get("OMP_WAIT_POLICY", "").lower() == policy:
+        return
+    if "torch" in sys.modules:
+        warnings.warn(f"omp_wait_policy {policy!r} has no effect: torch is already loaded with OMP_WAIT_POLICY="
+                      f"{os.environ.get('OMP_WAIT_POLICY', 'unset')}; set it in the environment before starting "
+                      f"Python", stacklevel=3)
+        return
+    os.environ["OMP_WAIT_POLICY"] = policy.upper()
+
+
 def train(config: Mapping[str, Any], out_dir: str | Path, *, resume: bool = False, device: str | None = None,
           epochs: int | None = None, progress: bool = True, finalize_after: bool = True,
           log: Callable[[str], None] | None = None) -> TrainResult:
@@ -447,9 +466,10 @@ def train(config: Mapping[str, Any], out_dir: str | Path, *, resume: bool = Fals
     continues from ``out_dir/last.pt`` (same config required for the network). ``finalize_after`` runs
     :func:`finalize` on the best checkpoint at the end (sigma calibration and test metrics).
     """
+    cfg = parse_train_config(config)
+    apply_omp_wait_policy(cfg["omp_wait_policy"])
     import torch
 
-    cfg = parse_train_config(config)
     if epochs is not None:
         if epochs <= 0:
             raise UserError(f"--epochs must be > 0, got {epochs}")

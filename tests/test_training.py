@@ -174,12 +174,33 @@ def test_ddp_two_gloo_processes_agree_on_the_weights(tmp_path):
         ("calibrate_t60: sometimes\n", "<t>:1: key 'calibrate_t60' of the training config must be false, "
                                        "true, null or 'mix', got 'sometimes'"),
         ("batch_size: 0\n", "<t>:1: key 'batch_size' of the training config must be > 0, got 0"),
+        ("omp_wait_policy: spin\n", "<t>:1: key 'omp_wait_policy' of the training config must be 'active' or "
+                                    "'passive', got 'spin'"),
+        ("data_cache_mb: -5\n", "<t>:1: key 'data_cache_mb' of the training config must be >= 0, got -5"),
     ],
 )
 def test_bad_config_names_the_key(yaml_text, message):
     with pytest.raises(ConfigError) as err:
         parse_train_config(parse_config_text(yaml_text, source="<t>"))
     assert str(err.value).startswith(message)
+
+
+def test_omp_wait_policy_is_set_before_torch_loads_and_warns_after():
+    # A fresh interpreter: the policy must reach the environment before torch (and OpenMP) loads.
+    code = ("import os, sys; from mono_ssl.training import apply_omp_wait_policy; "
+            "apply_omp_wait_policy('active'); import torch; print(os.environ['OMP_WAIT_POLICY'], 'torch' in sys.modules)")
+    env = {k: v for k, v in os.environ.items() if k != "OMP_WAIT_POLICY"}
+    proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env, cwd=REPO, timeout=60)
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    assert proc.stdout.split() == ["ACTIVE", "True"]
+    # Here torch is loaded already: the setting cannot act, and says so.
+    from mono_ssl.training import apply_omp_wait_policy
+
+    policy = os.environ.get("OMP_WAIT_POLICY", "").lower()
+    other = "passive" if policy == "active" else "active"
+    with pytest.warns(UserWarning, match=f"omp_wait_policy '{other}' has no effect: torch is already loaded"):
+        apply_omp_wait_policy(other)
+    assert os.environ.get("OMP_WAIT_POLICY", "").lower() == policy
 
 
 def test_bad_model_args_name_the_model():

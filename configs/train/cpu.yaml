@@ -5,7 +5,10 @@
 # - 3,360-segment epochs and lr_patience 4: an hour is ~25 epochs of 8,000 on this machine, too few for a
 #   10-epoch plateau rule to ever act; shorter epochs let the learning rate drop within the budget.
 # - 840 validation segments drawn once from the split: validating costs seconds, not minutes.
-# - one torch thread and one data worker: on 2 shared cores two threads run slower than one.
+# - two torch threads whose idle waits spin (omp_wait_policy: active) and one data worker that caches the
+#   rendered room responses (data_cache_mb; Sim1's 36,000 responses take ~440 MiB): on an otherwise idle
+#   2-core machine this is the fastest setting measured (benchmarks/training.py). On a machine shared with
+#   other work, spinning threads steal each other's core: use threads: 1 and omp_wait_policy: null there.
 # - max_minutes 60: no epoch starts that would overrun the hour; every epoch writes last.pt and best.pt.
 model: filter_attention
 model_args: {}
@@ -25,7 +28,9 @@ lr_patience: 4
 grad_clip: 5.0
 num_workers: 1
 prefetch_factor: 4
-threads: 1
+data_cache_mb: 512
+threads: 2
+omp_wait_policy: active
 compile: false
 seed: 0
 max_minutes: 60
