@@ -90,6 +90,10 @@ def main() -> None:
         try:
             ort_frontend = build_frontend({"type": "neural", "checkpoint": str(path), "onnxruntime": True})
             ort_latency = best_time(lambda: ort_frontend.estimate(audio, 16000), args.repeats)
+            runner = ort_frontend.small_batch_model  # the whole network, STFT included, in one onnxruntime graph
+            with torch.inference_mode():
+                ort_delta = float(np.abs(runner.run(many.numpy()[:4]) - reference[:4].numpy()).max())
+            ort_graph = best_time(lambda: runner.run(one.numpy()), args.repeats)
         except Exception as exc:  # the onnx extra is not installed
             ort_latency = None
             print(f"(no onnxruntime front-end: {exc})")
@@ -104,6 +108,7 @@ def main() -> None:
     print(f"{'NeuralFrontend.estimate (fused)':<30} {fe_latency * 1e3:>17.3f}")
     if ort_latency is not None:
         print(f"{'  ... with onnxruntime: true':<30} {ort_latency * 1e3:>17.3f}")
+        print(f"{'onnxruntime graph (DFT STFT)':<30} {ort_graph * 1e3:>17.3f} {'':>21} {ort_delta:>14.2e}")
     onnx_row(fused, one, args.repeats, args.threads)
 
 

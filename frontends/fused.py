@@ -6,17 +6,18 @@ depth-wise branches and their grouped fusion are linear, so (per block)
 * 1x1 conv + BN             -> one matrix product (BN folded into the weights),
 * 1x3, 3x7, 7x15 depth-wise + grouped 3->1 fusion + BN -> one 7x15 depth-wise convolution,
 
-and the Q, K and V convolutions of all heads become one matrix product. Activations stay
-channel-major (B, C, F, T): each head's Q, K and V is then a contiguous block, so attention needs no
-reshuffling (at batch 1 the op count, not arithmetic, sets the latency). The attention
-normalisations depend on the data and stay. Outputs equal the eager model's to float rounding
-(tests check |delta| < 1e-4 m). :class:`FusedFilterAttentionNet` is TorchScript-compatible
-(``torch.jit.script``); the ``neural`` front-end runs it frozen.
+and the Q, K and V convolutions of all heads become one matrix product. Activations are time-major
+rows (B * T * F, C): every 1x1 conv is one ``addmm``, every norm one layer norm, and the same memory
+is the channels-last image the depth-wise conv wants. The Q/K/V columns are ordered (channel, head),
+so each head's (T, F * channels) block comes out of one 2-D transpose. V's affine passes through the
+attention into the projection (softmax rows sum to one) and the Q/K affines move to the query side.
+The attention normalisations depend on the data and stay. Outputs equal the eager model's to float
+rounding (tests check |delta| < 1e-4 m). :class:`FusedFilterAttentionNet` is TorchScript-compatible
+(``torch.jit.script``); the ``neural`` front-end runs it frozen. :class:`AudioBody` is the same network
+with the STFT as a DFT convolution, for one onnxruntime graph (:mod:`frontends.onnxrt`).
 
-Measured with ``benchmarks/frontend.py`` (0.2 s, batch 1, one thread, shared 2-core machine): eager
-literal ops 11.8 ms, eager fast ops 4.2 ms, folded 2.8 ms, folded TorchScript 2.1 ms per segment.
-Of the folded network's time about 0.3 ms is the GRU's 26 sequential steps and 0.15 ms the STFT
-features; the rest is ~25 small ops per block, each costing more in dispatch than in arithmetic.
+Measured with ``benchmarks/frontend.py`` (0.2 s, batch 1, one thread, shared 2-core machine): see the
+README's network table; at batch 1 the op count, not arithmetic, sets the latency.
 """
 
 import copy
@@ -101,6 +102,10 @@ class FusedFilterAttentionNet(nn.Module):
                 "pw_wt", "pw_b", "dw_w", "dw_b", "qkv_wt", "qkv_b", "qkv_s", "q_g", "q_h", "pr_wt", "pr_b",
                 "pr_g", "pr_h", "cn_g", "cn_h")}
             scale = float(f * att_c) ** -0.5  # the attention's 1 / sqrt(d), d = att_channels * F
+            nqk = 2 * heads * att_c
+            qk_order = torch.arange(nqk).view(2 * heads, att_c).t().reshape(-1)
+            value_order = torch.arange(heads * val_c).view(heads, val_c).t().reshape(-1)
+            qkv_order = torch.cat((qk_order, nqk + value_order))
             for block in model.blocks:
                 fp, at = block.filter, block.attention
                 w, b = _fold_pointwise(fp.pointwise, fp.pointwise_bn)
@@ -113,11 +118,14 @@ class FusedFilterAttentionNet(nn.Module):
                 stacks["dw_w"].append((dw * s.view(-1, 1, 1, 1)).transpose(2, 3))
                 stacks["dw_b"].append(db * s + sh)
                 self.dw_a.append(float(fp.fusion_act.weight.detach()))
+                # Output columns ordered (channel, head) rather than (head, channel): each head's rows then
+                # come out of one plain 2-D transpose of the (rows * channels, heads) product, the fastest
+                # transpose onnxruntime has (a 5-D permute costs several times more).
                 wqkv = torch.cat((at.query.weight, at.key.weight, at.value.weight)).flatten(1)
-                stacks["qkv_wt"].append(wqkv.t())
-                stacks["qkv_b"].append(torch.cat((at.query.bias, at.key.bias, at.value.bias)))
+                stacks["qkv_wt"].append(wqkv.t()[:, qkv_order])
+                stacks["qkv_b"].append(torch.cat((at.query.bias, at.key.bias, at.value.bias))[qkv_order])
                 stacks["qkv_s"].append(torch.cat((at.query_act.per_channel(), at.key_act.per_channel(),
-                                                  at.value_act.per_channel())))
+                                                  at.value_act.per_channel()))[qkv_order])
                 # Scores q'.k' with q' = g_q q^ + s_q and k' = g_k k^ (^: normalised) differ, per query
                 # frame, only by terms constant over the key frames, which softmax ignores; so all of the
                 # affine goes on the query side: q'' = g_q g_k q^ + s_q g_k, k'' = k^ (scale folded in).
@@ -128,7 +136,7 @@ class FusedFilterAttentionNet(nn.Module):
                 # the projection: W (g_v A v^ + s_v) + b = (W diag g_v) A v^ + (W s_v + b).
                 w, b = _fold_pointwise(at.project)
                 gv, sv = at.value_norm.weight, at.value_norm.bias
-                stacks["pr_wt"].append((w * gv.view(1, -1)).t())
+                stacks["pr_wt"].append((w * gv.view(1, -1)).t()[value_order])  # input rows (channel, head) too
                 stacks["pr_b"].append(b + w @ sv)
                 self.pr_a.append(float(at.project_act.weight.detach()))
                 # The projection norm is over (F, C) per frame: a layer norm over F * C values whose
@@ -143,6 +151,7 @@ class FusedFilterAttentionNet(nn.Module):
             w, b = _fold_pointwise(model.output_conv)
             self.register_buffer("out_wt", w.t().contiguous())
             self.register_buffer("out_b", b.clone())
+        self.register_buffer("dft", self._dft_kernel(), persistent=False)
         self.gru = copy.deepcopy(model.gru)
         self.regressor = copy.deepcopy(model.regressor)
         for p in self.parameters():
@@ -168,6 +177,36 @@ class FusedFilterAttentionNet(nn.Module):
         # Stacking views ordered (B, T, F, N) writes the (row, column) layout in the one copy.
         return torch.stack([p.view(b, n, f, t).permute(0, 3, 2, 1) for p in parts], dim=-1).view(b, t, f, 4 * n)
 
+    def _dft_kernel(self) -> Tensor:
+        """The windowed DFT of the kept bins as a (2 * bins, 1, n_fft) conv kernel: rows Re then Im, each in
+        (bin within subband f, subband n) order, so the conv's output is already the feature layout."""
+        n, f = self.n_subbands, self.subband_bins
+        bins = (torch.arange(n).view(1, n) * f + torch.arange(f).view(f, 1)).reshape(-1)  # row f * N + n
+        phase = 2 * torch.pi * bins.double().view(-1, 1) * torch.arange(self.n_fft).double().view(1, -1) / self.n_fft
+        window = self.window.double().view(1, -1)
+        # X[k] = sum_m w[m] x[m] exp(-2 pi i k m / n_fft): Re with cos, Im with -sin.
+        return torch.cat((torch.cos(phase) * window, -torch.sin(phase) * window)).float().unsqueeze(1)
+
+    def features_dft(self, audio: Tensor, normalised: bool = False) -> Tensor:
+        """:meth:`features` with the STFT as one strided convolution by the windowed DFT (same values to
+        float rounding): plain operators that an ONNX runtime runs fast. ``normalised``: ``audio`` is
+        peak-normalised already (the onnxruntime runner does it in numpy, cheaper than in the graph)."""
+        if not normalised:
+            audio = audio / audio.abs().amax(dim=-1, keepdim=True).clamp_min(self.peak_eps)
+        padded = F.pad(audio.unsqueeze(1), (self.n_fft // 2, self.n_fft // 2), mode="reflect")
+        spec = F.conv1d(padded, self.dft, stride=self.hop).transpose(1, 2)  # (B, T, 2 * bins)
+        nb = self.n_bins
+        re, im = spec[..., :nb], spec[..., nb:]
+        power2 = re * re + im * im
+        zero = power2 == 0  # phase 0 there: sin 0, cos 1
+        power2 = power2.clamp_min(self.tiny)
+        unit = torch.rsqrt(power2)
+        # |X|^(power - 1); for the paper's power 0.5 that is sqrt(1 / |X|), cheaper than a general power.
+        compressed = torch.sqrt(unit) if self.power == 0.5 else power2.pow((self.power - 1.0) / 2.0)
+        parts = (re * compressed, im * compressed, im * unit, torch.addcmul(zero.to(re.dtype), re, unit))
+        b, t = spec.shape[0], spec.shape[1]
+        return torch.stack(parts, dim=-1).view(b, t, self.subband_bins, 4 * self.n_subbands)
+
     def from_features(self, features: Tensor) -> Tensor:
         """Distance per frame (batch, T) in metres from :meth:`features` (batch, T, F, 4 * N)."""
         # Only the batch and frame counts are read from the input: traced for ONNX, they stay symbolic.
@@ -192,14 +231,16 @@ class FusedFilterAttentionNet(nn.Module):
             # PReLU with slopes <= 1 is max(a, slope * a): as fast in torch, and onnxruntime's PRelu
             # with per-channel slopes is several times slower than Mul + Max.
             a = torch.maximum(a, a * self.qkv_s[i]) if self.slopes_below_one else F.prelu(a, self.qkv_s[i])
-            qk = a[:, :nqk].reshape(b, t, f, 2 * heads, att_c).permute(0, 3, 1, 2, 4)
-            qk = qk.reshape(b, 2 * heads, t, f * att_c)
+            # Columns are (channel, head): a transpose of (B, T * F * channels, heads) gives each head's
+            # (T, F * channels) block, its vectors in (bin, channel) order.
+            qk = a[:, :nqk].reshape(b, t * f * att_c, 2 * heads).transpose(1, 2).reshape(b, 2 * heads, t, f * att_c)
             qk = F.layer_norm(qk, (f * att_c,), eps=self.norm_eps)
-            v = a[:, nqk:].reshape(b, t, f, heads, val_c).permute(0, 3, 1, 2, 4).reshape(b, heads, t, f * val_c)
+            v = a[:, nqk:].reshape(b, t * f * val_c, heads).transpose(1, 2).reshape(b, heads, t, f * val_c)
             v = F.layer_norm(v, (f * val_c,), eps=self.norm_eps)
             q = torch.addcmul(self.q_h[i], qk[:, :heads], self.q_g[i])
             weights = torch.softmax(torch.matmul(q, qk[:, heads:].transpose(-1, -2)), dim=-1)  # (B, H, T, T)
-            o = torch.matmul(weights, v).view(b, heads, t, f, val_c).permute(0, 2, 3, 1, 4).reshape(rows, c)
+            # Back to rows with (channel, head) columns, the order of the projection's input rows.
+            o = torch.matmul(weights, v).view(b, heads, t * f * val_c).transpose(1, 2).reshape(rows, c)
             p = F.leaky_relu_(torch.addmm(self.pr_b[i], o, self.pr_wt[i]), self.pr_a[i])
             h = h + F.layer_norm(p.view(b * t, f * c), (f * c,), self.pr_g[i], self.pr_h[i],
                                  self.norm_eps).view(rows, c)
@@ -219,16 +260,17 @@ class FusedFilterAttentionNet(nn.Module):
         return self.frame_distances(audio).mean(dim=-1)
 
 
-class FeatureBody(nn.Module):
-    """``features (batch, T, F, 4 * N) -> distances (batch,)`` of a folded network: everything but the
-    STFT, for runtimes without a fast STFT (the ``neural`` front-end's ``onnxruntime`` option)."""
+class AudioBody(nn.Module):
+    """``peak-normalised audio (batch, samples) -> distances (batch,)`` of a folded network with the STFT
+    as a DFT convolution (:meth:`FusedFilterAttentionNet.features_dft`): the whole network after the
+    peak normalisation as plain operators, for export to one onnxruntime graph."""
 
     def __init__(self, fused: FusedFilterAttentionNet) -> None:
         super().__init__()
         self.fused = fused
 
-    def forward(self, features: Tensor) -> Tensor:
-        return self.fused.from_features(features).mean(dim=-1)
+    def forward(self, audio: Tensor) -> Tensor:
+        return self.fused.from_features(self.fused.features_dft(audio, normalised=True)).mean(dim=-1)
 
 
 def fuse(model: FilterAttentionNet) -> FusedFilterAttentionNet:

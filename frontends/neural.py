@@ -143,10 +143,14 @@ class _CheckpointFrontend(RangeFrontend):
         by_length: dict[int, list[int]] = {}
         for i, seg in enumerate(segments):
             by_length.setdefault(len(seg), []).append(i)
+        runner = self.small_batch_model
         with torch.inference_mode():
             for idx in by_length.values():
+                if len(idx) <= SMALL_BATCH and hasattr(runner, "run"):  # onnxruntime: numpy in, numpy out
+                    out[idx] = runner.run(np.stack([segments[i] for i in idx]))
+                    continue
                 batch = torch.from_numpy(np.stack([segments[i] for i in idx])).to(self.device)
-                model = self.small_batch_model if len(idx) <= SMALL_BATCH else self.model
+                model = runner if len(idx) <= SMALL_BATCH else self.model
                 out[idx] = model(batch).double().cpu().numpy()
         return out
 

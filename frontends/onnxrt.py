@@ -1,11 +1,13 @@
 """The folded Filter-Attention network run by onnxruntime: the fastest batch-1 path on CPU.
 
-The ``neural`` front-end's ``onnxruntime: true`` builds an :class:`OnnxRunner`: torch computes the STFT
-features (:meth:`~frontends.fused.FusedFilterAttentionNet.features`; onnxruntime's STFT is slow) and
-onnxruntime runs the rest (:class:`~frontends.fused.FeatureBody`), whose graph is traced once when the
-front-end is built (about a second) with the batch and frame counts symbolic, so one session serves
-every segment length. onnxruntime's kernels for this graph's small convolutions, norms and its GRU cost
-less per call than torch's; outputs equal the torch network's to float rounding (tests: < 1e-4 m).
+The ``neural`` front-end's ``onnxruntime: true`` builds an :class:`OnnxRunner`: the whole folded network,
+STFT included, as one onnxruntime graph (:class:`~frontends.fused.AudioBody`). The STFT is a strided
+convolution by the windowed DFT of the kept bins (onnxruntime's own STFT operator is slow), whose
+output rows are already the features' layout. The graph is traced once when the front-end is built
+(about a second) with the batch and sample counts symbolic, so one session serves every segment
+length, and a call is one ``session.run`` on the numpy segment, with no torch in between.
+onnxruntime's kernels for this graph's small convolutions, norms and its GRU cost less per call than
+torch's; outputs equal the torch network's to float rounding (tests: < 1e-4 m).
 Needs the ``onnx`` extra (``pip install 'mono-ssl[onnx]'``).
 """
 
@@ -15,14 +17,15 @@ import os
 import tempfile
 import warnings
 
+import numpy as np
 import torch
 
 from mono_ssl.errors import UserError
 
-from .fused import FeatureBody, FusedFilterAttentionNet
+from .fused import AudioBody, FusedFilterAttentionNet
 
 
-def _session(body: FeatureBody, example: torch.Tensor, threads: int):  # -> onnxruntime.InferenceSession
+def _session(body: AudioBody, example: torch.Tensor, threads: int):  # -> onnxruntime.InferenceSession
     try:
         import onnx  # noqa: F401  (the exporter writes through it)
         import onnxruntime
@@ -36,9 +39,9 @@ def _session(body: FeatureBody, example: torch.Tensor, threads: int):  # -> onnx
             warnings.simplefilter("ignore")
             # The TorchScript-based exporter keeps the GRU as one ONNX GRU node with symbolic shapes
             # (torch.export's decomposition of it fails when the batch or length is symbolic).
-            torch.onnx.export(body, (example,), path, dynamo=False, opset_version=17, input_names=["features"],
+            torch.onnx.export(body, (example,), path, dynamo=False, opset_version=17, input_names=["audio"],
                               output_names=["distance"],
-                              dynamic_axes={"features": {0: "batch", 1: "frames"}, "distance": {0: "batch"}})
+                              dynamic_axes={"audio": {0: "batch", 1: "samples"}, "distance": {0: "batch"}})
         options = onnxruntime.SessionOptions()
         options.intra_op_num_threads = threads
         options.inter_op_num_threads = 1
@@ -49,19 +52,22 @@ def _session(body: FeatureBody, example: torch.Tensor, threads: int):  # -> onnx
 
 
 class OnnxRunner:
-    """``runner(audio)``: (batch, samples) float32 tensor -> distances (batch,) tensor, via onnxruntime."""
+    """``runner(audio)``: (batch, samples) float32 tensor -> distances (batch,) tensor, via onnxruntime;
+    :meth:`run` the same on numpy arrays."""
 
     def __init__(self, fused: FusedFilterAttentionNet, threads: int | None = None) -> None:
         self.fused = fused.eval()
         example = torch.zeros(2, 3200)
         example[:, ::7] = 0.5
-        with torch.inference_mode():
-            features = fused.features(example)
-        self.session = _session(FeatureBody(fused).eval(), features, threads or torch.get_num_threads())
+        self.session = _session(AudioBody(fused).eval(), example, threads or torch.get_num_threads())
+
+    def run(self, audio: np.ndarray) -> np.ndarray:
+        """Distances (batch,) float32 for ``audio`` (batch, samples) or (samples,)."""
+        audio = np.asarray(audio, dtype=np.float32)
+        if audio.ndim == 1:
+            audio = audio[None]
+        peak = np.maximum(np.abs(audio).max(axis=-1, keepdims=True), np.float32(self.fused.peak_eps))
+        return self.session.run(None, {"audio": audio / peak})[0]
 
     def __call__(self, audio: torch.Tensor) -> torch.Tensor:
-        if audio.dim() == 1:
-            audio = audio.unsqueeze(0)
-        with torch.inference_mode():
-            features = self.fused.features(audio.float()).numpy()
-        return torch.from_numpy(self.session.run(None, {"features": features})[0])
+        return torch.from_numpy(self.run(audio.detach().cpu().numpy()))

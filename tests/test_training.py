@@ -188,7 +188,8 @@ def test_bad_config_names_the_key(yaml_text, message):
 def test_omp_wait_policy_is_set_before_torch_loads_and_warns_after():
     # A fresh interpreter: the policy must reach the environment before torch (and OpenMP) loads.
     code = ("import os, sys; from mono_ssl.training import apply_omp_wait_policy; "
-            "apply_omp_wait_policy('active'); import torch; print(os.environ['OMP_WAIT_POLICY'], 'torch' in sys.modules)")
+            "apply_omp_wait_policy('active'); import torch; "
+            "print(os.environ['OMP_WAIT_POLICY'], 'torch' in sys.modules)")
     env = {k: v for k, v in os.environ.items() if k != "OMP_WAIT_POLICY"}
     proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env, cwd=REPO, timeout=60)
     assert proc.returncode == 0, proc.stderr[-2000:]
