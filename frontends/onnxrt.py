@@ -46,6 +46,9 @@ def _session(body: AudioBody, example: torch.Tensor, threads: int):  # -> onnxru
         options.intra_op_num_threads = threads
         options.inter_op_num_threads = 1
         options.execution_mode = onnxruntime.ExecutionMode.ORT_SEQUENTIAL
+        # Denormal floats (tiny attention weights, far sidelobes) run on a slow path; flushing them to
+        # zero changes no output measurably and saves ~1.5 % here.
+        options.add_session_config_entry("session.set_denormal_as_zero", "1")
         return onnxruntime.InferenceSession(path, options, providers=["CPUExecutionProvider"])
     finally:
         os.unlink(path)
