@@ -139,11 +139,13 @@ class _CheckpointFrontend(RangeFrontend):
 
     def predict(self, segments: Sequence[np.ndarray]) -> np.ndarray:
         """Raw network output (m) for prepared 16 kHz segments, batched by equal length."""
+        runner = self.small_batch_model
+        if len(segments) == 1 and hasattr(runner, "run"):  # the online case, through onnxruntime: no torch at all
+            return runner.run(segments[0][None]).astype(np.float64)
         out = np.empty(len(segments))
         by_length: dict[int, list[int]] = {}
         for i, seg in enumerate(segments):
             by_length.setdefault(len(seg), []).append(i)
-        runner = self.small_batch_model
         with torch.inference_mode():
             for idx in by_length.values():
                 if len(idx) <= SMALL_BATCH and hasattr(runner, "run"):  # onnxruntime: numpy in, numpy out
