@@ -261,16 +261,19 @@ class FusedFilterAttentionNet(nn.Module):
 
 
 class AudioBody(nn.Module):
-    """``peak-normalised audio (batch, samples) -> distances (batch,)`` of a folded network with the STFT
-    as a DFT convolution (:meth:`FusedFilterAttentionNet.features_dft`): the whole network after the
-    peak normalisation as plain operators, for export to one onnxruntime graph."""
+    """``audio (batch, samples) -> distances (batch,)`` of a folded network with the STFT as a DFT
+    convolution (:meth:`FusedFilterAttentionNet.features_dft`): the whole network as plain operators,
+    for export to one ONNX graph with symbolic batch and length. ``normalised_input``: the caller
+    peak-normalises the audio (the ``onnxruntime`` front-end does, in numpy); else the graph does."""
 
-    def __init__(self, fused: FusedFilterAttentionNet) -> None:
+    def __init__(self, fused: FusedFilterAttentionNet, normalised_input: bool = True) -> None:
         super().__init__()
         self.fused = fused
+        self.normalised_input = normalised_input
 
     def forward(self, audio: Tensor) -> Tensor:
-        return self.fused.from_features(self.fused.features_dft(audio, normalised=True)).mean(dim=-1)
+        features = self.fused.features_dft(audio, normalised=self.normalised_input)
+        return self.fused.from_features(features).mean(dim=-1)
 
 
 def fuse(model: FilterAttentionNet) -> FusedFilterAttentionNet:

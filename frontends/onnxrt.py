@@ -1,13 +1,16 @@
 """The folded Filter-Attention network run by onnxruntime: the fastest batch-1 path on CPU.
 
 The ``neural`` front-end's ``onnxruntime: true`` builds an :class:`OnnxRunner`: the whole folded network,
-STFT included, as one onnxruntime graph (:class:`~frontends.fused.AudioBody`). The STFT is a strided
+peak normalisation and STFT included, as one onnxruntime graph (:class:`~frontends.fused.AudioBody`, the
+graph ``mono-ssl export --format onnx`` writes). The STFT is a strided
 convolution by the windowed DFT of the kept bins (onnxruntime's own STFT operator is slow), whose
 output rows are already the features' layout. The graph is traced once when the front-end is built
 (about a second) with the batch and sample counts symbolic, so one session serves every segment
 length, and a call is one ``session.run`` on the numpy segment, with no torch in between.
 onnxruntime's kernels for this graph's small convolutions, norms and its GRU cost less per call than
-torch's; outputs equal the torch network's to float rounding (tests: < 1e-4 m).
+torch's. Outputs equal the torch network's to float rounding wherever the STFT bins hold signal (tests:
+< 1e-4 m in a room); bins holding only rounding noise get other phases from another FFT code, and there
+outputs differ by up to ~2e-3 m (dry sweeps, tests: < 1e-2 m).
 Needs the ``onnx`` extra (``pip install 'mono-ssl[onnx]'``).
 """
 
@@ -25,6 +28,21 @@ from mono_ssl.errors import UserError
 from .fused import AudioBody, FusedFilterAttentionNet
 
 
+def export_audio_graph(body: AudioBody, path: str, example: torch.Tensor | None = None) -> None:
+    """Write ``body`` to ``path`` as an ONNX graph with input ``audio`` (batch, samples) and output
+    ``distance`` (batch,), both sizes symbolic. Needs the ``onnx`` package."""
+    if example is None:
+        example = torch.zeros(2, 3200)
+        example[:, ::7] = 0.5
+    with warnings.catch_warnings(), torch.no_grad():
+        warnings.simplefilter("ignore")
+        # The TorchScript-based exporter keeps the GRU as one ONNX GRU node with symbolic shapes
+        # (torch.export's decomposition of it fails when the batch or length is symbolic).
+        torch.onnx.export(body.eval(), (example,), path, dynamo=False, opset_version=17, input_names=["audio"],
+                          output_names=["distance"],
+                          dynamic_axes={"audio": {0: "batch", 1: "samples"}, "distance": {0: "batch"}})
+
+
 def _session(body: AudioBody, example: torch.Tensor, threads: int):  # -> onnxruntime.InferenceSession
     try:
         import onnx  # noqa: F401  (the exporter writes through it)
@@ -35,13 +53,7 @@ def _session(body: AudioBody, example: torch.Tensor, threads: int):  # -> onnxru
     fd, path = tempfile.mkstemp(suffix=".onnx")
     os.close(fd)
     try:
-        with warnings.catch_warnings(), torch.no_grad():
-            warnings.simplefilter("ignore")
-            # The TorchScript-based exporter keeps the GRU as one ONNX GRU node with symbolic shapes
-            # (torch.export's decomposition of it fails when the batch or length is symbolic).
-            torch.onnx.export(body, (example,), path, dynamo=False, opset_version=17, input_names=["audio"],
-                              output_names=["distance"],
-                              dynamic_axes={"audio": {0: "batch", 1: "samples"}, "distance": {0: "batch"}})
+        export_audio_graph(body, path, example)
         options = onnxruntime.SessionOptions()
         options.intra_op_num_threads = threads
         options.inter_op_num_threads = 1
@@ -62,15 +74,15 @@ class OnnxRunner:
         self.fused = fused.eval()
         example = torch.zeros(2, 3200)
         example[:, ::7] = 0.5
-        self.session = _session(AudioBody(fused).eval(), example, threads or torch.get_num_threads())
+        # The peak normalisation in the graph too: cheaper there than as numpy calls around it (measured).
+        self.session = _session(AudioBody(fused, normalised_input=False), example, threads or torch.get_num_threads())
 
     def run(self, audio: np.ndarray) -> np.ndarray:
         """Distances (batch,) float32 for ``audio`` (batch, samples) or (samples,)."""
         audio = np.asarray(audio, dtype=np.float32)
         if audio.ndim == 1:
             audio = audio[None]
-        peak = np.maximum(np.abs(audio).max(axis=-1, keepdims=True), np.float32(self.fused.peak_eps))
-        return self.session.run(None, {"audio": audio / peak})[0]
+        return self.session.run(None, {"audio": np.ascontiguousarray(audio)})[0]
 
     def __call__(self, audio: torch.Tensor) -> torch.Tensor:
         return torch.from_numpy(self.run(audio.detach().cpu().numpy()))

@@ -303,11 +303,11 @@ def test_onnx_export_runs_in_onnxruntime_with_the_same_output(trained_model, tmp
                      "--seconds", "0.3"]) == 0
     assert "wrote" in capsys.readouterr().out
     session = ort.InferenceSession(str(out), providers=["CPUExecutionProvider"])
-    assert session.get_inputs()[0].shape == [1, 4800]
-    for seed in range(3):
-        audio = _audio(1, 4800, seed=seed)
+    assert session.get_inputs()[0].shape == ["batch", "samples"]  # any batch, any length
+    for seed, (batch, samples) in enumerate([(1, 4800), (1, 3200), (4, 7000)]):
+        audio = _audio(batch, samples, seed=seed)
         got = session.run(None, {"audio": audio.numpy()})[0]
         with torch.no_grad():
             expected = trained_model(audio).numpy()
-        assert got.shape == (1,)
+        assert got.shape == (batch,)
         assert float(abs(got - expected).max()) < 1e-4

@@ -8,9 +8,12 @@ the ``onnx`` extra (``pip install 'mono-ssl[onnx]'``: onnx, onnxscript, which to
 imports, and onnxruntime). Both formats are checked before the file is written: the TorchScript file
 is reloaded and run on other batch sizes and lengths than the example, the ONNX graph is run by
 onnxruntime, and each must match the model within 1e-4 m. The TorchScript module takes any batch
-and any length of at least 512 samples; the ONNX graph takes one segment of exactly ``--seconds``
-(the window a robot runs), because torch 2.13's ONNX exporter cannot decompose the GRU when the
-batch or length is symbolic.
+and any length of at least 512 samples. So does the Filter-Attention ONNX graph: the graph of the
+``neural`` front-end's ``onnxruntime`` option (:class:`frontends.fused.AudioBody`, its STFT a DFT
+convolution, peak normalisation included), traced with the TorchScript-based exporter, which keeps the
+GRU as one node with symbolic shapes. Other networks (SeldNet) are exported by ``torch.export`` with
+one segment of exactly ``--seconds``: torch 2.13's exporter cannot decompose their GRU when the batch
+or length is symbolic.
 """
 
 from __future__ import annotations
@@ -26,7 +29,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="checkpoint to export (default: the shipped Filter-Attention model)")
     parser.add_argument("--out", required=True, metavar="FILE", help="output file (.pt for TorchScript, .onnx)")
     parser.add_argument("--seconds", type=float, default=0.2,
-                        help="segment length (s): the ONNX graph's fixed input length; TorchScript's example")
+                        help="segment length (s) of the checks' example; SeldNet's ONNX graph takes exactly this")
 
 
 def export_module(model: Any, fmt: str, out: Path, seconds: float = 0.2) -> Path:
@@ -68,19 +71,28 @@ def export_module(model: Any, fmt: str, out: Path, seconds: float = 0.2) -> Path
     import numpy as np
     import onnxruntime
 
+    from frontends.fused import AudioBody, FusedFilterAttentionNet
+    from frontends.onnxrt import export_audio_graph
+
+    symbolic = isinstance(model, FusedFilterAttentionNet)
     try:
-        with warnings.catch_warnings():
-            warnings.simplefilter("ignore")
-            torch.onnx.export(model, (example,), str(tmp), dynamo=True, input_names=["audio"],
-                              output_names=["distance"], verbose=False)
+        if symbolic:
+            export_audio_graph(AudioBody(model, normalised_input=False), str(tmp))
+        else:
+            with warnings.catch_warnings():
+                warnings.simplefilter("ignore")
+                torch.onnx.export(model, (example,), str(tmp), dynamo=True, input_names=["audio"],
+                                  output_names=["distance"], verbose=False)
     except Exception as exc:  # the exporter raises many types; report one line
         tmp.unlink(missing_ok=True)
         raise UserError(f"ONNX export failed: {type(exc).__name__}: {str(exc).splitlines()[0][:300]}") from None
     session = onnxruntime.InferenceSession(str(tmp), providers=["CPUExecutionProvider"])
     generator = torch.Generator().manual_seed(1)
     delta = 0.0
-    for _ in range(3):
-        audio = torch.randn(example.shape, generator=generator) * torch.rand((), generator=generator)
+    # A symbolic graph is checked at the example's shape and at another batch and length.
+    shapes = [example.shape] * 2 + ([(3, example.shape[-1] + 1000)] if symbolic else [example.shape])
+    for shape in shapes:
+        audio = torch.randn(shape, generator=generator) * torch.rand((), generator=generator)
         with torch.no_grad():
             expected = model(audio).numpy()
         got = session.run(None, {"audio": audio.numpy()})[0]
