@@ -91,8 +91,7 @@ def main() -> None:
             ort_frontend = build_frontend({"type": "neural", "checkpoint": str(path), "onnxruntime": True})
             ort_latency = best_time(lambda: ort_frontend.estimate(audio, 16000), args.repeats)
             runner = ort_frontend.small_batch_model  # the whole network, STFT included, in one onnxruntime graph
-            with torch.inference_mode():
-                ort_delta = float(np.abs(runner.run(many.numpy()[:4]) - reference[:4].numpy()).max())
+            ort_delta = float(np.abs(runner.run(many.numpy()[:4]) - reference[:4].numpy()).max())
             ort_graph = best_time(lambda: runner.run(one.numpy()), args.repeats)
         except Exception as exc:  # the onnx extra is not installed
             ort_latency = None

@@ -161,21 +161,27 @@ class FusedFilterAttentionNet(nn.Module):
     def features(self, audio: Tensor) -> Tensor:
         """The paper's input features, time-major: (batch, T, F, 4 * N), the last dim ordered (subband,
         feature), so that each (segment, frame, bin of the subband) is one row of the input 1x1 conv."""
-        peak = audio.abs().amax(dim=-1, keepdim=True).clamp_min(self.peak_eps)
-        spec = torch.stft(audio / peak, n_fft=self.n_fft, hop_length=self.hop, window=self.window, center=True,
-                          pad_mode="reflect", return_complex=True)
+        spec = torch.stft(self._peak_normalised(audio), n_fft=self.n_fft, hop_length=self.hop, window=self.window,
+                          center=True, pad_mode="reflect", return_complex=True)
         ri = torch.view_as_real(spec[:, : self.n_bins])  # (B, bins, T, 2)
-        re, im = ri[..., 0], ri[..., 1]
-        power2 = re * re + im * im
-        zero = power2 == 0  # phase 0 there: sin 0, cos 1
-        power2 = power2.clamp_min(self.tiny)
-        unit = torch.rsqrt(power2)  # 1 / |X|
-        compressed = power2.pow((self.power - 1.0) / 2.0)  # |X|^(power - 1)
         b, t = audio.shape[0], audio.shape[-1] // self.hop + 1
         n, f = self.n_subbands, self.subband_bins
-        parts = [re * compressed, im * compressed, im * unit, torch.addcmul(zero.to(re.dtype), re, unit)]
+        parts = self._feature_parts(ri[..., 0], ri[..., 1])
         # Stacking views ordered (B, T, F, N) writes the (row, column) layout in the one copy.
         return torch.stack([p.view(b, n, f, t).permute(0, 3, 2, 1) for p in parts], dim=-1).view(b, t, f, 4 * n)
+
+    def _peak_normalised(self, audio: Tensor) -> Tensor:
+        return audio / audio.abs().amax(dim=-1, keepdim=True).clamp_min(self.peak_eps)
+
+    def _feature_parts(self, re: Tensor, im: Tensor) -> list[Tensor]:
+        """[Re, Im] of |X|^power e^{j phase}, then [sin, cos] of the phase (0 where |X| = 0: sin 0, cos 1)."""
+        power2 = re * re + im * im
+        zero = power2 == 0
+        power2 = power2.clamp_min(self.tiny)
+        unit = torch.rsqrt(power2)  # 1 / |X|
+        # |X|^(power - 1); for the paper's power 0.5 that is sqrt(1 / |X|), cheaper than a general power.
+        compressed = torch.sqrt(unit) if self.power == 0.5 else power2.pow((self.power - 1.0) / 2.0)
+        return [re * compressed, im * compressed, im * unit, torch.addcmul(zero.to(re.dtype), re, unit)]
 
     def _dft_kernel(self) -> Tensor:
         """The windowed DFT of the kept bins as a (2 * bins, 1, n_fft) conv kernel: rows Re then Im, each in
@@ -187,23 +193,12 @@ class FusedFilterAttentionNet(nn.Module):
         # X[k] = sum_m w[m] x[m] exp(-2 pi i k m / n_fft): Re with cos, Im with -sin.
         return torch.cat((torch.cos(phase) * window, -torch.sin(phase) * window)).float().unsqueeze(1)
 
-    def features_dft(self, audio: Tensor, normalised: bool = False) -> Tensor:
+    def features_dft(self, audio: Tensor) -> Tensor:
         """:meth:`features` with the STFT as one strided convolution by the windowed DFT (same values to
-        float rounding): plain operators that an ONNX runtime runs fast. ``normalised``: ``audio`` is
-        peak-normalised already (the onnxruntime runner does it in numpy, cheaper than in the graph)."""
-        if not normalised:
-            audio = audio / audio.abs().amax(dim=-1, keepdim=True).clamp_min(self.peak_eps)
-        padded = F.pad(audio.unsqueeze(1), (self.n_fft // 2, self.n_fft // 2), mode="reflect")
+        float rounding where bins hold signal): plain operators that an ONNX runtime runs fast."""
+        padded = F.pad(self._peak_normalised(audio).unsqueeze(1), (self.n_fft // 2, self.n_fft // 2), mode="reflect")
         spec = F.conv1d(padded, self.dft, stride=self.hop).transpose(1, 2)  # (B, T, 2 * bins)
-        nb = self.n_bins
-        re, im = spec[..., :nb], spec[..., nb:]
-        power2 = re * re + im * im
-        zero = power2 == 0  # phase 0 there: sin 0, cos 1
-        power2 = power2.clamp_min(self.tiny)
-        unit = torch.rsqrt(power2)
-        # |X|^(power - 1); for the paper's power 0.5 that is sqrt(1 / |X|), cheaper than a general power.
-        compressed = torch.sqrt(unit) if self.power == 0.5 else power2.pow((self.power - 1.0) / 2.0)
-        parts = (re * compressed, im * compressed, im * unit, torch.addcmul(zero.to(re.dtype), re, unit))
+        parts = self._feature_parts(spec[..., : self.n_bins], spec[..., self.n_bins:])
         b, t = spec.shape[0], spec.shape[1]
         return torch.stack(parts, dim=-1).view(b, t, self.subband_bins, 4 * self.n_subbands)
 
@@ -262,18 +257,15 @@ class FusedFilterAttentionNet(nn.Module):
 
 class AudioBody(nn.Module):
     """``audio (batch, samples) -> distances (batch,)`` of a folded network with the STFT as a DFT
-    convolution (:meth:`FusedFilterAttentionNet.features_dft`): the whole network as plain operators,
-    for export to one ONNX graph with symbolic batch and length. ``normalised_input``: the caller
-    peak-normalises the audio (the ``onnxruntime`` front-end does, in numpy); else the graph does."""
+    convolution (:meth:`FusedFilterAttentionNet.features_dft`): the whole network, peak normalisation
+    included, as plain operators, for export to one ONNX graph with symbolic batch and length."""
 
-    def __init__(self, fused: FusedFilterAttentionNet, normalised_input: bool = True) -> None:
+    def __init__(self, fused: FusedFilterAttentionNet) -> None:
         super().__init__()
         self.fused = fused
-        self.normalised_input = normalised_input
 
     def forward(self, audio: Tensor) -> Tensor:
-        features = self.fused.features_dft(audio, normalised=self.normalised_input)
-        return self.fused.from_features(features).mean(dim=-1)
+        return self.fused.from_features(self.fused.features_dft(audio)).mean(dim=-1)
 
 
 def fuse(model: FilterAttentionNet) -> FusedFilterAttentionNet:

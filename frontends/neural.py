@@ -109,6 +109,7 @@ class _CheckpointFrontend(RangeFrontend):
         # The folded network wins at small batches (op count dominates); beyond a few segments the
         # eager network's fused norms are faster on CPU. Both give the same ranges (< 1e-4 m).
         self.small_batch_model = self.model
+        self.onnxruntime = False  # the small-batch runner is an OnnxRunner: numpy in, numpy out
         if self.fused:
             from .fused import fuse
 
@@ -120,6 +121,7 @@ class _CheckpointFrontend(RangeFrontend):
                 from .onnxrt import OnnxRunner
 
                 self.small_batch_model = OnnxRunner(self.small_batch_model)
+                self.onnxruntime = True
             elif torchscript:
                 self.small_batch_model = _frozen_script(self.small_batch_model, self.device)
 
@@ -140,7 +142,8 @@ class _CheckpointFrontend(RangeFrontend):
     def predict(self, segments: Sequence[np.ndarray]) -> np.ndarray:
         """Raw network output (m) for prepared 16 kHz segments, batched by equal length."""
         runner = self.small_batch_model
-        if len(segments) == 1 and hasattr(runner, "run"):  # the online case, through onnxruntime: no torch at all
+        onnx = self.onnxruntime
+        if len(segments) == 1 and onnx:  # the online case: no torch at all, no batching bookkeeping
             return runner.run(segments[0][None]).astype(np.float64)
         out = np.empty(len(segments))
         by_length: dict[int, list[int]] = {}
@@ -148,7 +151,7 @@ class _CheckpointFrontend(RangeFrontend):
             by_length.setdefault(len(seg), []).append(i)
         with torch.inference_mode():
             for idx in by_length.values():
-                if len(idx) <= SMALL_BATCH and hasattr(runner, "run"):  # onnxruntime: numpy in, numpy out
+                if len(idx) <= SMALL_BATCH and onnx:
                     out[idx] = runner.run(np.stack([segments[i] for i in idx]))
                     continue
                 batch = torch.from_numpy(np.stack([segments[i] for i in idx])).to(self.device)
@@ -201,8 +204,9 @@ class NeuralFrontend(_CheckpointFrontend):
                                      "(same outputs, faster)"),
         "torchscript": Param(True, "bool", "run the folded network as frozen TorchScript (about 2x faster at "
                                            "batch 1; about 1 s of compilation when the front-end is built)"),
-        "onnxruntime": Param(False, "bool", "run the folded network (after the STFT) in onnxruntime instead: "
-                                            "faster still at batch 1 on CPU; needs pip install 'mono-ssl[onnx]'"),
+        "onnxruntime": Param(False, "bool", "run the folded network (STFT included) in onnxruntime "
+                                            "instead: faster still at batch 1 on CPU; needs pip install "
+                                            "'mono-ssl[onnx]'"),
     }
 
     def __init__(self, checkpoint: str | None = None, channel: int | None = None, device: str = "cpu",

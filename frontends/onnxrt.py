@@ -28,12 +28,11 @@ from mono_ssl.errors import UserError
 from .fused import AudioBody, FusedFilterAttentionNet
 
 
-def export_audio_graph(body: AudioBody, path: str, example: torch.Tensor | None = None) -> None:
+def export_audio_graph(body: AudioBody, path: str) -> None:
     """Write ``body`` to ``path`` as an ONNX graph with input ``audio`` (batch, samples) and output
-    ``distance`` (batch,), both sizes symbolic. Needs the ``onnx`` package."""
-    if example is None:
-        example = torch.zeros(2, 3200)
-        example[:, ::7] = 0.5
+    ``distance`` (batch,), both sizes symbolic (traced on two 0.2 s segments). Needs the ``onnx`` package."""
+    example = torch.zeros(2, 3200)
+    example[:, ::7] = 0.5
     with warnings.catch_warnings(), torch.no_grad():
         warnings.simplefilter("ignore")
         # The TorchScript-based exporter keeps the GRU as one ONNX GRU node with symbolic shapes
@@ -43,7 +42,7 @@ def export_audio_graph(body: AudioBody, path: str, example: torch.Tensor | None 
                           dynamic_axes={"audio": {0: "batch", 1: "samples"}, "distance": {0: "batch"}})
 
 
-def _session(body: AudioBody, example: torch.Tensor, threads: int):  # -> onnxruntime.InferenceSession
+def _session(body: AudioBody, threads: int):  # -> onnxruntime.InferenceSession
     try:
         import onnx  # noqa: F401  (the exporter writes through it)
         import onnxruntime
@@ -53,7 +52,7 @@ def _session(body: AudioBody, example: torch.Tensor, threads: int):  # -> onnxru
     fd, path = tempfile.mkstemp(suffix=".onnx")
     os.close(fd)
     try:
-        export_audio_graph(body, path, example)
+        export_audio_graph(body, path)
         options = onnxruntime.SessionOptions()
         options.intra_op_num_threads = threads
         options.inter_op_num_threads = 1
@@ -71,11 +70,8 @@ class OnnxRunner:
     :meth:`run` the same on numpy arrays."""
 
     def __init__(self, fused: FusedFilterAttentionNet, threads: int | None = None) -> None:
-        self.fused = fused.eval()
-        example = torch.zeros(2, 3200)
-        example[:, ::7] = 0.5
-        # The peak normalisation in the graph too: cheaper there than as numpy calls around it (measured).
-        self.session = _session(AudioBody(fused, normalised_input=False), example, threads or torch.get_num_threads())
+        # The peak normalisation is in the graph too: cheaper there than as numpy calls around it (measured).
+        self.session = _session(AudioBody(fused.eval()), threads or torch.get_num_threads())
 
     def run(self, audio: np.ndarray) -> np.ndarray:
         """Distances (batch,) float32 for ``audio`` (batch, samples) or (samples,)."""

@@ -77,7 +77,7 @@ def export_module(model: Any, fmt: str, out: Path, seconds: float = 0.2) -> Path
     symbolic = isinstance(model, FusedFilterAttentionNet)
     try:
         if symbolic:
-            export_audio_graph(AudioBody(model, normalised_input=False), str(tmp))
+            export_audio_graph(AudioBody(model), str(tmp))
         else:
             with warnings.catch_warnings():
                 warnings.simplefilter("ignore")
