@@ -76,48 +76,72 @@ def main() -> None:
             torch.set_num_threads(args.batch_threads)
             throughput = args.batch / best_time(lambda net=net: net(many), max(3, args.repeats // 20), rounds=3)
             rows.append((name, latency * 1e3, throughput, delta))
-    # The whole front-end call (segment checks + fused network) at batch 1.
+    # The whole front-end call (segment checks + network) at batch 1, and the onnxruntime graphs alone:
+    # timed in interleaved rounds, so that a slow spell of the shared host hits every row alike.
     from mono_ssl import build_frontend
 
     torch.set_num_threads(args.threads)
     path = save_checkpoint(os.path.join(os.environ.get("TMPDIR", "/tmp"), f"bench_frontend_{os.getpid()}.pt"),
                            model, extra={"sigma_calibration": {"kind": "affine", "intercept": 0.2, "slope": 0.05,
                                                                "min": 0.1}})
+    audio = np.random.default_rng(0).standard_normal(samples) * 0.1
+    calls: dict[str, Callable[[], object]] = {}
+    deltas: dict[str, float] = {}
     try:
         frontend = build_frontend({"type": "neural", "checkpoint": str(path)})
-        audio = np.random.default_rng(0).standard_normal(samples) * 0.1
-        fe_latency = best_time(lambda: frontend.estimate(audio, 16000), args.repeats)
+        calls["NeuralFrontend.estimate (fused)"] = lambda: frontend.estimate(audio, 16000)
         try:
             ort_frontend = build_frontend({"type": "neural", "checkpoint": str(path), "onnxruntime": True})
-            ort_latency = best_time(lambda: ort_frontend.estimate(audio, 16000), args.repeats)
             runner = ort_frontend.small_batch_model  # the whole network, STFT included, in one onnxruntime graph
-            ort_delta = float(np.abs(runner.run(many.numpy()[:4]) - reference[:4].numpy()).max())
-            ort_graph = best_time(lambda: runner.run(one.numpy()), args.repeats)
+            calls["  ... with onnxruntime: true"] = lambda: ort_frontend.estimate(audio, 16000)
+            calls["onnxruntime graph (DFT STFT)"] = lambda: runner.run(one.numpy())
+            deltas["onnxruntime graph (DFT STFT)"] = float(np.abs(runner.run(many.numpy()[:4])
+                                                                  - reference[:4].numpy()).max())
         except Exception as exc:  # the onnx extra is not installed
-            ort_latency = None
             print(f"(no onnxruntime front-end: {exc})")
     finally:
         os.unlink(path)
+    exported = onnx_session(fused, one, args.threads)
+    if exported is not None:
+        session, delta = exported
+        feed = {"audio": one.numpy()}
+        calls["ONNX Runtime (exported graph)"] = lambda: session.run(None, feed)
+        deltas["ONNX Runtime (exported graph)"] = delta
+    latencies = interleaved_best(calls, args.repeats)
     print(f"# inference, {args.seconds} s segments, batch-1 latency on {args.threads} thread(s), batch "
           f"{args.batch} throughput on {args.batch_threads} thread(s); torch {torch.__version__}, "
           f"{platform.processor() or platform.machine()}, {os.cpu_count()} CPUs")
     print(f"{'variant':<30} {'ms/segment (b=1)':>17} {'segments/s (batched)':>21} {'max |delta| m':>14}")
     for name, ms, rate, delta in rows:
         print(f"{name:<30} {ms:>17.3f} {rate:>21.0f} {delta:>14.2e}")
-    print(f"{'NeuralFrontend.estimate (fused)':<30} {fe_latency * 1e3:>17.3f}")
-    if ort_latency is not None:
-        print(f"{'  ... with onnxruntime: true':<30} {ort_latency * 1e3:>17.3f}")
-        print(f"{'onnxruntime graph (DFT STFT)':<30} {ort_graph * 1e3:>17.3f} {'':>21} {ort_delta:>14.2e}")
-    onnx_row(fused, one, args.repeats, args.threads)
+    for name, latency in latencies.items():
+        delta_text = f"{deltas[name]:>14.2e}" if name in deltas else ""
+        print(f"{name:<30} {latency * 1e3:>17.3f} {'':>21} {delta_text}".rstrip())
 
 
-def onnx_row(fused: torch.nn.Module, one: torch.Tensor, repeats: int, threads: int) -> None:
-    """The exported ONNX graph (``mono-ssl export --format onnx``) under onnxruntime at batch 1, if installed."""
+def interleaved_best(calls: dict[str, Callable[[], object]], repeats: int, rounds: int = 7) -> dict[str, float]:
+    """Best mean wall time (s) per call over ``rounds`` rounds, each round timing every call in turn."""
+    best = {name: float("inf") for name in calls}
+    for fn in calls.values():
+        for _ in range(max(3, repeats // 10)):
+            fn()
+    for _ in range(rounds):
+        for name, fn in calls.items():
+            start = time.perf_counter()
+            for _ in range(repeats):
+                fn()
+            best[name] = min(best[name], (time.perf_counter() - start) / repeats)
+    return best
+
+
+def onnx_session(fused: torch.nn.Module, one: torch.Tensor, threads: int):
+    """The exported ONNX graph (``mono-ssl export --format onnx``) in a default onnxruntime session and its
+    max deviation from ``fused`` on ``one``, or None without onnxruntime."""
     try:
         import onnxruntime
     except ModuleNotFoundError:
         print("(onnxruntime not installed: no ONNX row; pip install 'mono-ssl[onnx]')")
-        return
+        return None
     from pathlib import Path
 
     from mono_ssl.cli.export import export_module
@@ -131,12 +155,9 @@ def onnx_row(fused: torch.nn.Module, one: torch.Tensor, repeats: int, threads: i
         session = onnxruntime.InferenceSession(str(out), options, providers=["CPUExecutionProvider"])
     finally:
         out.unlink(missing_ok=True)
-    feed = {"audio": one.numpy()}
     with torch.inference_mode():
-        delta = float(abs(session.run(None, feed)[0] - fused(one).numpy()).max())
-    latency = best_time(lambda: session.run(None, feed), repeats)
-    print(f"{'ONNX Runtime (exported graph)':<30} {latency * 1e3:>17.3f} {'':>21} {delta:>14.2e}")
-
+        delta = float(abs(session.run(None, {"audio": one.numpy()})[0] - fused(one).numpy()).max())
+    return session, delta
 
 if __name__ == "__main__":
     main()

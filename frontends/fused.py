@@ -80,7 +80,7 @@ class FusedFilterAttentionNet(nn.Module):
         heads, att_c, val_c = first.n_heads, first.att_channels, first.value_channels
         self.n_heads, self.att_channels, self.value_channels = heads, att_c, val_c
         self.channels = model.input_conv.out_channels
-        f, c, n = self.subband_bins, self.channels, self.n_subbands
+        f = self.subband_bins
         kh, kw = model.blocks[0].filter.big_kernel
         self.pad_f, self.pad_t = kh // 2, kw // 2
         self.norm_eps = float(first.query_norm.eps)
@@ -93,9 +93,8 @@ class FusedFilterAttentionNet(nn.Module):
         with torch.no_grad():
             self.register_buffer("window", model.window.clone())
             w, b = _fold_pointwise(model.input_conv, model.input_bn)
-            # The features arrive as rows (frame, bin) x columns (subband n, feature k) = n * 4 + k;
-            # the network's input channel is k * N + n, so the weight's columns are permuted once here.
-            w = w.view(c, 4, n).permute(0, 2, 1).reshape(c, 4 * n)
+            # The features arrive as rows (frame, bin) x columns (feature k, subband n) = k * N + n, the
+            # network's own input channel order.
             self.register_buffer("in_wt", w.t().contiguous())
             self.register_buffer("in_b", b.clone())
             stacks: dict[str, list[Tensor]] = {name: [] for name in (
@@ -151,7 +150,19 @@ class FusedFilterAttentionNet(nn.Module):
             w, b = _fold_pointwise(model.output_conv)
             self.register_buffer("out_wt", w.t().contiguous())
             self.register_buffer("out_b", b.clone())
-        self.register_buffer("dft", self._dft_kernel(), persistent=False)
+        # The DFT STFT of features_dft: four radix-4 kernels when the frame is four hops (the paper's
+        # 512 / 128) and the bins split evenly into residues mod 4, else one dense DFT conv kernel.
+        self.radix4 = self.n_fft == 4 * self.hop and self.n_bins % 4 == 0 and self.subband_bins % 4 == 0
+        if self.radix4:
+            quarters, kernels = self._radix4_kernels()
+            self.register_buffer("quarter_windows", quarters, persistent=False)
+            self.register_buffer("dft", torch.zeros(0), persistent=False)
+        else:
+            self.register_buffer("quarter_windows", torch.zeros(0), persistent=False)
+            self.register_buffer("dft", self._dft_kernel(), persistent=False)
+            kernels = [torch.zeros(0)] * 4
+        for r, kernel in enumerate(kernels):
+            self.register_buffer(f"dft{r}", kernel, persistent=False)
         self.gru = copy.deepcopy(model.gru)
         self.regressor = copy.deepcopy(model.regressor)
         for p in self.parameters():
@@ -159,8 +170,8 @@ class FusedFilterAttentionNet(nn.Module):
         self.eval()
 
     def features(self, audio: Tensor) -> Tensor:
-        """The paper's input features, time-major: (batch, T, F, 4 * N), the last dim ordered (subband,
-        feature), so that each (segment, frame, bin of the subband) is one row of the input 1x1 conv."""
+        """The paper's input features, time-major: (batch, T, F, 4 * N), the last dim ordered (feature,
+        subband), so that each (segment, frame, bin of the subband) is one row of the input 1x1 conv."""
         spec = torch.stft(self._peak_normalised(audio), n_fft=self.n_fft, hop_length=self.hop, window=self.window,
                           center=True, pad_mode="reflect", return_complex=True)
         ri = torch.view_as_real(spec[:, : self.n_bins])  # (B, bins, T, 2)
@@ -168,7 +179,7 @@ class FusedFilterAttentionNet(nn.Module):
         n, f = self.n_subbands, self.subband_bins
         parts = self._feature_parts(ri[..., 0], ri[..., 1])
         # Stacking views ordered (B, T, F, N) writes the (row, column) layout in the one copy.
-        return torch.stack([p.view(b, n, f, t).permute(0, 3, 2, 1) for p in parts], dim=-1).view(b, t, f, 4 * n)
+        return torch.stack([p.view(b, n, f, t).permute(0, 3, 2, 1) for p in parts], dim=-2).view(b, t, f, 4 * n)
 
     def _peak_normalised(self, audio: Tensor) -> Tensor:
         return audio / audio.abs().amax(dim=-1, keepdim=True).clamp_min(self.peak_eps)
@@ -187,20 +198,69 @@ class FusedFilterAttentionNet(nn.Module):
         """The windowed DFT of the kept bins as a (2 * bins, 1, n_fft) conv kernel: rows Re then Im, each in
         (bin within subband f, subband n) order, so the conv's output is already the feature layout."""
         n, f = self.n_subbands, self.subband_bins
-        bins = (torch.arange(n).view(1, n) * f + torch.arange(f).view(f, 1)).reshape(-1)  # row f * N + n
+        bins = (torch.arange(f).view(f, 1) + torch.arange(n).view(1, n) * f).reshape(-1)  # row f * N + n
         phase = 2 * torch.pi * bins.double().view(-1, 1) * torch.arange(self.n_fft).double().view(1, -1) / self.n_fft
         window = self.window.double().view(1, -1)
         # X[k] = sum_m w[m] x[m] exp(-2 pi i k m / n_fft): Re with cos, Im with -sin.
         return torch.cat((torch.cos(phase) * window, -torch.sin(phase) * window)).float().unsqueeze(1)
 
-    def features_dft(self, audio: Tensor) -> Tensor:
-        """:meth:`features` with the STFT as one strided convolution by the windowed DFT (same values to
-        float rounding where bins hold signal): plain operators that an ONNX runtime runs fast."""
+    def _radix4_kernels(self) -> tuple[Tensor, list[Tensor]]:
+        """The window's four quarters (4, 1, hop) and, per residue r = 0..3, the real matrix taking a frame's
+        combined quarters to its bins k = 4m + r: (hop, 2 * bins / 4) for r = 0, 2 (input u or v), (2 * hop,
+        2 * bins / 4) for r = 1, 3 (input [p, q]); columns ordered (Re/Im, bin within subband / 4, subband).
+
+        With the frame's windowed quarters x0..x3 and k = 4m + r, X[k] = sum_n e^{-2 pi i k n / n_fft} z_r[n],
+        z_r = sum_j (-i)^{rj} x_j: z_0 = u = x0 + x1 + x2 + x3, z_2 = v = x0 - x1 + x2 - x3,
+        z_1 = p - iq and z_3 = p + iq with p = x0 - x2, q = x1 - x3. That is 2.5 M multiply-adds for 0.2 s
+        instead of the dense DFT's 6.8 M."""
+        hop, n, f = self.hop, self.n_subbands, self.subband_bins
+        quarters = self.window.double().view(4, 1, hop)
+        # Bin k = subband * F + f with f = 4a + r: m = subband * F / 4 + a, ordered (a, subband).
+        m = (torch.arange(f // 4).view(-1, 1) + torch.arange(n).view(1, -1) * (f // 4)).reshape(-1).double()
+        samples = torch.arange(hop).double().view(-1, 1)
+        kernels = []
+        for r in range(4):
+            phase = 2 * torch.pi * (4 * m.view(1, -1) + r) * samples / self.n_fft  # (hop, bins / 4)
+            c, s = torch.cos(phase), -torch.sin(phase)  # e^{-i phase} = c + i s
+            if r in (0, 2):  # z real: Re = z c, Im = z s
+                re, im = c, s
+            elif r == 1:  # z = p - iq: Re = p c + q s, Im = p s - q c
+                re, im = torch.cat((c, s)), torch.cat((s, -c))
+            else:  # z = p + iq: Re = p c - q s, Im = p s + q c
+                re, im = torch.cat((c, -s)), torch.cat((s, c))
+            kernels.append(torch.cat((re, im), dim=1).float().contiguous())
+        return quarters.float(), kernels
+
+    def _spectrum_radix4(self, audio: Tensor) -> Tensor:
+        """The windowed STFT of the kept bins as (batch, T, 2, F, N) (Re/Im, bin within subband, subband)."""
+        b, t, hop = audio.shape[0], audio.shape[-1] // self.hop + 1, self.hop
         padded = F.pad(self._peak_normalised(audio).unsqueeze(1), (self.n_fft // 2, self.n_fft // 2), mode="reflect")
-        spec = F.conv1d(padded, self.dft, stride=self.hop).transpose(1, 2)  # (B, T, 2 * bins)
-        parts = self._feature_parts(spec[..., : self.n_bins], spec[..., self.n_bins:])
+        # Frame t is blocks t .. t + 3 of the padded signal: its quarter j is one slice of the blocks.
+        blocks = padded.reshape(b, -1)[:, : (t + 3) * hop].reshape(b, t + 3, hop)
+        x0, x1, x2, x3 = [blocks[:, j: j + t] * self.quarter_windows[j] for j in range(4)]
+        s02, s13 = x0 + x2, x1 + x3
+        pq = torch.cat((x0 - x2, x1 - x3), dim=-1)
+        parts = [torch.matmul(s02 + s13, self.dft0), torch.matmul(pq, self.dft1),
+                 torch.matmul(s02 - s13, self.dft2), torch.matmul(pq, self.dft3)]
+        f, n = self.subband_bins, self.n_subbands
+        # Residue r holds bins f = 4a + r: interleaving the four (Re/Im, a, N) blocks gives (Re/Im, f, N).
+        return torch.stack([p.view(b, t, 2, f // 4, n) for p in parts], dim=4).view(b, t, 2, f, n)
+
+    def features_dft(self, audio: Tensor) -> Tensor:
+        """:meth:`features` with the STFT as matrix products by the windowed DFT (a radix-4 split, or one
+        strided convolution; same values to float rounding where bins hold signal): plain operators that
+        an ONNX runtime runs fast."""
+        f, n = self.subband_bins, self.n_subbands
+        if self.radix4:
+            spec = self._spectrum_radix4(audio)
+        else:
+            padded = F.pad(self._peak_normalised(audio).unsqueeze(1), (self.n_fft // 2, self.n_fft // 2),
+                           mode="reflect")
+            conv = F.conv1d(padded, self.dft, stride=self.hop)  # (B, 2 * bins, T), rows (Re/Im, f, N)
+            spec = conv.transpose(1, 2).reshape(conv.shape[0], -1, 2, f, n)
         b, t = spec.shape[0], spec.shape[1]
-        return torch.stack(parts, dim=-1).view(b, t, self.subband_bins, 4 * self.n_subbands)
+        parts = self._feature_parts(spec[:, :, 0], spec[:, :, 1])
+        return torch.stack(parts, dim=3).view(b, t, f, 4 * n)
 
     def from_features(self, features: Tensor) -> Tensor:
         """Distance per frame (batch, T) in metres from :meth:`features` (batch, T, F, 4 * N)."""
@@ -217,9 +277,10 @@ class FusedFilterAttentionNet(nn.Module):
         for i in range(self.n_blocks):
             # Filter Process: 1x1 conv + BN, PReLU, folded depth-wise + fusion + BN, PReLU, residual.
             y = F.leaky_relu_(torch.addmm(self.pw_b[i], h, self.pw_wt[i]), self.pw_a[i])
-            z = F.conv2d(y.view(b, t, f, c).permute(0, 3, 1, 2), self.dw_w[i], self.dw_b[i],
-                         padding=(self.pad_t, self.pad_f), groups=c)
-            h = h + F.leaky_relu_(z.permute(0, 2, 3, 1).reshape(rows, c), self.dw_a[i])
+            # The activation right on the conv's output: onnxruntime fuses the two (4 us a block).
+            z = F.leaky_relu_(F.conv2d(y.view(b, t, f, c).permute(0, 3, 1, 2), self.dw_w[i], self.dw_b[i],
+                                       padding=(self.pad_t, self.pad_f), groups=c), self.dw_a[i])
+            h = h + z.permute(0, 2, 3, 1).reshape(rows, c)
             # Self-attention along time: Q, K and V of all heads from one matrix product; each head's
             # vectors gathered as (B, heads, T, F * channels) and normalised by one layer norm.
             a = torch.addmm(self.qkv_b[i], h, self.qkv_wt[i])

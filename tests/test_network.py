@@ -141,6 +141,21 @@ def test_fused_network_equals_the_eager_one(trained_model, batch, samples):
     assert float((folded - literal).abs().max()) < 1e-4
 
 
+@pytest.mark.parametrize("hop", [128, 160])  # 512 / 128: the radix-4 split; 512 / 160: one DFT conv
+def test_dft_features_equal_the_fft_features(hop):
+    fused = fuse(FilterAttentionNet(hop=hop).eval())
+    assert fused.radix4 == (hop == 128)
+    for batch, samples in [(1, 3200), (2, 3263), (3, 700)]:
+        audio = _audio(batch, samples, seed=samples)
+        with torch.no_grad():
+            fft, dft = fused.features(audio), fused.features_dft(audio)
+        assert dft.shape == fft.shape == (batch, samples // hop + 1, 16, 64)
+        # Features reach ~3 here. sin/cos of the weakest bins amplify float rounding (max ~5e-5 radix-4,
+        # ~2e-4 dense); the typical entry agrees to ~2e-7.
+        assert float((dft - fft).abs().max()) < 1e-3
+        assert float((dft - fft).abs().mean()) < 1e-6
+
+
 def test_fusing_refuses_a_training_mode_model():
     with pytest.raises(ValueError, match="eval-mode"):
         fuse(FilterAttentionNet().train())
