@@ -8,7 +8,7 @@ simulation itself is not timed. A backend whose update re-solves every measureme
 costs more the longer the run: its figure is the mean over the run. Usage::
 
     python benchmarks/pipeline.py [--frontend neural oracle] [--seconds 157] [--window 0.2] [--threads 1]
-                                  [--checkpoint PATH] [--audio demo|chirp] [--onnxruntime]
+                                  [--checkpoint PATH] [--audio demo|chirp] [--runner auto|onnxruntime|torchscript]
 """
 
 from __future__ import annotations
@@ -66,7 +66,8 @@ def run_once(frontend_cfg: dict, backend: str, window: float, data: tuple) -> di
     from mono_ssl import OnlineLocalizer, build_backend, build_frontend
 
     audio, times, poses, t0, _ = data
-    loc = OnlineLocalizer(build_frontend(frontend_cfg), build_backend({"type": backend}), window=window, hop=0.1)
+    frontend = build_frontend(frontend_cfg)
+    loc = OnlineLocalizer(frontend, build_backend({"type": backend}), window=window, hop=0.1)
     tic = time.perf_counter()
     loc.run(audio, times, poses, start_time=t0)
     wall = time.perf_counter() - tic
@@ -75,7 +76,8 @@ def run_once(frontend_cfg: dict, backend: str, window: float, data: tuple) -> di
             "frontend_ms": 1e3 * loc.stats.frontend_seconds / max(n, 1),
             "backend_us": 1e6 * loc.backend_seconds / max(n, 1),
             "overhead_us": 1e6 * (wall - loc.stats.frontend_seconds - loc.backend_seconds) / max(n, 1),
-            "rtf": wall / (len(audio) / 16000)}
+            "rtf": wall / (len(audio) / 16000),
+            "runner": frontend.describe().get("small_batch_runner", "") if frontend_cfg["type"] == "neural" else ""}
 
 
 def main() -> None:
@@ -86,8 +88,9 @@ def main() -> None:
     parser.add_argument("--window", type=float, default=0.2, help="segment length, s")
     parser.add_argument("--threads", type=int, default=1, help="torch threads (default 1: one core)")
     parser.add_argument("--checkpoint", default=None, help="neural front-end checkpoint (default: the shipped model)")
-    parser.add_argument("--onnxruntime", action="store_true",
-                        help="neural front-end with onnxruntime: true (needs the onnx extra)")
+    parser.add_argument("--runner", choices=("auto", "onnxruntime", "torchscript"), default="auto",
+                        help="the neural front-end's batch-1 runner: its 'onnxruntime' key auto (the default: "
+                             "onnxruntime when installed), true, or false (TorchScript)")
     parser.add_argument("--audio", choices=("demo", "chirp"), default="demo",
                         help="demo: the demo's simulated recording (default); chirp: a dry chirp train")
     args = parser.parse_args()
@@ -100,15 +103,15 @@ def main() -> None:
           f"{torch.get_num_threads()}; window {args.window} s, hop 0.1 s, {len(data[0]) / 16000:.0f} s of "
           f"{args.audio} audio")
     head = (f"{'front-end':<10} {'backend':<8} {'hops':>5} {'front-end ms/hop':>17} {'backend us/upd':>15} "
-            f"{'loop us/hop':>12} {'RTF':>8} {'goal 0.02':>10}")
+            f"{'loop us/hop':>12} {'RTF':>8} {'goal 0.02':>10}  runner")
     print(head)
     print("-" * len(head))
     for fe in args.frontend:
         cfg = {"type": "oracle", "source": list(data[4]), "seed": 0} if fe == "oracle" else {"type": "neural"}
         if fe == "neural" and args.checkpoint:
             cfg["checkpoint"] = args.checkpoint
-        if fe == "neural" and args.onnxruntime:
-            cfg["onnxruntime"] = True
+        if fe == "neural":
+            cfg["onnxruntime"] = {"auto": "auto", "onnxruntime": True, "torchscript": False}[args.runner]
         for backend in args.backends:
             try:
                 r = run_once(cfg, backend, args.window, data)
@@ -117,7 +120,7 @@ def main() -> None:
                 break
             verdict = "ok" if r["rtf"] <= 0.02 else "over"
             print(f"{fe:<10} {backend:<8} {r['hops']:>5} {r['frontend_ms']:>17.3f} {r['backend_us']:>15.1f} "
-                  f"{r['overhead_us']:>12.1f} {r['rtf']:>8.4f} {verdict:>10}")
+                  f"{r['overhead_us']:>12.1f} {r['rtf']:>8.4f} {verdict:>10}  {r['runner']}".rstrip())
 
 
 if __name__ == "__main__":

@@ -76,6 +76,13 @@ def _frozen_script(model: torch.nn.Module, device: torch.device) -> torch.nn.Mod
     return scripted
 
 
+def _onnxruntime_installed() -> bool:
+    """Whether the packages of the ``onnxruntime`` runner import (onnx writes its graph)."""
+    import importlib.util
+
+    return all(importlib.util.find_spec(name) is not None for name in ("onnxruntime", "onnx"))
+
+
 class _CheckpointFrontend(RangeFrontend):
     """Shared logic: load a checkpoint of ``model_class``, check segments, batch by length, map sigma."""
 
@@ -83,7 +90,7 @@ class _CheckpointFrontend(RangeFrontend):
 
     def __init__(self, checkpoint: str | None, channel: int | None, device: str, fallback_sigma: float,
                  silence_level: float, clip_fraction: float, fused: bool = False, torchscript: bool = False,
-                 onnxruntime: bool = False) -> None:
+                 onnxruntime: bool | str = False) -> None:
         owner = f"type {self.type_name!r}"
         self.device = _device(device, owner)
         self.channel = channel
@@ -114,6 +121,8 @@ class _CheckpointFrontend(RangeFrontend):
             from .fused import fuse
 
             self.small_batch_model = fuse(model).to(self.device)
+            if onnxruntime == "auto":
+                onnxruntime = self.device.type == "cpu" and _onnxruntime_installed()
             if onnxruntime:
                 if self.device.type != "cpu":
                     raise ConfigError(f"<config>: key 'onnxruntime' of {owner} runs on the CPU; set device: cpu "
@@ -204,16 +213,18 @@ class NeuralFrontend(_CheckpointFrontend):
                                      "(same outputs, faster)"),
         "torchscript": Param(True, "bool", "run the folded network as frozen TorchScript (about 2x faster at "
                                            "batch 1; about 1 s of compilation when the front-end is built)"),
-        "onnxruntime": Param(False, "bool", "run the folded network (STFT included) in onnxruntime "
-                                            "instead: faster still at batch 1 on CPU; needs pip install "
-                                            "'mono-ssl[onnx]'"),
+        "onnxruntime": Param("auto", "any", "run the folded network (STFT included) in onnxruntime instead of "
+                                            "TorchScript: about 2x faster at batch 1 on CPU. auto: when the "
+                                            "device is the CPU and onnxruntime and onnx are installed (they "
+                                            "are dependencies); true: always (an error if they are missing)",
+                             check=lambda v: isinstance(v, bool) or v == "auto", check_doc="true, false or 'auto'"),
     }
 
     def __init__(self, checkpoint: str | None = None, channel: int | None = None, device: str = "cpu",
                  fallback_sigma: float = 1.0, silence_level: float = 1e-5, clip_fraction: float = 0.05,
-                 fused: bool = True, torchscript: bool = True, onnxruntime: bool = False) -> None:
+                 fused: bool = True, torchscript: bool = True, onnxruntime: bool | str = "auto") -> None:
         super().__init__(checkpoint, channel, device, fallback_sigma, silence_level, clip_fraction, fused,
-                         torchscript, onnxruntime and fused)
+                         torchscript, onnxruntime if fused else False)
 
     def _default_checkpoint(self) -> Path:
         if not SHIPPED_CHECKPOINT.is_file():

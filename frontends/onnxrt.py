@@ -11,7 +11,7 @@ onnxruntime's kernels for this graph's small convolutions, norms and its GRU cos
 torch's. Outputs equal the torch network's to float rounding wherever the STFT bins hold signal (tests:
 < 1e-4 m in a room); bins holding only rounding noise get other phases from another FFT code, and there
 outputs differ by up to ~2e-3 m (dry sweeps, tests: < 1e-2 m).
-Needs the ``onnx`` extra (``pip install 'mono-ssl[onnx]'``).
+Needs onnxruntime and onnx (dependencies of mono-ssl).
 """
 
 from __future__ import annotations
@@ -47,8 +47,8 @@ def _session(body: AudioBody, threads: int):  # -> onnxruntime.InferenceSession
         import onnx  # noqa: F401  (the exporter writes through it)
         import onnxruntime
     except ModuleNotFoundError as exc:
-        raise UserError(f"the 'onnxruntime' option needs the {exc.name!r} package: pip install 'mono-ssl[onnx]' "
-                        f"(or set onnxruntime: false)") from None
+        raise UserError(f"the 'onnxruntime' option needs the {exc.name!r} package, a dependency of mono-ssl that "
+                        f"is not installed: pip install onnxruntime onnx (or set onnxruntime: false)") from None
     fd, path = tempfile.mkstemp(suffix=".onnx")
     os.close(fd)
     try:

@@ -299,18 +299,22 @@ def test_torchscript_export_matches_the_model(trained_model, tmp_path, capsys):
         assert float((scripted(audio) - trained_model(audio)).abs().max()) < 1e-4
 
 
-def test_onnx_export_without_onnx_names_the_extra(tmp_path, capsys, monkeypatch):
-    monkeypatch.setitem(sys.modules, "onnxscript", None)  # import raises ModuleNotFoundError
-    path = save_checkpoint(tmp_path / "m.pt", FilterAttentionNet())
+@pytest.mark.parametrize(("model", "missing", "advice"), [
+    (FilterAttentionNet, "onnxruntime", "pip install onnxruntime"),
+    (SeldNet, "onnxscript", "pip install 'mono-ssl[onnx]'"),  # torch.export's writer; not the FA graph's
+])
+def test_onnx_export_without_a_package_names_it(tmp_path, capsys, monkeypatch, model, missing, advice):
+    monkeypatch.setitem(sys.modules, missing, None)  # import raises ModuleNotFoundError
+    path = save_checkpoint(tmp_path / "m.pt", model())
     out = tmp_path / "m.onnx"
     assert cli_main(["export", "--format", "onnx", "--checkpoint", str(path), "--out", str(out)]) == 1
-    assert "mono-ssl[onnx]" in capsys.readouterr().err
+    err = capsys.readouterr().err
+    assert f"needs the {missing!r} package" in err and advice in err
     assert not out.exists()
 
 
 @pytest.mark.slow
 def test_onnx_export_runs_in_onnxruntime_with_the_same_output(trained_model, tmp_path, capsys):
-    pytest.importorskip("onnxscript")
     ort = pytest.importorskip("onnxruntime")
     path = save_checkpoint(tmp_path / "m.pt", trained_model)
     out = tmp_path / "model.onnx"

@@ -74,10 +74,11 @@ def test_estimate_gives_a_range_with_the_calibrated_sigma(frontend):
     assert frontend.sigma_calibrated
 
 
-def test_fused_and_eager_front_ends_agree(checkpoints, frontend):
+def test_fused_and_eager_front_ends_agree(checkpoints):
     eager = build_frontend({"type": "neural", "checkpoint": checkpoints["calibrated"], "fused": False})
+    scripted = build_frontend({"type": "neural", "checkpoint": checkpoints["calibrated"], "onnxruntime": False})
     for seconds in (0.2, 0.5):
-        assert abs(eager.estimate(chirp(seconds), 16000).range - frontend.estimate(chirp(seconds), 16000).range) < 1e-4
+        assert abs(eager.estimate(chirp(seconds), 16000).range - scripted.estimate(chirp(seconds), 16000).range) < 1e-4
 
 
 def test_onnxruntime_front_end_agrees_with_eager_at_every_length_and_batch(checkpoints):
@@ -101,10 +102,23 @@ def test_onnxruntime_front_end_agrees_with_eager_at_every_length_and_batch(check
         assert abs(eager.estimate(audio, 16000).range - ort.estimate(audio, 16000).range) < 1e-2
 
 
-def test_onnxruntime_option_without_the_package_names_the_extra(checkpoints, monkeypatch):
+def test_onnxruntime_true_without_the_package_names_it_and_auto_falls_back(checkpoints, monkeypatch):
+    import importlib.util
+
     monkeypatch.setitem(__import__("sys").modules, "onnxruntime", None)
-    with pytest.raises(UserError, match=r"pip install 'mono-ssl\[onnx\]'"):
+    real_find_spec = importlib.util.find_spec
+    monkeypatch.setattr(importlib.util, "find_spec",
+                        lambda name, *a: None if name == "onnxruntime" else real_find_spec(name, *a))
+    with pytest.raises(UserError, match=r"needs the 'onnxruntime' package.*pip install onnxruntime onnx"):
         build_frontend({"type": "neural", "checkpoint": checkpoints["calibrated"], "onnxruntime": True})
+    fallback = build_frontend({"type": "neural", "checkpoint": checkpoints["calibrated"]})  # onnxruntime: auto
+    assert fallback.describe()["small_batch_runner"] == "RecursiveScriptModule"
+
+
+@pytest.mark.parametrize("value", [1, "yes", None])
+def test_onnxruntime_key_takes_true_false_or_auto(checkpoints, value):
+    with pytest.raises(ConfigError, match=r"key 'onnxruntime' of type 'neural' must be true, false or 'auto'"):
+        build_frontend({"type": "neural", "checkpoint": checkpoints["calibrated"], "onnxruntime": value})
 
 
 @pytest.mark.parametrize(
@@ -234,7 +248,11 @@ def test_large_batches_run_the_eager_network_with_the_same_ranges(checkpoints, f
     eager = build_frontend({"type": "neural", "checkpoint": checkpoints["calibrated"], "fused": False})
     for seg, est in zip(segments, batch):
         assert abs(est.range - eager.estimate(seg, 16000).range) < 1e-4
-    assert frontend.describe()["small_batch_runner"] == "RecursiveScriptModule"
-    plain = build_frontend({"type": "neural", "checkpoint": checkpoints["calibrated"], "torchscript": False})
+    assert frontend.describe()["small_batch_runner"] == "OnnxRunner"  # onnxruntime: auto, and it is installed
+    scripted = build_frontend({"type": "neural", "checkpoint": checkpoints["calibrated"], "onnxruntime": False})
+    assert scripted.describe()["small_batch_runner"] == "RecursiveScriptModule"
+    assert abs(scripted.estimate(segments[0], 16000).range - batch[0].range) < 1e-4
+    plain = build_frontend({"type": "neural", "checkpoint": checkpoints["calibrated"], "torchscript": False,
+                            "onnxruntime": False})
     assert plain.describe()["small_batch_runner"] == "FusedFilterAttentionNet"
     assert abs(plain.estimate(segments[0], 16000).range - batch[0].range) < 1e-4

@@ -3,17 +3,17 @@
 The exported module maps raw 16 kHz audio (batch, samples) to distances (batch,) in metres; it does
 not include the segment checks of :mod:`frontends.audio` (silence, clipping, resampling), which the
 deploying code must apply. A Filter-Attention model is exported in its folded inference form
-(:mod:`frontends.fused`, same outputs). TorchScript export needs nothing extra; ONNX export needs
-the ``onnx`` extra (``pip install 'mono-ssl[onnx]'``: onnx, onnxscript, which torch's exporter
-imports, and onnxruntime). Both formats are checked before the file is written: the TorchScript file
-is reloaded and run on other batch sizes and lengths than the example, the ONNX graph is run by
-onnxruntime, and each must match the model within 1e-4 m. The TorchScript module takes any batch
-and any length of at least 512 samples. So does the Filter-Attention ONNX graph: the graph of the
-``neural`` front-end's ``onnxruntime`` option (:class:`frontends.fused.AudioBody`, its STFT a DFT
-convolution, peak normalisation included), traced with the TorchScript-based exporter, which keeps the
-GRU as one node with symbolic shapes. Other networks (SeldNet) are exported by ``torch.export`` with
-one segment of exactly ``--seconds``: torch 2.13's exporter cannot decompose their GRU when the batch
-or length is symbolic.
+(:mod:`frontends.fused`, same outputs). TorchScript export needs nothing extra; ONNX export uses onnx
+and onnxruntime (dependencies of mono-ssl), and for SeldNet also onnxscript, which ``torch.export``'s
+ONNX writer imports (the ``onnx`` extra: ``pip install 'mono-ssl[onnx]'``). Both formats are checked
+before the file is written: the TorchScript file is reloaded and run on other batch sizes and lengths
+than the example, the ONNX graph is run by onnxruntime, and each must match the model within 1e-4 m.
+The TorchScript module takes any batch and any length of at least 512 samples. So does the
+Filter-Attention ONNX graph: the graph of the ``neural`` front-end's ``onnxruntime`` runner
+(:class:`frontends.fused.AudioBody`, its STFT a radix-4 DFT, peak normalisation included), traced with
+the TorchScript-based exporter, which keeps the GRU as one node with symbolic shapes. Other networks
+(SeldNet) are exported by ``torch.export`` with one segment of exactly ``--seconds``: torch 2.13's
+exporter cannot decompose their GRU when the batch or length is symbolic.
 """
 
 from __future__ import annotations
@@ -62,19 +62,23 @@ def export_module(model: Any, fmt: str, out: Path, seconds: float = 0.2) -> Path
         with torch.no_grad():
             delta = max(float((reloaded(a) - model(a)).abs().max()) for a in (example, other))
         return _keep_if_equal(tmp, out, delta, "the TorchScript module")
-    for package in ("onnx", "onnxscript", "onnxruntime"):
+    from frontends.fused import AudioBody, FusedFilterAttentionNet
+
+    symbolic = isinstance(model, FusedFilterAttentionNet)
+    for package, install in (("onnx", "pip install onnx"), ("onnxruntime", "pip install onnxruntime"),
+                             ("onnxscript", "pip install 'mono-ssl[onnx]'")):
+        if package == "onnxscript" and symbolic:
+            continue  # the TorchScript-based exporter of the Filter-Attention graph does not use it
         try:
             __import__(package)
         except ModuleNotFoundError:
-            raise UserError(f"ONNX export needs the {package!r} package, which is not installed: "
-                            f"pip install 'mono-ssl[onnx]' (or use --format torchscript)") from None
+            raise UserError(f"ONNX export of this model needs the {package!r} package, which is not installed: "
+                            f"{install} (or use --format torchscript)") from None
     import numpy as np
     import onnxruntime
 
-    from frontends.fused import AudioBody, FusedFilterAttentionNet
     from frontends.onnxrt import export_audio_graph
 
-    symbolic = isinstance(model, FusedFilterAttentionNet)
     try:
         if symbolic:
             export_audio_graph(AudioBody(model), str(tmp))
