@@ -2,7 +2,9 @@
 
 Prints per-segment latency at batch 1 on one thread (best of several repeats, 0.2 s segments) and
 batched throughput, for random weights (speed does not depend on them). Outputs of every variant
-are checked against the eager model. Usage::
+are checked against the eager model. The ``estimate`` rows are whole ``NeuralFrontend.estimate`` calls
+(segment checks + network) with each batch-1 runner; they and the onnxruntime graphs are timed in
+interleaved rounds. Usage::
 
     python benchmarks/frontend.py [--seconds 0.2] [--batch 64] [--repeats 200] [--threads 1]
 """
@@ -88,12 +90,12 @@ def main() -> None:
     calls: dict[str, Callable[[], object]] = {}
     deltas: dict[str, float] = {}
     try:
-        frontend = build_frontend({"type": "neural", "checkpoint": str(path)})
-        calls["NeuralFrontend.estimate (fused)"] = lambda: frontend.estimate(audio, 16000)
+        frontend = build_frontend({"type": "neural", "checkpoint": str(path), "onnxruntime": False})
+        calls["estimate, TorchScript"] = lambda: frontend.estimate(audio, 16000)
         try:
             ort_frontend = build_frontend({"type": "neural", "checkpoint": str(path), "onnxruntime": True})
             runner = ort_frontend.small_batch_model  # the whole network, STFT included, in one onnxruntime graph
-            calls["  ... with onnxruntime: true"] = lambda: ort_frontend.estimate(audio, 16000)
+            calls["estimate, onnxruntime (default)"] = lambda: ort_frontend.estimate(audio, 16000)
             calls["onnxruntime graph (DFT STFT)"] = lambda: runner.run(one.numpy())
             deltas["onnxruntime graph (DFT STFT)"] = float(np.abs(runner.run(many.numpy()[:4])
                                                                   - reference[:4].numpy()).max())
@@ -111,12 +113,12 @@ def main() -> None:
     print(f"# inference, {args.seconds} s segments, batch-1 latency on {args.threads} thread(s), batch "
           f"{args.batch} throughput on {args.batch_threads} thread(s); torch {torch.__version__}, "
           f"{platform.processor() or platform.machine()}, {os.cpu_count()} CPUs")
-    print(f"{'variant':<30} {'ms/segment (b=1)':>17} {'segments/s (batched)':>21} {'max |delta| m':>14}")
+    print(f"{'variant':<31} {'ms/segment (b=1)':>17} {'segments/s (batched)':>21} {'max |delta| m':>14}")
     for name, ms, rate, delta in rows:
-        print(f"{name:<30} {ms:>17.3f} {rate:>21.0f} {delta:>14.2e}")
+        print(f"{name:<31} {ms:>17.3f} {rate:>21.0f} {delta:>14.2e}")
     for name, latency in latencies.items():
         delta_text = f"{deltas[name]:>14.2e}" if name in deltas else ""
-        print(f"{name:<30} {latency * 1e3:>17.3f} {'':>21} {delta_text}".rstrip())
+        print(f"{name:<31} {latency * 1e3:>17.3f} {'':>21} {delta_text}".rstrip())
 
 
 def interleaved_best(calls: dict[str, Callable[[], object]], repeats: int, rounds: int = 7) -> dict[str, float]:
