@@ -201,7 +201,11 @@ class NeuralFrontend(_CheckpointFrontend):
 
     ``checkpoint: null`` loads the model shipped in ``frontends/models/filter_attention.pt``;
     ``fused: true`` runs the folded inference network (:mod:`frontends.fused`, same outputs, faster) for
-    batches of up to :data:`SMALL_BATCH` segments, as frozen TorchScript when ``torchscript: true``.
+    batches of up to :data:`SMALL_BATCH` segments: on the CPU as one onnxruntime graph
+    (:mod:`frontends.onnxrt`, ``onnxruntime: auto``, the default), otherwise (or with ``onnxruntime: false``)
+    as frozen TorchScript when ``torchscript: true``. The onnxruntime graph's STFT is a DFT by matrix
+    products: its ranges equal torch's to < 1e-4 m on room audio, but on dry synthetic audio, whose frames
+    leave most bins at rounding level, the phase features of those bins differ (measured up to 8e-3 m).
     """
 
     type_name = "neural"
