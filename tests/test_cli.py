@@ -69,6 +69,7 @@ def test_demo_writes_results_and_plots(demo_run):
         assert np.hypot(*(np.array(row["final_position"]) - SOURCE)) == pytest.approx(row["final_error_m"])
         assert row["update_cost_us"] > 0 and row["updates"] == 78 and row["failures"] == 0
     assert results["stream"]["segments"] == 78 and results["stream"]["rejected"] == 0
+    assert results["frontend_runner"] is None  # the oracle runs no network
     assert results["timing"]["simulation_s"] > 0
     for png in ("trajectory.png", "error_vs_time.png"):
         assert (out / png).read_bytes()[:4] == b"\x89PNG"
@@ -98,6 +99,7 @@ def test_demo_runs_a_neural_checkpoint_online(tmp_path, capsys):
     assert code == 0, err
     results = json.loads((tmp_path / "out" / "results.json").read_text())
     assert results["frontend"]["type"] == "neural"
+    assert results["frontend_runner"] == "OnnxRunner"  # onnxruntime: auto, a dependency
     stream = results["stream"]
     assert stream["segments"] == 78 and stream["measured"] + stream["rejected"] == 78
     assert results["backends"]["ekf"]["updates"] == stream["measured"]

@@ -219,6 +219,13 @@ def frontend_config(config: Mapping[str, Any], owner: str, truth: Sequence[float
     return out
 
 
+def frontend_runner(frontend: Any) -> str | None:
+    """What runs a neural front-end's segments one at a time (``OnnxRunner``, ``RecursiveScriptModule``, ...),
+    for results.json; None for front-ends without a network."""
+    describe = getattr(frontend, "describe", None)
+    return describe().get("small_batch_runner") if describe is not None else None
+
+
 def check_keys(config: Mapping[str, Any], allowed: Sequence[str], owner: str) -> None:
     """ConfigError for a top-level key not in ``allowed``."""
     from mono_ssl.config import where
@@ -454,7 +461,8 @@ def run(args: argparse.Namespace) -> int:
         "scene": {"room_dim_m": list(room["dim"]), "rt60_s": room["rt60"], "calibrate_t60": room["calibrate_t60"],
                   "frame_origin": list(frame_origin), "microphone_offset_m": list(mic["offset"]),
                   "microphone_height_m": mic["height"], "duration_s": trajectory.duration, "seed": seed},
-        "frontend": plan["frontend"], "pipeline": pipe, "stream": stats.as_dict(),
+        "frontend": plan["frontend"], "frontend_runner": frontend_runner(frontend), "pipeline": pipe,
+        "stream": stats.as_dict(),
         "unposed_segments": len(result.report.unposed_times),
         "timing": {"setup_s": setup_s, "simulation_s": sim_s, "localisation_s": loop_s,
                    "audio_s": result.audio_seconds, "frontend_ms_per_segment": 1e3 * per_segment},

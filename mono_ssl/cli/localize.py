@@ -56,6 +56,7 @@ def run(args: argparse.Namespace) -> int:
         build_backends,
         check_keys,
         frontend_config,
+        frontend_runner,
         limit_threads,
         parse_section,
         results_table,
@@ -105,7 +106,8 @@ def run(args: argparse.Namespace) -> int:
     payload = {
         "command": "localize", "config": str(path), "audio": str(args.audio), "poses": str(args.poses),
         "fs": fs, "channel": audio_cfg["channel"], "truth": None if truth is None else {"source": list(truth)},
-        "frontend": fe_cfg, "pipeline": pipe, "stream": stats.as_dict(),
+        "frontend": fe_cfg, "frontend_runner": frontend_runner(frontend), "pipeline": pipe,
+        "stream": stats.as_dict(),
         "unposed_segments": len(result.report.unposed_times),
         "timing": {"localisation_s": loop_s, "audio_s": result.audio_seconds,
                    "frontend_ms_per_segment": 1e3 * stats.frontend_seconds / max(stats.segments, 1)},
