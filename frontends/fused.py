@@ -13,8 +13,9 @@ so each head's (T, F * channels) block comes out of one 2-D transpose. V's affin
 attention into the projection (softmax rows sum to one) and the Q/K affines move to the query side.
 The attention normalisations depend on the data and stay. Outputs equal the eager model's to float
 rounding (tests check |delta| < 1e-4 m). :class:`FusedFilterAttentionNet` is TorchScript-compatible
-(``torch.jit.script``); the ``neural`` front-end runs it frozen. :class:`AudioBody` is the same network
-with the STFT as a DFT convolution, for one onnxruntime graph (:mod:`frontends.onnxrt`).
+(``torch.jit.script``); the ``neural`` front-end runs it frozen with ``onnxruntime: false``.
+:class:`AudioBody` is the same network with the STFT as matrix products by the windowed DFT (a radix-4
+split), for one onnxruntime graph (:mod:`frontends.onnxrt`, the default runner on CPU).
 
 Measured with ``benchmarks/frontend.py`` (0.2 s, batch 1, one thread, shared 2-core machine): see the
 README's network table; at batch 1 the op count, not arithmetic, sets the latency.
@@ -317,8 +318,8 @@ class FusedFilterAttentionNet(nn.Module):
 
 
 class AudioBody(nn.Module):
-    """``audio (batch, samples) -> distances (batch,)`` of a folded network with the STFT as a DFT
-    convolution (:meth:`FusedFilterAttentionNet.features_dft`): the whole network, peak normalisation
+    """``audio (batch, samples) -> distances (batch,)`` of a folded network with the STFT as matrix products
+    by the windowed DFT (:meth:`FusedFilterAttentionNet.features_dft`): the whole network, peak normalisation
     included, as plain operators, for export to one ONNX graph with symbolic batch and length."""
 
     def __init__(self, fused: FusedFilterAttentionNet) -> None:

@@ -1,16 +1,16 @@
 """The folded Filter-Attention network run by onnxruntime: the fastest batch-1 path on CPU.
 
-The ``neural`` front-end's ``onnxruntime: true`` builds an :class:`OnnxRunner`: the whole folded network,
-peak normalisation and STFT included, as one onnxruntime graph (:class:`~frontends.fused.AudioBody`, the
-graph ``mono-ssl export --format onnx`` writes). The STFT is a strided
-convolution by the windowed DFT of the kept bins (onnxruntime's own STFT operator is slow), whose
-output rows are already the features' layout. The graph is traced once when the front-end is built
-(about a second) with the batch and sample counts symbolic, so one session serves every segment
-length, and a call is one ``session.run`` on the numpy segment, with no torch in between.
-onnxruntime's kernels for this graph's small convolutions, norms and its GRU cost less per call than
-torch's. Outputs equal the torch network's to float rounding wherever the STFT bins hold signal (tests:
-< 1e-4 m in a room); bins holding only rounding noise get other phases from another FFT code, and there
-outputs differ by up to ~2e-3 m (dry sweeps, tests: < 1e-2 m).
+The ``neural`` front-end's ``onnxruntime`` option (``auto``, the default, on the CPU) builds an
+:class:`OnnxRunner`: the whole folded network, peak normalisation and STFT included, as one onnxruntime
+graph (:class:`~frontends.fused.AudioBody`, the graph ``mono-ssl export --format onnx`` writes). The STFT is a
+radix-4 split of the windowed DFT into four small matrix products (onnxruntime's own STFT operator is slow),
+whose columns are already the features' layout. The graph is traced once when the front-end is built (about
+half a second) with the batch and sample counts symbolic, so one session serves every segment length, and a
+call is one ``session.run`` on the numpy segment, with no torch in between. onnxruntime's kernels for this
+graph's small convolutions, norms and its GRU cost less per call than torch's. Outputs equal the torch
+network's to float rounding wherever the STFT bins hold signal (tests: < 1e-4 m in a room; 8.7e-5 m at most
+over the demo recording's 1,569 segments); bins holding only rounding noise get other phases from another FFT
+code, and there outputs differ by up to ~8e-3 m (dry synthetic chirps, tests: < 1e-2 m).
 Needs onnxruntime and onnx (dependencies of mono-ssl).
 """
 
