@@ -69,9 +69,11 @@ class OnnxRunner:
     """``runner(audio)``: (batch, samples) float32 tensor -> distances (batch,) tensor, via onnxruntime;
     :meth:`run` the same on numpy arrays."""
 
-    def __init__(self, fused: FusedFilterAttentionNet, threads: int | None = None) -> None:
-        # The peak normalisation is in the graph too: cheaper there than as numpy calls around it (measured).
-        self.session = _session(AudioBody(fused.eval()), threads or torch.get_num_threads())
+    def __init__(self, fused: FusedFilterAttentionNet, threads: int = 1) -> None:
+        # One intra-op thread by default: at up to a few segments a second thread costs more than it saves
+        # (measured on 2 cores: 0.95 vs 1.10 ms at batch 1, 3.3 vs 3.6 ms at batch 4). The peak normalisation
+        # is in the graph too: cheaper there than as numpy calls around it (measured).
+        self.session = _session(AudioBody(fused.eval()), threads)
 
     def run(self, audio: np.ndarray) -> np.ndarray:
         """Distances (batch,) float32 for ``audio`` (batch, samples) or (samples,)."""
