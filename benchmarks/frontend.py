@@ -99,7 +99,7 @@ def main() -> None:
             calls["onnxruntime graph (DFT STFT)"] = lambda: runner.run(one.numpy())
             deltas["onnxruntime graph (DFT STFT)"] = float(np.abs(runner.run(many.numpy()[:4])
                                                                   - reference[:4].numpy()).max())
-        except Exception as exc:  # the onnx extra is not installed
+        except Exception as exc:  # onnxruntime or onnx (dependencies) is not installed
             print(f"(no onnxruntime front-end: {exc})")
     finally:
         os.unlink(path)
@@ -142,7 +142,7 @@ def onnx_session(fused: torch.nn.Module, one: torch.Tensor, threads: int):
     try:
         import onnxruntime
     except ModuleNotFoundError:
-        print("(onnxruntime not installed: no ONNX row; pip install 'mono-ssl[onnx]')")
+        print("(onnxruntime not installed: no ONNX row; pip install onnxruntime onnx)")
         return None
     from pathlib import Path
 
@@ -160,6 +160,7 @@ def onnx_session(fused: torch.nn.Module, one: torch.Tensor, threads: int):
     with torch.inference_mode():
         delta = float(abs(session.run(None, {"audio": one.numpy()})[0] - fused(one).numpy()).max())
     return session, delta
+
 
 if __name__ == "__main__":
     main()

@@ -64,6 +64,7 @@ def scene(kind: str, seconds: float) -> tuple[np.ndarray, np.ndarray, np.ndarray
 
 def run_once(frontend_cfg: dict, backend: str, window: float, data: tuple) -> dict:
     from mono_ssl import OnlineLocalizer, build_backend, build_frontend
+    from mono_ssl.cli.demo import frontend_runner
 
     audio, times, poses, t0, _ = data
     frontend = build_frontend(frontend_cfg)
@@ -77,7 +78,7 @@ def run_once(frontend_cfg: dict, backend: str, window: float, data: tuple) -> di
             "backend_us": 1e6 * loc.backend_seconds / max(n, 1),
             "overhead_us": 1e6 * (wall - loc.stats.frontend_seconds - loc.backend_seconds) / max(n, 1),
             "rtf": wall / (len(audio) / 16000),
-            "runner": frontend.describe().get("small_batch_runner", "") if frontend_cfg["type"] == "neural" else ""}
+            "runner": frontend_runner(frontend) or ""}
 
 
 def main() -> None:

@@ -157,13 +157,10 @@ class FusedFilterAttentionNet(nn.Module):
         if self.radix4:
             quarters, kernels = self._radix4_kernels()
             self.register_buffer("quarter_windows", quarters, persistent=False)
-            self.register_buffer("dft", torch.zeros(0), persistent=False)
+            for r, kernel in enumerate(kernels):
+                self.register_buffer(f"dft{r}", kernel, persistent=False)
         else:
-            self.register_buffer("quarter_windows", torch.zeros(0), persistent=False)
             self.register_buffer("dft", self._dft_kernel(), persistent=False)
-            kernels = [torch.zeros(0)] * 4
-        for r, kernel in enumerate(kernels):
-            self.register_buffer(f"dft{r}", kernel, persistent=False)
         self.gru = copy.deepcopy(model.gru)
         self.regressor = copy.deepcopy(model.regressor)
         for p in self.parameters():
@@ -232,10 +229,10 @@ class FusedFilterAttentionNet(nn.Module):
             kernels.append(torch.cat((re, im), dim=1).float().contiguous())
         return quarters.float(), kernels
 
-    def _spectrum_radix4(self, audio: Tensor) -> Tensor:
-        """The windowed STFT of the kept bins as (batch, T, 2, F, N) (Re/Im, bin within subband, subband)."""
-        b, t, hop = audio.shape[0], audio.shape[-1] // self.hop + 1, self.hop
-        padded = F.pad(self._peak_normalised(audio).unsqueeze(1), (self.n_fft // 2, self.n_fft // 2), mode="reflect")
+    def _spectrum_radix4(self, padded: Tensor, t: int) -> Tensor:
+        """The windowed STFT (T = ``t`` frames) of the kept bins of the reflect-padded (batch, 1, samples)
+        signal as (batch, T, 2, F, N) (Re/Im, bin within subband, subband)."""
+        b, hop = padded.shape[0], self.hop
         # Frame t is blocks t .. t + 3 of the padded signal: its quarter j is one slice of the blocks.
         blocks = padded.reshape(b, -1)[:, : (t + 3) * hop].reshape(b, t + 3, hop)
         x0, x1, x2, x3 = [blocks[:, j: j + t] * self.quarter_windows[j] for j in range(4)]
@@ -252,14 +249,13 @@ class FusedFilterAttentionNet(nn.Module):
         strided convolution; same values to float rounding where bins hold signal): plain operators that
         an ONNX runtime runs fast."""
         f, n = self.subband_bins, self.n_subbands
+        padded = F.pad(self._peak_normalised(audio).unsqueeze(1), (self.n_fft // 2, self.n_fft // 2), mode="reflect")
+        b, t = audio.shape[0], audio.shape[-1] // self.hop + 1
         if self.radix4:
-            spec = self._spectrum_radix4(audio)
+            spec = self._spectrum_radix4(padded, t)
         else:
-            padded = F.pad(self._peak_normalised(audio).unsqueeze(1), (self.n_fft // 2, self.n_fft // 2),
-                           mode="reflect")
             conv = F.conv1d(padded, self.dft, stride=self.hop)  # (B, 2 * bins, T), rows (Re/Im, f, N)
-            spec = conv.transpose(1, 2).reshape(conv.shape[0], -1, 2, f, n)
-        b, t = spec.shape[0], spec.shape[1]
+            spec = conv.transpose(1, 2).reshape(b, t, 2, f, n)
         parts = self._feature_parts(spec[:, :, 0], spec[:, :, 1])
         return torch.stack(parts, dim=3).view(b, t, f, 4 * n)
 

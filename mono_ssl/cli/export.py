@@ -65,10 +65,10 @@ def export_module(model: Any, fmt: str, out: Path, seconds: float = 0.2) -> Path
     from frontends.fused import AudioBody, FusedFilterAttentionNet
 
     symbolic = isinstance(model, FusedFilterAttentionNet)
-    for package, install in (("onnx", "pip install onnx"), ("onnxruntime", "pip install onnxruntime"),
-                             ("onnxscript", "pip install 'mono-ssl[onnx]'")):
-        if package == "onnxscript" and symbolic:
-            continue  # the TorchScript-based exporter of the Filter-Attention graph does not use it
+    needed = [("onnx", "pip install onnx"), ("onnxruntime", "pip install onnxruntime")]
+    if not symbolic:  # torch.export's ONNX writer; the Filter-Attention graph's exporter does not use it
+        needed.append(("onnxscript", "pip install 'mono-ssl[onnx]'"))
+    for package, install in needed:
         try:
             __import__(package)
         except ModuleNotFoundError:
