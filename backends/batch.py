@@ -9,18 +9,22 @@ total; to process a log, ``add`` everything then call ``estimate`` once.
 
 Two things keep the constant small, neither changing the cost function:
 
-- With known poses and Gaussian noise, the committed ranges to a landmark are kept as ONE vectorised
-  block factor (rebuilt every ``BLOCK_SIZE`` new ranges, the newer ones staying single C++ factors until
-  then); each row keeps its own sigma, so the varying sigmas of a neural front-end merge as well.
-- With known poses, Gaussian noise and no calibration, the landmarks are independent 2-D least-squares
-  problems. Before LM runs, each landmark that received ranges is first solved in numpy by Newton's
-  method with the exact Hessian (:func:`fit_ranges`, safeguarded by Gauss-Newton steps and backtracking).
-  LM alone, a Gauss-Newton method, converges only linearly when the residuals are large, as with
-  biased ranges (about 30 iterations per update, often the 100-iteration limit, on the neural
-  front-end's ranges); Newton converges quadratically. LM then starts at that minimiser and stops
-  after one iteration, and the marginals come from gtsam as before, so rank deficiency is still caught.
+- With known poses and Gaussian noise, the committed ranges to a landmark are kept in growable numpy
+  columns and enter LM as ONE vectorised block factor (rebuilt every ``BLOCK_SIZE`` new ranges, the newer
+  ones staying single C++ factors until then); each row keeps its own sigma, so the varying sigmas of a
+  neural front-end merge as well.
+- With known poses, Gaussian noise and no calibration (``exact_fit``), the landmarks are independent 2-D
+  least-squares problems, solved in numpy by Newton's method with the exact Hessian
+  (:func:`solve_ranges`, safeguarded by Gauss-Newton steps and backtracking). LM, a Gauss-Newton method,
+  converges only linearly when the residuals are large, as with biased ranges (about 30 iterations per
+  update, often the 100-iteration limit, on the neural front-end's ranges); Newton converges
+  quadratically. Each solve is warm-started from the last: that fit's Hessian plus the new rows' sums
+  give the first step without a pass over the old rows, and one full pass usually finishes it. The
+  covariance is the inverse of the Gauss-Newton information there, what gtsam's marginals give. When a
+  fit does not converge or its information is near singular, LM and gtsam's marginals solve the whole
+  graph instead (``gtsam_solves``), so a rank-deficient system is still caught as before.
 
-About 0.2-0.3 ms per update at n = 1,570 (one lap) on a 2-core CPU, with constant or varying sigmas.
+About 0.1 ms per update at n = 1,570 (one lap) on a 2-core CPU, with constant or varying sigmas.
 """
 
 from __future__ import annotations
@@ -36,8 +40,8 @@ from mono_ssl.config import Param, positive
 
 from .factor_graph import _MIN_DISTANCE, BLOCK_SIZE, GRAPH_PARAMS, FactorGraphBackend, RangeSpec, range_block_arrays
 
-#: Newton iterations of :func:`fit_ranges` per solve, and its step tolerance (m): LM finishes from wherever
-#: it stops, so neither limits the accuracy of the solution.
+#: Newton iterations of :func:`solve_ranges` per solve, and its tolerance (m) on the last step, or on the
+#: next one predicted from quadratic convergence; where it does not converge, LM finishes the solve.
 FIT_ITERATIONS = 50
 FIT_STEP_TOLERANCE = 1e-9
 
@@ -48,28 +52,79 @@ def _at_least_one(x: Any) -> bool:
 
 @dataclass(frozen=True)
 class RangeArrays:
-    """All committed known-pose ranges to one landmark: sensor x and y, ranges and sigmas, each (n,), m."""
+    """All committed known-pose ranges to one landmark: sensor x and y, ranges and sigmas, each (n,), m.
+
+    ``weights`` (1 / sigma², 1/m²) and ``xy`` (the sensors as a (2, n) array) are optional precomputed
+    forms, filled in by the backend's buffers; they must agree with the other fields.
+    """
 
     x: np.ndarray
     y: np.ndarray
     ranges: np.ndarray
     sigmas: np.ndarray
+    weights: np.ndarray | None = None
+    xy: np.ndarray | None = None
 
     @classmethod
     def empty(cls) -> RangeArrays:
         return cls(np.empty(0), np.empty(0), np.empty(0), np.empty(0))
+
+    def __len__(self) -> int:
+        return len(self.ranges)
 
     @property
     def sensors(self) -> np.ndarray:
         """Sensor positions (n, 2), m."""
         return np.column_stack([self.x, self.y])
 
-    def extended(self, specs: list[RangeSpec]) -> RangeArrays:
-        """A copy with ``specs`` appended (the original is left as it was, for a failed solve)."""
-        return RangeArrays(np.concatenate([self.x, [sp.sensor[0] for sp in specs]]),
-                           np.concatenate([self.y, [sp.sensor[1] for sp in specs]]),
-                           np.concatenate([self.ranges, [sp.range for sp in specs]]),
-                           np.concatenate([self.sigmas, [sp.sigma for sp in specs]]))
+
+class _RangeBuffer:
+    """One landmark's committed ranges in growable columns (x, y, range, sigma, weight): appending is
+    amortised O(1) instead of a copy of every column.
+
+    :meth:`view` writes new rows past the committed ones and returns arrays over both, leaving the
+    committed rows as they were; :meth:`commit` keeps them once the solve succeeded, so a failed solve
+    leaves nothing behind.
+    """
+
+    def __init__(self) -> None:
+        self._data = np.empty((5, 0))
+        self.count = 0  # committed rows
+
+    def view(self, specs: list[RangeSpec]) -> RangeArrays:
+        n = self.count + len(specs)
+        if n > self._data.shape[1]:
+            grown = np.empty((5, max(64, 2 * self._data.shape[1], n)))
+            grown[:, :self.count] = self._data[:, :self.count]
+            self._data = grown
+        if specs:
+            rows = np.array([(sp.sensor[0], sp.sensor[1], sp.range, sp.sigma) for sp in specs]).T
+            self._data[:4, self.count:n] = rows
+            self._data[4, self.count:n] = 1.0 / (rows[3] * rows[3])
+        d = self._data
+        return RangeArrays(d[0, :n], d[1, :n], d[2, :n], d[3, :n], weights=d[4, :n], xy=d[:2, :n])
+
+    def commit(self, count: int) -> None:
+        self.count = count
+
+
+@dataclass(frozen=True)
+class RangeFit:
+    """What :func:`solve_ranges` returns.
+
+    ``point`` (m) and whether the last step was below the tolerance; ``count``, the rows it fitted; at
+    ``evaluated``, the last point where the sums were taken (within the tolerance of ``point`` when
+    converged): the ``cost``, the exact ``hessian`` and the Gauss-Newton ``information`` J^T W J + P,
+    each 2x2 as (xx, xy, yy) in 1/m², halved like the gradient (None where not reached).
+    """
+
+    point: np.ndarray
+    converged: bool
+    count: int
+    evaluated: np.ndarray
+    cost: float
+    hessian: tuple[float, float, float] | None
+    information: tuple[float, float, float] | None
 
 
 def fit_ranges(start: np.ndarray, ranges: RangeArrays, prior_mean: np.ndarray | None = None,
@@ -81,48 +136,102 @@ def fit_ranges(start: np.ndarray, ranges: RangeArrays, prior_mean: np.ndarray | 
     graph. Newton's method from ``start`` with the exact Hessian when it is positive definite, else the
     Gauss-Newton step, each halved until the cost decreases. Returns the point and whether the last
     step was below ``step_tolerance`` (m); on a degenerate system it stops early and returns the best
-    point so far, unconverged.
+    point so far, unconverged. :func:`solve_ranges` is the same with its sums and a warm start.
     """
-    # Written out rather than built on factor_graph.range_gaussian (the same Gauss-Newton terms and residual
-    # curvature): this loop runs on every update, and the fused no-calibration form is about 2x faster.
-    sx, sy, measured = ranges.x, ranges.y, ranges.ranges
-    weights = 1.0 / ranges.sigmas**2
+    fit = solve_ranges(start, ranges, prior_mean, prior_information, None, max_iterations, step_tolerance)
+    return fit.point, fit.converged
+
+
+def solve_ranges(start: np.ndarray, ranges: RangeArrays, prior_mean: np.ndarray | None = None,
+                 prior_information: np.ndarray | None = None, warm: RangeFit | None = None,
+                 max_iterations: int = FIT_ITERATIONS, step_tolerance: float = FIT_STEP_TOLERANCE) -> RangeFit:
+    """:func:`fit_ranges`, returning the :class:`RangeFit` with its cost, Hessian and information.
+
+    ``warm``: the converged fit of the first ``warm.count`` rows of ``ranges`` (the same prior), whose
+    ``evaluated`` point is ``start``. The gradient of those rows is then zero to the tolerance, so the
+    first Newton step needs the sums of the new rows only: ``warm``'s Hessian plus theirs, O(new rows)
+    instead of O(n). The step is still checked by the cost at its end (O(n)), and then the usual
+    iterations follow: the minimum reached is the one :func:`fit_ranges` reaches from ``start``.
+    """
+    xy = ranges.xy if ranges.xy is not None else np.stack([ranges.x, ranges.y])
+    measured = ranges.ranges
+    weights = ranges.weights if ranges.weights is not None else 1.0 / ranges.sigmas**2
+    n = len(measured)
     if prior_mean is None or prior_information is None:
-        mean, info = np.zeros(2), np.zeros((2, 2))
+        mx, my, pxx, pxy, pyy = 0.0, 0.0, 0.0, 0.0, 0.0
     else:
-        mean, info = np.asarray(prior_mean, dtype=float), np.asarray(prior_information, dtype=float)
-    pxx, pxy, pyy = float(info[0, 0]), float(info[0, 1]), float(info[1, 1])
+        mx, my = (float(v) for v in prior_mean)
+        info = np.asarray(prior_information, dtype=float)
+        pxx, pxy, pyy = float(info[0, 0]), float(info[0, 1]), float(info[1, 1])
 
-    def cost(px: float, py: float, d: np.ndarray) -> float:
-        res = d - measured
-        ex, ey = px - mean[0], py - mean[1]
-        return float(np.dot(weights * res, res)) + pxx * ex * ex + 2.0 * pxy * ex * ey + pyy * ey * ey
+    def prior_cost(px: float, py: float) -> float:
+        ex, ey = px - mx, py - my
+        return pxx * ex * ex + 2.0 * pxy * ex * ey + pyy * ey * ey
 
-    px, py = float(start[0]), float(start[1])
-    dx, dy = px - sx, py - sy
-    d = np.hypot(dx, dy)
-    f = cost(px, py, d)
-    for _ in range(max_iterations):
+    def evaluate(px: float, py: float, lo: int = 0) -> tuple[np.ndarray, np.ndarray, np.ndarray, float]:
+        """(delta (2, k), distances, weighted residuals, range cost) of rows lo.. at (px, py)."""
+        delta = np.array([[px], [py]]) - xy[:, lo:]
+        d = np.hypot(delta[0], delta[1])
+        wres = weights[lo:] * (d - measured[lo:])
+        return delta, d, wres, float(wres @ (d - measured[lo:]))
+
+    def sums(delta: np.ndarray, d: np.ndarray, wres: np.ndarray,
+             lo: int = 0) -> tuple[float, float, float, float, float, np.ndarray]:
+        """Halved gradient (gx, gy) and exact Hessian (hxx, hxy, hyy) of the range rows lo.., and 1 / d."""
         if d.min() > _MIN_DISTANCE:
             inv = 1.0 / d
         else:  # zero Jacobian where the direction is undefined, as the factors do
             inv = np.divide(1.0, d, out=np.zeros_like(d), where=d > _MIN_DISTANCE)
-        q = weights * (d - measured) * inv  # w r / d
-        ex, ey = px - mean[0], py - mean[1]
-        gx = float(q @ dx) + pxx * ex + pxy * ey
-        gy = float(q @ dy) + pxy * ex + pyy * ey
-        dxx, dxy, dyy = dx * dx, dx * dy, dy * dy
-        # Exact Hessian: sum(w u u^T + w r / d (I - u u^T)) + P = sum(w m / d^3 delta delta^T) + sum(w r / d) I + P
+        q = wres * inv  # w r / d
+        gx, gy = (delta @ q).tolist()
+        # Exact Hessian: sum(w u u^T + w r / d (I - u u^T)) = sum(w m / d^3 delta delta^T) + sum(w r / d) I
         # (r = d - m the residual, m the measured range); Gauss-Newton drops the second term of the first form.
-        k = weights * measured * inv**3
+        k = weights[lo:] * measured[lo:] * (inv * inv * inv)
+        (hxx, hxy), (_, hyy) = ((delta * k) @ delta.T).tolist()
         curv = float(q.sum())
-        full = (float(k @ dxx) + curv + pxx, float(k @ dxy) + pxy, float(k @ dyy) + curv + pyy)
+        return gx, gy, hxx + curv, hxy, hyy + curv, inv
+
+    def information(delta: np.ndarray, inv: np.ndarray, lo: int = 0) -> tuple[float, float, float]:
+        (ixx, ixy), (_, iyy) = ((delta * (weights[lo:] * inv * inv)) @ delta.T).tolist()
+        return ixx, ixy, iyy
+
+    px, py = float(start[0]), float(start[1])
+    predicted = None  # (gradient, exact Hessian, information) of a warm start: no sums over the old rows yet
+    if (warm is not None and warm.converged and warm.hessian is not None and warm.information is not None
+            and 0 < warm.count <= n and float(warm.evaluated[0]) == px and float(warm.evaluated[1]) == py):
+        lo = warm.count
+        delta, d, wres, f_new = evaluate(px, py, lo)
+        gx, gy, hxx, hxy, hyy, inv = sums(delta, d, wres, lo)
+        ixx, ixy, iyy = information(delta, inv, lo)
+        h0, i0 = warm.hessian, warm.information
+        # The old rows' gradient at the evaluated point is -H s, s the last Newton step (point - evaluated)
+        sx, sy = float(warm.point[0]) - px, float(warm.point[1]) - py
+        gx, gy = gx - (h0[0] * sx + h0[1] * sy), gy - (h0[1] * sx + h0[2] * sy)
+        predicted = ((gx, gy), (h0[0] + hxx, h0[1] + hxy, h0[2] + hyy), (i0[0] + ixx, i0[1] + ixy, i0[2] + iyy))
+        f = warm.cost + f_new
+    else:
+        delta, d, wres, f = evaluate(px, py)
+        f += prior_cost(px, py)
+    hessian_at: tuple[float, float, float] | None = None
+    previous: float | None = None  # length of the last step if it was a whole Newton step, m
+    for _ in range(max_iterations):
+        if predicted is not None:
+            (gx, gy), full, info_at = predicted
+        else:
+            gx, gy, hxx, hxy, hyy, inv = sums(delta, d, wres)
+            ex, ey = px - mx, py - my
+            gx, gy = gx + pxx * ex + pxy * ey, gy + pxy * ex + pyy * ey
+            full = (hxx + pxx, hxy + pxy, hyy + pyy)
+            info_at = None
+        hessian_at = full
         newton = full[0] > 0 and full[0] * full[2] - full[1] ** 2 > 0
         moved = False
         for matrix in (full, None) if newton else (None,):  # None: the Gauss-Newton matrix
             if matrix is None:
-                g2 = weights * inv * inv
-                matrix = (float(g2 @ dxx) + pxx, float(g2 @ dxy) + pxy, float(g2 @ dyy) + pyy)
+                if predicted is not None:  # needs the sums over every row: take them and start again
+                    break
+                ixx, ixy, iyy = information(delta, inv)
+                matrix = info_at = (ixx + pxx, ixy + pxy, iyy + pyy)
             hxx, hxy, hyy = matrix
             det = hxx * hyy - hxy * hxy
             if not det > 0:
@@ -131,26 +240,39 @@ def fit_ranges(start: np.ndarray, ranges: RangeArrays, prior_mean: np.ndarray | 
             length = math.hypot(step_x, step_y)
             if not math.isfinite(length):
                 continue
-            if length <= step_tolerance:
-                return np.array([px + step_x, py + step_y]), True
+            # Converged: the step is below the tolerance, or Newton's steps contract quadratically (the
+            # previous one taken whole) and so the next one, ~ length³ / previous², would be below it.
+            quadratic = (matrix is full and previous is not None and length <= 0.1 * previous
+                         and length**3 <= step_tolerance * previous**2)
+            if length <= step_tolerance or quadratic:
+                if info_at is None:
+                    ixx, ixy, iyy = information(delta, inv)
+                    info_at = (ixx + pxx, ixy + pxy, iyy + pyy)
+                return RangeFit(np.array([px + step_x, py + step_y]), True, n, np.array([px, py]), f, full, info_at)
             # Within a micrometre of the minimum, the decrease of a large-residual cost drowns in
             # rounding: accept a step no worse to rounding (Newton's steps then shrink quadratically).
             slack = 1e-13 * abs(f) if length < 1e-6 else 0.0
             t = 1.0
             for _ in range(20):
                 tx, ty = px + t * step_x, py + t * step_y
-                tdx, tdy = tx - sx, ty - sy
-                td = np.hypot(tdx, tdy)
-                f_trial = cost(tx, ty, td)
+                t_delta, t_d, t_wres, f_trial = evaluate(tx, ty)
+                f_trial += prior_cost(tx, ty)
                 if f_trial < f or f_trial <= f + slack:
-                    px, py, dx, dy, d, f, moved = tx, ty, tdx, tdy, td, f_trial, True
+                    px, py, delta, d, wres, f, moved = tx, ty, t_delta, t_d, t_wres, f_trial, True
+                    previous = length if (t == 1.0 and matrix is full) else None
                     break
                 t *= 0.5
             if moved:
                 break
+        if predicted is not None:
+            predicted = None
+            if not moved:  # the warm step failed: the usual iteration from the same point, with every row
+                delta, d, wres, f = evaluate(px, py)
+                f += prior_cost(px, py)
+            continue
         if not moved:  # no descent along either step: at the minimum to rounding, or degenerate
-            return np.array([px, py]), False
-    return np.array([px, py]), False
+            return RangeFit(np.array([px, py]), False, n, np.array([px, py]), f, hessian_at, None)
+    return RangeFit(np.array([px, py]), False, n, np.array([px, py]), f, hessian_at, None)
 
 
 class BatchBackend(FactorGraphBackend):
@@ -173,23 +295,30 @@ class BatchBackend(FactorGraphBackend):
         self._lm_params.setMaxIterations(max_iterations)
         self._lm_params.setRelativeErrorTol(relative_tolerance)
         self._lm_params.setAbsoluteErrorTol(absolute_tolerance)
-        # The landmarks are independent 2-D problems that numpy can solve exactly (fit_ranges).
+        # The landmarks are independent 2-D problems that numpy can solve exactly (solve_ranges).
         self.exact_fit = self.poses_mode == "known" and self.robust == "none" and self.calibration == "none"
         self._prior_information = np.linalg.inv(self.initial_covariance) if self.prior else None
         self._others = gtsam.NonlinearFactorGraph()  # committed factors other than mergeable ranges
-        self._ranges: dict[int, RangeArrays] = {}  # landmark key -> all its committed mergeable ranges
+        self._buffers: dict[int, _RangeBuffer] = {}  # landmark key -> all its committed mergeable ranges
         self._blocks: dict[int, gtsam.CustomFactor] = {}  # landmark key -> one block of its older ranges
         self._singles: list[tuple[gtsam.NonlinearFactor, int]] = []  # (factor, landmark key): not in a block yet
         self._graph = gtsam.NonlinearFactorGraph()
         self._result = gtsam.Values()
         self._marginals: gtsam.Marginals | None = None
         self._covariances: dict[int, np.ndarray] = {}
+        # exact_fit: the landmarks' points and covariances come from numpy (solve_ranges), the last
+        # converged fit of each is the next solve's warm start, and gtsam runs only when that fails
+        self._points: dict[int, np.ndarray] = {}
+        self._fits: dict[int, RangeFit] = {}
         self.solves = 0
         self.lm_iterations = 0  # LM iterations of the last solve
+        self.gtsam_solves = 0  # exact_fit: solves that needed LM and gtsam's marginals
 
-    def _commit(self, factors: gtsam.NonlinearFactorGraph, specs: list[RangeSpec | None],
-                values: gtsam.Values) -> None:
-        # Work on copies so that a failed solve leaves the committed graph and solution untouched.
+    def _split(self, factors: gtsam.NonlinearFactorGraph, specs: list[RangeSpec | None]
+               ) -> tuple[gtsam.NonlinearFactorGraph, list[tuple[gtsam.NonlinearFactor, int]],
+                          dict[int, list[RangeSpec]]]:
+        """The committed factors with the new ones: (others, singles, new mergeable ranges per landmark),
+        copies where they change, so that a failed solve leaves the committed state untouched."""
         others = self._others
         if any(spec is None for spec in specs):
             others = gtsam.NonlinearFactorGraph()
@@ -202,9 +331,22 @@ class BatchBackend(FactorGraphBackend):
             else:
                 singles.append((factors.at(i), spec.landmark_key))
                 new.setdefault(spec.landmark_key, []).append(spec)
-        ranges = dict(self._ranges)
+        return others, singles, new
+
+    def _views(self, new: dict[int, list[RangeSpec]]) -> dict[int, RangeArrays]:
+        """Every landmark's ranges, the new ones appended (uncommitted)."""
+        views = {key: buffer.view([]) for key, buffer in self._buffers.items()}
         for key, group in new.items():
-            ranges[key] = ranges.get(key, RangeArrays.empty()).extended(group)
+            views[key] = self._buffers.setdefault(key, _RangeBuffer()).view(group)
+        return views
+
+    def _commit(self, factors: gtsam.NonlinearFactorGraph, specs: list[RangeSpec | None],
+                values: gtsam.Values) -> None:
+        if self.exact_fit:
+            self._commit_exact(factors, specs, values)
+            return
+        others, singles, new = self._split(factors, specs)
+        ranges = self._views(new)
         blocks = self._blocks
         if len(singles) >= BLOCK_SIZE:
             # A landmark's singles are its newest ranges: its new block covers all of them.
@@ -222,28 +364,82 @@ class BatchBackend(FactorGraphBackend):
             graph.add(factor)
         initial = gtsam.Values(self._result)
         initial.insert(values)
-        converged = self.exact_fit
-        if self.exact_fit:
-            for key in new:
-                if initial.exists(key):
-                    point, ok = fit_ranges(np.asarray(initial.atPoint2(key), dtype=float), ranges[key],
-                                           self.initial_position if self.prior else None, self._prior_information)
-                    initial.update(key, point)
-                    converged = converged and ok
-        if converged:  # every landmark that changed is at its minimum already: LM would stop at once
-            result, iterations = initial, 0
-        else:
-            optimizer = gtsam.LevenbergMarquardtOptimizer(graph, initial, self._lm_params)
-            result, iterations = optimizer.optimize(), optimizer.iterations()
+        optimizer = gtsam.LevenbergMarquardtOptimizer(graph, initial, self._lm_params)
+        result, iterations = optimizer.optimize(), optimizer.iterations()
         # LM's damping hides a rank-deficient system; the marginals expose it (IndeterminantLinearSystem).
         marginals = gtsam.Marginals(graph, result)
-        self._others, self._ranges, self._blocks, self._singles = others, ranges, blocks, singles
+        self._others, self._blocks, self._singles = others, blocks, singles
+        for key, arrays in ranges.items():
+            self._buffers[key].commit(len(arrays))
         self._graph, self._result, self._marginals = graph, result, marginals
         self._covariances = {}
         self.solves += 1
         self.lm_iterations = iterations
 
+    def _commit_exact(self, factors: gtsam.NonlinearFactorGraph, specs: list[RangeSpec | None],
+                      values: gtsam.Values) -> None:
+        """Known poses, Gaussian noise, no calibration: each landmark that received ranges is solved by
+        :func:`solve_ranges` (warm-started from its last fit) and its covariance is the inverse of the
+        Gauss-Newton information there, what gtsam's marginals give. If a fit did not converge or its
+        information is near singular, LM and gtsam's marginals decide on the whole graph, as before."""
+        others, _, new = self._split(factors, specs)
+        ranges = self._views(new)
+        fits: dict[int, RangeFit] = {}
+        well_posed = True
+        for key in new:
+            warm = self._fits.get(key)
+            start = (warm.evaluated if warm is not None else
+                     self._points[key] if key in self._points else np.asarray(values.atPoint2(key), dtype=float))
+            fit = solve_ranges(start, ranges[key], self.initial_position if self.prior else None,
+                               self._prior_information, warm)
+            fits[key] = fit
+            if not (fit.converged and _well_posed(fit.information)):
+                well_posed = False
+                break
+        if well_posed:
+            points = {key: fit.point for key, fit in fits.items()}
+            covariances = {key: _inverse(fit.information) for key, fit in fits.items()}
+            iterations = 0
+        else:  # LM over everything, from the fits so far; the marginals catch a rank-deficient system
+            graph = gtsam.NonlinearFactorGraph()
+            graph.push_back(others)
+            initial = gtsam.Values()
+            for key in values.keys():
+                if gtsam.Symbol(key).chr() != ord("l"):
+                    initial.insert(key, values.atPose2(key))  # the anchor
+            for key in self._result.keys():
+                initial.insert(key, self._result.atPose2(key))
+            for key, arrays in ranges.items():
+                graph.add(range_block_arrays(key, None, "none", arrays.sensors, arrays.ranges, arrays.sigmas))
+                start = fits[key].point if key in fits else self._points.get(key)
+                initial.insert(key, start if start is not None else np.asarray(values.atPoint2(key), dtype=float))
+            optimizer = gtsam.LevenbergMarquardtOptimizer(graph, initial, self._lm_params)
+            result, iterations = optimizer.optimize(), optimizer.iterations()
+            marginals = gtsam.Marginals(graph, result)
+            points = {key: np.asarray(result.atPoint2(key), dtype=float) for key in ranges}
+            covariances = {key: np.asarray(marginals.marginalCovariance(key), dtype=float) for key in ranges}
+            fits = {}
+            self.gtsam_solves += 1
+        # success: commit
+        self._others = others
+        for key, arrays in ranges.items():
+            self._buffers[key].commit(len(arrays))
+        for key in values.keys():
+            if gtsam.Symbol(key).chr() != ord("l"):
+                self._result.insert(key, values.atPose2(key))
+        self._points.update(points)
+        self._covariances.update(covariances)
+        for key in points:
+            if key in fits:
+                self._fits[key] = fits[key]
+            else:
+                self._fits.pop(key, None)
+        self.solves += 1
+        self.lm_iterations = iterations
+
     def _point(self, key: int) -> np.ndarray:
+        if self.exact_fit:
+            return self._points[key]
         return np.asarray(self._result.atPoint2(key), dtype=float)
 
     def _vector(self, key: int) -> np.ndarray:
@@ -259,3 +455,20 @@ class BatchBackend(FactorGraphBackend):
             assert self._marginals is not None  # a committed variable implies a successful solve
             cov = self._covariances[key] = np.asarray(self._marginals.marginalCovariance(key), dtype=float)
         return cov
+
+
+def _well_posed(information: tuple[float, float, float] | None) -> bool:
+    """A 2x2 information (xx, xy, yy) safely positive definite: its smaller eigenvalue is not lost in
+    rounding. Otherwise gtsam's Cholesky decides whether the system is determinate."""
+    if information is None:
+        return False
+    ixx, ixy, iyy = information
+    return ixx > 0 and iyy > 0 and ixx * iyy - ixy * ixy > 1e-10 * ixx * iyy
+
+
+def _inverse(information: tuple[float, float, float] | None) -> np.ndarray:
+    """The covariance (m²) of a positive-definite 2x2 information (xx, xy, yy)."""
+    assert information is not None
+    ixx, ixy, iyy = information
+    det = ixx * iyy - ixy * ixy
+    return np.array([[iyy / det, -ixy / det], [-ixy / det, ixx / det]])

@@ -13,7 +13,8 @@ import numpy as np
 import pytest
 from gtsam.symbol_shorthand import A, C, L, X
 
-from backends.batch import RangeArrays, fit_ranges
+import backends.batch as batch_module
+from backends.batch import RangeArrays, fit_ranges, solve_ranges
 from backends.factor_graph import (
     RangeSpec,
     _calibration_terms,
@@ -433,7 +434,9 @@ def test_batch_updates_equal_a_from_scratch_solve_with_varying_sigmas(ranges):
     assert est.info["status"] == "ok" and batch.lm_iterations == 0  # the exact fit left LM nothing to do
     position, covariance = _scratch_solve(ms, SOURCE if ranges == "noisy" else (0.0, 1.0))
     np.testing.assert_allclose(est.position, position, rtol=0, atol=1e-6)
-    np.testing.assert_allclose(est.covariance, covariance, rtol=1e-6, atol=1e-9 * np.max(np.diag(covariance)))
+    # batch takes the information at the last point it evaluated, a Newton step (~1e-6 m) short of the
+    # minimum, so it moves by about step / distance (1e-6 relative)
+    np.testing.assert_allclose(est.covariance, covariance, rtol=1e-5, atol=1e-9 * np.max(np.diag(covariance)))
 
 
 def test_fit_ranges_reaches_a_zero_gradient_from_far_away():
@@ -470,6 +473,91 @@ def test_batch_general_path_matches_one_solve_at_the_end(config):
     a, b = online.estimate(), offline.estimate()
     np.testing.assert_allclose(a.position, b.position, atol=1e-5)
     np.testing.assert_allclose(a.covariance, b.covariance, rtol=1e-4, atol=1e-10)
+
+
+def test_a_warm_started_solve_reaches_the_cold_solve_minimum_with_its_sums():
+    # The warm start uses the old rows' Hessian and the new rows' sums only; what it returns must be the
+    # minimum, Hessian and information a cold start over all rows gives.
+    rng = np.random.default_rng(4)
+    sensors = rng.uniform(-1, 1, (401, 2))
+    measured = np.abs(np.hypot(*(sensors - SOURCE).T) + 0.3 + 0.2 * rng.standard_normal(401))  # biased
+    sigmas = neural_sigma(measured)
+
+    def arrays(n):
+        return RangeArrays(sensors[:n, 0], sensors[:n, 1], measured[:n], sigmas[:n])
+
+    prior = (np.array([1.0, 1.0]), np.eye(2))
+    old = solve_ranges(np.array([1.5, 1.5]), arrays(400), *prior)
+    assert old.converged and old.count == 400
+    warm = solve_ranges(old.evaluated, arrays(401), *prior, warm=old)
+    cold = solve_ranges(old.point, arrays(401), *prior)
+    assert warm.converged and cold.converged and warm.count == 401
+    assert not np.allclose(warm.point, old.point, atol=1e-6)  # the new row did move the minimum
+    np.testing.assert_allclose(warm.point, cold.point, atol=1e-9)
+    np.testing.assert_allclose(warm.information, cold.information, rtol=1e-5)
+    # the sums are the gradient's and Hessian's at the evaluated point: check them by finite differences
+    def cost(point):
+        d = np.hypot(*(point - sensors).T)
+        return np.sum(((d - measured) / sigmas) ** 2) + (point - 1.0) @ (point - 1.0)
+    h = 1e-4
+    hessian = np.array([[(cost(warm.evaluated + h * (ei + ej)) - cost(warm.evaluated + h * (ei - ej))
+                          - cost(warm.evaluated - h * (ei - ej)) + cost(warm.evaluated - h * (ei + ej))) / (8 * h * h)
+                         for ej in np.eye(2)] for ei in np.eye(2)])  # halved, like the solver's
+    np.testing.assert_allclose([hessian[0, 0], hessian[0, 1], hessian[1, 1]], warm.hessian, rtol=1e-5)
+    assert warm.cost == pytest.approx(cost(warm.evaluated), rel=1e-12)
+
+
+def _neural_lap(n=600, seed=6):
+    """Half a lap of biased neural-like ranges; the landmark is initialised at the 297th."""
+    times, poses, noisy = _long_circle(n, seed=seed, sigma=0.1)
+    measured = np.abs(noisy) + 0.2
+    return [RangeMeasurement(t, p, float(r), float(sg), OFFSET)
+            for t, p, r, sg in zip(times, poses, measured, neural_sigma(measured))]
+
+
+def test_batch_exact_fit_falls_back_to_gtsam_when_the_information_is_doubtful(monkeypatch):
+    ms = _neural_lap()
+    plain = build_backend({"type": "batch"})
+    ref = [plain.update(m) for m in ms]
+    assert plain.exact_fit and plain.gtsam_solves == 0
+    doubtful = build_backend({"type": "batch"})
+    for k, m in enumerate(ms):
+        if k == 400:  # one solve where the numpy information looks near singular: LM and gtsam's marginals
+            with monkeypatch.context() as patch:
+                patch.setattr(batch_module, "_well_posed", lambda information: False)
+                est = doubtful.update(m)
+            assert doubtful.gtsam_solves == 1 and est.info["status"] == "ok"
+        else:
+            est = doubtful.update(m)
+        np.testing.assert_allclose(est.position, ref[k].position, rtol=0, atol=1e-6)
+        np.testing.assert_allclose(est.covariance, ref[k].covariance, rtol=1e-4)
+    assert doubtful.gtsam_solves == 1
+
+
+def test_batch_exact_fit_keeps_nothing_of_a_failed_solve(monkeypatch):
+    ms = _neural_lap()
+    plain = build_backend({"type": "batch"})
+    for m in ms:
+        final = plain.update(m)
+    failing = build_backend({"type": "batch"})
+    real = batch_module.solve_ranges
+    for k, m in enumerate(ms):
+        if k == 400:
+            def fail(*args, **kwargs):
+                raise RuntimeError("Indeterminant linear system detected (test)")
+            with monkeypatch.context() as patch:
+                patch.setattr(batch_module, "solve_ranges", fail)
+                with pytest.warns(RuntimeWarning, match="solver step failed"):
+                    est = failing.update(m)
+            assert est.info["status"] == "indeterminate"
+            assert failing._buffers[L(0)].count == 400  # measurements 0..399 only: the failed one is not kept
+        else:
+            assert real is batch_module.solve_ranges
+            est = failing.update(m)
+    # the failed measurement was retried with the next one: the same answer as a backend that never failed
+    assert failing._buffers[L(0)].count == plain._buffers[L(0)].count == len(ms)
+    np.testing.assert_allclose(est.position, final.position, atol=1e-9)
+    np.testing.assert_allclose(est.covariance, final.covariance, rtol=1e-9)
 
 
 # ------------------------------------------------------------------------------- indeterminate, bad input
