@@ -38,7 +38,16 @@ import numpy as np
 
 from mono_ssl.config import Param, positive
 
-from .factor_graph import _MIN_DISTANCE, BLOCK_SIZE, GRAPH_PARAMS, FactorGraphBackend, RangeSpec, range_block_arrays
+from .factor_graph import (
+    _MIN_DISTANCE,
+    BLOCK_SIZE,
+    GRAPH_PARAMS,
+    FactorGraphBackend,
+    RangeArrays,
+    RangeBuffer,
+    RangeSpec,
+    range_block_arrays,
+)
 
 #: Newton iterations of :func:`solve_ranges` per solve, and its tolerance (m) on the last step, or on the
 #: next one predicted from quadratic convergence; where it does not converge, LM finishes the solve.
@@ -48,64 +57,6 @@ FIT_STEP_TOLERANCE = 1e-9
 
 def _at_least_one(x: Any) -> bool:
     return x >= 1
-
-
-@dataclass(frozen=True)
-class RangeArrays:
-    """All committed known-pose ranges to one landmark: sensor x and y, ranges and sigmas, each (n,), m.
-
-    ``weights`` (1 / sigma², 1/m²) and ``xy`` (the sensors as a (2, n) array) are optional precomputed
-    forms, filled in by the backend's buffers; they must agree with the other fields.
-    """
-
-    x: np.ndarray
-    y: np.ndarray
-    ranges: np.ndarray
-    sigmas: np.ndarray
-    weights: np.ndarray | None = None
-    xy: np.ndarray | None = None
-
-    @classmethod
-    def empty(cls) -> RangeArrays:
-        return cls(np.empty(0), np.empty(0), np.empty(0), np.empty(0))
-
-    def __len__(self) -> int:
-        return len(self.ranges)
-
-    @property
-    def sensors(self) -> np.ndarray:
-        """Sensor positions (n, 2), m."""
-        return np.column_stack([self.x, self.y])
-
-
-class _RangeBuffer:
-    """One landmark's committed ranges in growable columns (x, y, range, sigma, weight): appending is
-    amortised O(1) instead of a copy of every column.
-
-    :meth:`view` writes new rows past the committed ones and returns arrays over both, leaving the
-    committed rows as they were; :meth:`commit` keeps them once the solve succeeded, so a failed solve
-    leaves nothing behind.
-    """
-
-    def __init__(self) -> None:
-        self._data = np.empty((5, 0))
-        self.count = 0  # committed rows
-
-    def view(self, specs: list[RangeSpec]) -> RangeArrays:
-        n = self.count + len(specs)
-        if n > self._data.shape[1]:
-            grown = np.empty((5, max(64, 2 * self._data.shape[1], n)))
-            grown[:, :self.count] = self._data[:, :self.count]
-            self._data = grown
-        if specs:
-            rows = np.array([(sp.sensor[0], sp.sensor[1], sp.range, sp.sigma) for sp in specs]).T
-            self._data[:4, self.count:n] = rows
-            self._data[4, self.count:n] = 1.0 / (rows[3] * rows[3])
-        d = self._data
-        return RangeArrays(d[0, :n], d[1, :n], d[2, :n], d[3, :n], weights=d[4, :n], xy=d[:2, :n])
-
-    def commit(self, count: int) -> None:
-        self.count = count
 
 
 @dataclass(frozen=True)
@@ -153,9 +104,8 @@ def solve_ranges(start: np.ndarray, ranges: RangeArrays, prior_mean: np.ndarray 
     instead of O(n). The step is still checked by the cost at its end (O(n)), and then the usual
     iterations follow: the minimum reached is the one :func:`fit_ranges` reaches from ``start``.
     """
-    xy = ranges.xy if ranges.xy is not None else np.stack([ranges.x, ranges.y])
+    xy, weights = ranges.stacked()
     measured = ranges.ranges
-    weights = ranges.weights if ranges.weights is not None else 1.0 / ranges.sigmas**2
     n = len(measured)
     if prior_mean is None or prior_information is None:
         mx, my, pxx, pxy, pyy = 0.0, 0.0, 0.0, 0.0, 0.0
@@ -171,7 +121,8 @@ def solve_ranges(start: np.ndarray, ranges: RangeArrays, prior_mean: np.ndarray 
     def evaluate(px: float, py: float, lo: int = 0) -> tuple[np.ndarray, np.ndarray, np.ndarray, float]:
         """(delta (2, k), distances, weighted residuals, range cost) of rows lo.. at (px, py)."""
         delta = np.array([[px], [py]]) - xy[:, lo:]
-        d = np.hypot(delta[0], delta[1])
+        square = delta * delta
+        d = np.sqrt(square[0] + square[1])  # np.hypot is twice as slow, and no range comes near overflow
         wres = weights[lo:] * (d - measured[lo:])
         return delta, d, wres, float(wres @ (d - measured[lo:]))
 
@@ -299,7 +250,7 @@ class BatchBackend(FactorGraphBackend):
         self.exact_fit = self.poses_mode == "known" and self.robust == "none" and self.calibration == "none"
         self._prior_information = np.linalg.inv(self.initial_covariance) if self.prior else None
         self._others = gtsam.NonlinearFactorGraph()  # committed factors other than mergeable ranges
-        self._buffers: dict[int, _RangeBuffer] = {}  # landmark key -> all its committed mergeable ranges
+        self._buffers: dict[int, RangeBuffer] = {}  # landmark key -> all its committed mergeable ranges
         self._blocks: dict[int, gtsam.CustomFactor] = {}  # landmark key -> one block of its older ranges
         self._singles: list[tuple[gtsam.NonlinearFactor, int]] = []  # (factor, landmark key): not in a block yet
         self._graph = gtsam.NonlinearFactorGraph()
@@ -337,7 +288,7 @@ class BatchBackend(FactorGraphBackend):
         """Every landmark's ranges, the new ones appended (uncommitted)."""
         views = {key: buffer.view([]) for key, buffer in self._buffers.items()}
         for key, group in new.items():
-            views[key] = self._buffers.setdefault(key, _RangeBuffer()).view(group)
+            views[key] = self._buffers.setdefault(key, RangeBuffer()).view(group)
         return views
 
     def _commit(self, factors: gtsam.NonlinearFactorGraph, specs: list[RangeSpec | None],

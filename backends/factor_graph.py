@@ -46,7 +46,7 @@ import warnings
 from abc import abstractmethod
 from collections.abc import Mapping
 from dataclasses import dataclass, field
-from typing import Any
+from typing import Any, NamedTuple
 
 import gtsam
 import numpy as np
@@ -214,9 +214,9 @@ def calibrated_pose_range_factor(pose_key: int, landmark_key: int, calibration_k
 BLOCK_SIZE = 25
 
 
-@dataclass(frozen=True)
-class RangeSpec:
-    """What a calibrated known-pose range factor needs, kept so that singles can be merged into blocks."""
+class RangeSpec(NamedTuple):
+    """What a known-pose range factor needs, kept so that singles can be merged into blocks and ranges
+    re-folded (a NamedTuple: one is made per measurement, in a third of a frozen dataclass's time)."""
 
     landmark_key: int
     sensor: tuple[float, float]  # m, global frame
@@ -270,62 +270,143 @@ def range_block_arrays(landmark_key: int, calibration_key: int | None, calibrati
     return gtsam.CustomFactor(noise, keys, error)
 
 
-def range_gaussian(rows: np.ndarray, point: np.ndarray, calibration: str,
+@dataclass(frozen=True)
+class RangeArrays:
+    """Known-pose ranges to one landmark as columns: sensor x and y, ranges and sigmas, each (n,), m.
+
+    ``weights`` (1 / sigma², 1/m²) and ``xy`` (the sensors as a (2, n) array) are optional precomputed
+    forms, filled in by :class:`RangeBuffer`; they must agree with the other fields.
+    """
+
+    x: np.ndarray
+    y: np.ndarray
+    ranges: np.ndarray
+    sigmas: np.ndarray
+    weights: np.ndarray | None = None
+    xy: np.ndarray | None = None
+
+    @classmethod
+    def empty(cls) -> RangeArrays:
+        return cls(np.empty(0), np.empty(0), np.empty(0), np.empty(0))
+
+    @classmethod
+    def of(cls, specs: list[RangeSpec]) -> RangeArrays:
+        """The ranges of ``specs`` (one landmark's)."""
+        columns = np.array([(sp.sensor[0], sp.sensor[1], sp.range, sp.sigma) for sp in specs], dtype=float)
+        return cls(*columns.reshape(-1, 4).T.copy())
+
+    def __len__(self) -> int:
+        return len(self.ranges)
+
+    @property
+    def sensors(self) -> np.ndarray:
+        """Sensor positions (n, 2), m."""
+        return np.column_stack([self.x, self.y])
+
+    def stacked(self) -> tuple[np.ndarray, np.ndarray]:
+        """``(xy (2, n), weights (n,))``, precomputed where available."""
+        xy = self.xy if self.xy is not None else np.stack([self.x, self.y])
+        return xy, (self.weights if self.weights is not None else 1.0 / (self.sigmas * self.sigmas))
+
+
+class RangeBuffer:
+    """One landmark's committed ranges in growable columns (x, y, range, sigma, weight): appending is
+    amortised O(1) instead of a copy of every column.
+
+    :meth:`view` writes new rows past the committed ones and returns arrays over both, leaving the
+    committed rows as they were; :meth:`commit` keeps them, so a failed solve leaves nothing behind.
+    """
+
+    def __init__(self) -> None:
+        self._data = np.empty((5, 0))
+        self.count = 0  # committed rows
+
+    def view(self, specs: list[RangeSpec]) -> RangeArrays:
+        n = self.count + len(specs)
+        if n > self._data.shape[1]:
+            grown = np.empty((5, max(64, 2 * self._data.shape[1], n)))
+            grown[:, :self.count] = self._data[:, :self.count]
+            self._data = grown
+        if specs:
+            rows = np.array([(sp.sensor[0], sp.sensor[1], sp.range, sp.sigma) for sp in specs], dtype=float).T
+            self._data[:4, self.count:n] = rows
+            self._data[4, self.count:n] = 1.0 / (rows[3] * rows[3])
+        d = self._data
+        return RangeArrays(d[0, :n], d[1, :n], d[2, :n], d[3, :n], weights=d[4, :n], xy=d[:2, :n])
+
+    def commit(self, count: int) -> None:
+        self.count = count
+
+    def append(self, specs: list[RangeSpec]) -> RangeArrays:
+        """Append and commit ``specs``; all the ranges."""
+        arrays = self.view(specs)
+        self.commit(len(arrays))
+        return arrays
+
+
+def _geometry(ranges: RangeArrays, point: np.ndarray, scale: float, offset: float
+              ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """(unit lines of sight u (2, n), distances, 1 / distances (0 without a direction), residuals
+    ``scale d + offset - z``, weights, weighted residuals) of ``ranges`` at the landmark ``point``."""
+    xy, weight = ranges.stacked()
+    delta = np.array([[float(point[0])], [float(point[1])]]) - xy
+    square = delta * delta
+    distance = np.sqrt(square[0] + square[1])
+    if distance.min() > _MIN_DISTANCE:
+        inverse = 1.0 / distance
+    else:  # 0: no direction, no Jacobian, no curvature
+        inverse = np.divide(1.0, distance, out=np.zeros_like(distance), where=distance > _MIN_DISTANCE)
+    residual = distance - ranges.ranges if scale == 1.0 and offset == 0.0 else scale * distance + offset - ranges.ranges
+    return delta * inverse, distance, inverse, residual, weight, residual * weight
+
+
+def range_gaussian(ranges: RangeArrays, point: np.ndarray, calibration: str,
                    cal: np.ndarray | None) -> tuple[np.ndarray, np.ndarray, float, np.ndarray]:
     """The Gauss-Newton Gaussian of known-pose Gaussian ranges to one landmark, in one vectorised pass.
 
-    ``rows`` (n, 4): sensor x, y, measured range and sigma (m); ``point`` the landmark (m); ``cal`` the
-    calibration vector of ``calibration`` (None for ``none``). Returns the Hessian ``G = J^T W J`` and
-    information vector ``g = -J^T W r`` over [landmark, calibration], the constant ``f = r^T W r`` (the
-    ``HessianFactor`` that gtsam makes by linearising :func:`range_block_arrays`, without building a
-    factor) and, from the same residuals, the residual curvature M of :func:`residual_curvature`.
+    ``ranges`` to the landmark at ``point`` (m); ``cal`` the calibration vector of ``calibration`` (None
+    for ``none``). Returns the Hessian ``G = J^T W J`` and information vector ``g = -J^T W r`` over
+    [landmark, calibration], the constant ``f = r^T W r`` (the ``HessianFactor`` that gtsam makes by
+    linearising :func:`range_block_arrays`, without building a factor) and, from the same residuals, the
+    residual curvature M of :func:`residual_curvature`.
     """
     scale, offset = _calibration_terms(calibration, cal) if calibration != "none" else (1.0, 0.0)
-    sx, sy, measured, sigma = rows.T
-    dx, dy = float(point[0]) - sx, float(point[1]) - sy
-    distance = np.sqrt(dx * dx + dy * dy)
-    inverse = 1.0 / np.where(distance > _MIN_DISTANCE, distance, np.inf)  # 0: no direction, no Jacobian
-    ux, uy = dx * inverse, dy * inverse
-    weight = 1.0 / (sigma * sigma)
-    residual = scale * distance + offset - measured
-    weighted_residual = residual * weight
-    # 1-D dot products throughout: several times faster than (n, k) matrix products at these sizes
-    columns = [scale * ux, scale * uy]
+    u, distance, inverse, residual, weight, weighted_residual = _geometry(ranges, point, scale, offset)
+    extra = []  # the calibration's Jacobian columns
     if calibration in ("scale", "scale_offset"):
-        columns.append(distance)
+        extra.append(distance)
     if calibration in ("offset", "scale_offset"):
-        columns.append(np.ones_like(distance))
-    weighted = [weight * c for c in columns]
-    dim = len(columns)
+        extra.append(np.ones_like(distance))
+    dim = 2 + len(extra)
     hessian = np.empty((dim, dim))
-    for i in range(dim):
-        for j in range(i, dim):
-            hessian[i, j] = hessian[j, i] = weighted[i] @ columns[j]
-    vector = -np.array([c @ weighted_residual for c in columns])
+    weighted_u = u * weight
+    hessian[:2, :2] = (scale * scale) * (weighted_u @ u.T)
+    vector = np.empty(dim)
+    vector[:2] = -scale * (u @ weighted_residual)
+    for i, column in enumerate(extra):
+        hessian[:2, 2 + i] = hessian[2 + i, :2] = scale * (weighted_u @ column)
+        for j in range(i, len(extra)):
+            hessian[2 + i, 2 + j] = hessian[2 + j, 2 + i] = (weight * column) @ extra[j]
+        vector[2 + i] = -(column @ weighted_residual)
     constant = float(residual @ weighted_residual)
-    return hessian, vector, constant, _curvature(weighted_residual * inverse, ux, uy, scale)
+    return hessian, vector, constant, _curvature(weighted_residual * inverse, u, scale)
 
 
-def residual_curvature(rows: np.ndarray, point: np.ndarray, scale: float, offset: float) -> np.ndarray:
+def residual_curvature(ranges: RangeArrays, point: np.ndarray, scale: float, offset: float) -> np.ndarray:
     """The Hessian term Gauss-Newton leaves out, ``M = sum_i r_i / sigma_i² * d²h_i/dl²`` (2x2, 1/m²·m).
 
-    ``rows`` (n, 4): sensor x, y, measured range and sigma (m) of known-pose ranges to one landmark at
-    ``point`` (m), predicted ``h_i = scale * |l - s_i| + offset`` with residuals ``r_i = h_i - z_i``;
-    ``d²h_i/dl² = scale (I - u_i u_i^T) / d_i`` across the line of sight ``u_i`` at distance ``d_i``.
+    Known-pose ``ranges`` to one landmark at ``point`` (m), predicted ``h_i = scale * |l - s_i| + offset``
+    with residuals ``r_i = h_i - z_i``; ``d²h_i/dl² = scale (I - u_i u_i^T) / d_i`` across the line of
+    sight ``u_i`` at distance ``d_i``.
     """
-    sx, sy, measured, sigma = rows.T
-    dx, dy = float(point[0]) - sx, float(point[1]) - sy
-    distance = np.sqrt(dx * dx + dy * dy)
-    inverse = 1.0 / np.where(distance > _MIN_DISTANCE, distance, np.inf)  # no curvature without a direction
-    weighted_residual = (scale * distance + offset - measured) / (sigma * sigma)
-    return _curvature(weighted_residual * inverse, dx * inverse, dy * inverse, scale)
+    u, _, inverse, _, _, weighted_residual = _geometry(ranges, point, scale, offset)
+    return _curvature(weighted_residual * inverse, u, scale)
 
 
-def _curvature(q: np.ndarray, ux: np.ndarray, uy: np.ndarray, scale: float) -> np.ndarray:
+def _curvature(q: np.ndarray, u: np.ndarray, scale: float) -> np.ndarray:
     """``M = scale * sum_i q_i (I - u_i u_i^T)`` from ``q_i = r_i / (sigma_i² d_i)`` and the unit lines of
-    sight ``u_i`` (1-D dot products: several times faster than (n, 2) broadcasting at these sizes)."""
-    total, cross = float(np.sum(q)), -float(q @ (ux * uy))
-    return scale * np.array([[total - float(q @ (ux * ux)), cross], [cross, total - float(q @ (uy * uy))]])
+    sight ``u`` (2, n)."""
+    return scale * (float(np.sum(q)) * np.eye(2) - (u * q) @ u.T)
 
 
 @dataclass
@@ -335,6 +416,7 @@ class LandmarkState:
     landmark: LandmarkId
     index: int
     waiting: list[tuple[RangeMeasurement, Any, RangeSpec | None]] = field(default_factory=list)
+    waiting_rows: list[tuple[float, float, float, float]] = field(default_factory=list)  # sx, sy, range, sigma
     in_graph: bool = False       # L(j) is a variable of the solver
     pending: bool = False        # L(j) and its factors are queued for the next commit
     count: int = 0               # measurements received
@@ -524,9 +606,8 @@ class FactorGraphBackend(Backend):
                                                         gtsam.Pose2(*m.sensor_offset, 0.0)), None
             return calibrated_pose_range_factor(pose_key, landmark_key, self._ensure_calibration(),
                                                 self.calibration, m.sensor_offset, m.range, noise), None
-        sensor = m.sensor_position
-        spec = (RangeSpec(landmark_key, (float(sensor[0]), float(sensor[1])), m.range, m.sigma)
-                if self.robust == "none" else None)
+        sensor = m.sensor_xy
+        spec = RangeSpec(landmark_key, sensor, m.range, m.sigma) if self.robust == "none" else None
         if self.calibration == "none":
             return gtsam.RangeFactorWithTransform2D(self._ensure_anchor(), landmark_key, m.range, noise,
                                                     gtsam.Pose2(sensor[0], sensor[1], 0.0)), spec
@@ -566,6 +647,8 @@ class FactorGraphBackend(Backend):
             self._queue(factor, spec)
         else:
             state.waiting.append((m, factor, spec))
+            sx, sy = m.sensor_xy
+            state.waiting_rows.append((sx, sy, m.range, m.sigma))
             self._try_initialise(state)
 
     def _try_initialise(self, state: LandmarkState) -> None:
@@ -574,9 +657,8 @@ class FactorGraphBackend(Backend):
         if n < 3 or (n > 64 and n % max(1, n // 32) != 0):
             return
         state.attempts += 1
-        sensors = np.array([w[0].sensor_position for w in state.waiting])
-        ranges = np.array([w[0].range for w in state.waiting])
-        weights = 1.0 / np.array([w[0].sigma for w in state.waiting]) ** 2
+        rows = np.array(state.waiting_rows)
+        sensors, ranges, weights = rows[:, :2], rows[:, 2], 1.0 / rows[:, 3] ** 2
         result = multilaterate(sensors, ranges, weights, min_spread=self.config["min_spread"],
                                max_condition=self.config["max_condition"])
         if not result.ok:
@@ -593,7 +675,7 @@ class FactorGraphBackend(Backend):
             self._calibration_in_graph = True
         for _, factor, spec in state.waiting:
             self._queue(factor, spec)
-        state.waiting = []
+        state.waiting, state.waiting_rows = [], []
         state.pending = True
 
     def _flush(self) -> None:

@@ -57,6 +57,8 @@ from .factor_graph import (
     BLOCK_SIZE,
     GRAPH_PARAMS,
     FactorGraphBackend,
+    RangeArrays,
+    RangeBuffer,
     RangeSpec,
     _calibration_terms,  # the calibration vector's layout, shared rather than copied
     _optional_positive,
@@ -119,7 +121,7 @@ class ISAM2Backend(FactorGraphBackend):
         # The original factors, for re-folds: known-pose Gaussian ranges as arrays per landmark (re-folded
         # as one numpy Gaussian each, range_gaussian, much cheaper than linearising factors), others as
         # factors; "unfolded" ones are committed but still active.
-        self._folded_ranges: dict[int, list[np.ndarray]] = {}  # landmark key -> (n, 4) chunks: sx, sy, range, sigma
+        self._folded_ranges: dict[int, RangeBuffer] = {}  # landmark key -> its folded ranges
         self._folded_other = gtsam.NonlinearFactorGraph()
         self._unfolded_ranges: list[RangeSpec] = []
         self._unfolded_other: list[gtsam.NonlinearFactor] = []
@@ -173,7 +175,7 @@ class ISAM2Backend(FactorGraphBackend):
 
     def _range_factor(self, m: RangeMeasurement, landmark_key: int) -> tuple[gtsam.NonlinearFactor, RangeSpec | None]:
         if self.poses_mode == "known":  # the re-fold threshold needs the distance to the nearest sensor
-            self._nearest.setdefault(landmark_key, _NearestSensor()).add(m.sensor_position)
+            self._nearest.setdefault(landmark_key, _NearestSensor()).add(m.sensor_xy)
         return super()._range_factor(m, landmark_key)
 
     def _merge_singles(self) -> None:
@@ -310,9 +312,9 @@ class ISAM2Backend(FactorGraphBackend):
         else:
             scale, offset = ((1.0, 0.0) if self._calibration_key is None or not estimate.exists(self._calibration_key)
                              else _calibration_terms(self.calibration, estimate.atVector(self._calibration_key)))
-            for key, rows in new_rows.items():
+            for key, moved in new_rows.items():
                 self._curvature[key] = (self._curvature.get(key, 0.0)
-                                        + residual_curvature(rows, estimate.atPoint2(key), scale, offset))
+                                        + residual_curvature(moved, estimate.atPoint2(key), scale, offset))
         self._sensitivity = {key: float(np.linalg.norm(isam.marginalCovariance(key) @ m))
                              for key, m in self._curvature.items()}
         for key, point in self._tangent_state(estimate).items():
@@ -328,16 +330,16 @@ class ISAM2Backend(FactorGraphBackend):
         self.summaries += 1
         return True
 
-    def _fold_originals(self) -> dict[int, np.ndarray]:
+    def _fold_originals(self) -> dict[int, RangeArrays]:
         """Move the committed active factors to the folded originals (a fold keeps them either way); the
-        range rows moved, per landmark key."""
+        ranges moved, per landmark key."""
         by_landmark: dict[int, list[RangeSpec]] = {}
         for spec in self._unfolded_ranges:
             by_landmark.setdefault(spec.landmark_key, []).append(spec)
         moved = {}
         for key, group in by_landmark.items():
-            moved[key] = np.array([(sp.sensor[0], sp.sensor[1], sp.range, sp.sigma) for sp in group])
-            self._folded_ranges.setdefault(key, []).append(moved[key])
+            moved[key] = RangeArrays.of(group)
+            self._folded_ranges.setdefault(key, RangeBuffer()).append(group)
         for factor in self._unfolded_other:
             self._folded_other.add(factor)
         self._unfolded_ranges, self._unfolded_other = [], []
@@ -350,10 +352,8 @@ class ISAM2Backend(FactorGraphBackend):
         cal_key = self._calibration_key if self.calibration != "none" else None
         cal = np.asarray(estimate.atVector(cal_key)) if cal_key is not None else None
         curvature = {}
-        for key, chunks in self._folded_ranges.items():
-            if len(chunks) > 1:
-                chunks[:] = [np.concatenate(chunks)]
-            hessian, vector, constant, curvature[key] = range_gaussian(chunks[0], np.asarray(estimate.atPoint2(key)),
+        for key, buffer in self._folded_ranges.items():
+            hessian, vector, constant, curvature[key] = range_gaussian(buffer.view([]), estimate.atPoint2(key),
                                                                        self.calibration, cal)
             if cal_key is None:
                 linear.add(gtsam.HessianFactor(key, hessian, vector, constant))
@@ -385,20 +385,21 @@ class _Ball:
     """
 
     def __init__(self, point: np.ndarray) -> None:
-        self.centre = np.array(point, dtype=float)
+        self.centre = [float(v) for v in point]  # floats: called every update, numpy's overhead would dominate
         self.radius = 0.0
 
     def add(self, point: np.ndarray) -> None:
-        offset = np.asarray(point, dtype=float) - self.centre
-        distance = float(np.linalg.norm(offset))
+        offset = [float(v) - c for v, c in zip(point, self.centre)]
+        distance = math.hypot(*offset)
         if distance > self.radius:
             grown = 0.5 * (self.radius + distance)
-            self.centre = self.centre + offset * ((grown - self.radius) / distance)
+            f = (grown - self.radius) / distance
+            self.centre = [c + o * f for c, o in zip(self.centre, offset)]
             self.radius = grown
 
     def farthest(self, point: np.ndarray) -> float:
         """An upper bound on the distance from ``point`` to any point added (m)."""
-        return float(np.linalg.norm(np.asarray(point, dtype=float) - self.centre)) + self.radius
+        return math.hypot(*(float(v) - c for v, c in zip(point, self.centre))) + self.radius
 
 
 class _NearestSensor:
@@ -411,7 +412,7 @@ class _NearestSensor:
 
     def __init__(self) -> None:
         self._sensors: list[tuple[float, float]] = []
-        self._reference: np.ndarray | None = None
+        self._reference: tuple[float, float] | None = None
         self._distance = math.inf
 
     def add(self, sensor: Any) -> None:
@@ -423,9 +424,9 @@ class _NearestSensor:
     def distance(self, point: np.ndarray) -> float:
         if not self._sensors:
             return math.inf
-        point = np.asarray(point, dtype=float)
-        moved = 0.0 if self._reference is None else float(np.linalg.norm(point - self._reference))
+        px, py = float(point[0]), float(point[1])
+        moved = 0.0 if self._reference is None else math.hypot(px - self._reference[0], py - self._reference[1])
         if self._reference is None or moved > 0.25 * self._distance:
-            self._reference, moved = point.copy(), 0.0
-            self._distance = float(np.min(np.hypot(*(np.array(self._sensors) - point).T)))
+            self._reference, moved = (px, py), 0.0
+            self._distance = float(np.min(np.hypot(*(np.array(self._sensors) - (px, py)).T)))
         return max(self._distance - moved, 0.0)

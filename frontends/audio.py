@@ -97,22 +97,25 @@ def prepare_segment(audio: object, fs: object, channel: int | None = None,
     checks = checks or SegmentChecks()
     rate = check_fs(fs)
     arr = _as_float_array(audio)
-    signal = select_channel(arr, channel)
-    if signal.size == 0:
+    original = select_channel(arr, channel)
+    if original.size == 0:
         return None, "empty segment"
-    if not np.all(np.isfinite(signal)):
-        bad = int(np.count_nonzero(~np.isfinite(signal)))
-        raise MeasurementError(f"audio has {bad} NaN or infinite samples out of {signal.size}")
-    signal = resample(signal, rate)
+    # One pass finds the peak and any NaN or infinity (the maximum is then not finite): this runs on
+    # every hop of the online loop.
+    magnitude = np.abs(original)
+    top = float(magnitude.max())
+    if not math.isfinite(top):
+        bad = int(np.count_nonzero(~np.isfinite(original)))
+        raise MeasurementError(f"audio has {bad} NaN or infinite samples out of {original.size}")
+    signal = resample(original, rate)
     if signal.size < checks.min_samples:
         return None, (f"segment of {signal.size} samples at {MODEL_FS} Hz is shorter than one STFT frame "
                       f"({checks.min_samples})")
-    peak = float(np.max(np.abs(signal)))
+    peak = top if signal is original else float(np.max(np.abs(signal)))
     if peak < checks.silence_level:
         return None, f"silence (peak {peak:.3g} < {checks.silence_level:g})"
     # Clipping before resampling shows as a flat top at the peak; count samples on it.
-    original = np.abs(select_channel(arr, channel))
-    on_peak = np.count_nonzero(original >= (1.0 - checks.clip_tolerance) * float(np.max(original)))
+    on_peak = np.count_nonzero(magnitude >= (1.0 - checks.clip_tolerance) * top)
     fraction = on_peak / original.size
     if fraction > checks.clip_fraction:
         return None, f"clipped ({fraction:.1%} of samples at the peak > {checks.clip_fraction:.0%})"

@@ -167,7 +167,9 @@ class RangeStream:
         if audio.ndim != 1:
             raise MeasurementError(f"audio chunk must be 1-D (mono), got shape {audio.shape}; "
                                    f"select a channel first")
-        if not np.all(np.isfinite(audio)):
+        # The sum is finite when every sample is (barring overflow, which the exact check below clears):
+        # one pass instead of two on every chunk.
+        if not math.isfinite(float(audio.sum())) and not np.all(np.isfinite(audio)):
             bad = int(np.argmax(~np.isfinite(audio)))
             raise MeasurementError(f"audio chunk has a non-finite sample at index {bad} ({audio[bad]!r}); "
                                    f"the stream is unchanged")

@@ -8,6 +8,7 @@ from __future__ import annotations
 import math
 from collections.abc import Mapping
 from dataclasses import dataclass, field
+from functools import cached_property
 from typing import Any
 
 import numpy as np
@@ -19,12 +20,12 @@ LandmarkId = int | str
 
 def _finite_tuple(name: str, value: Any, length: int) -> tuple[float, ...]:
     try:
-        values = tuple(float(v) for v in value)
+        values = tuple(map(float, value))
     except (TypeError, ValueError):
         raise MeasurementError(f"{name} must be a sequence of {length} numbers, got {value!r}") from None
     if len(values) != length:
         raise MeasurementError(f"{name} must have {length} elements, got {len(values)}: {value!r}")
-    if not all(math.isfinite(v) for v in values):
+    if not all(map(math.isfinite, values)):
         raise MeasurementError(f"{name} must be finite, got {values!r}")
     return values
 
@@ -91,10 +92,15 @@ class RangeMeasurement:
     @property
     def sensor_position(self) -> np.ndarray:
         """The sensor's global ``(x, y)``: R(theta) p_M + p (paper eq. 2), metres."""
+        return np.array(self.sensor_xy)
+
+    @cached_property
+    def sensor_xy(self) -> tuple[float, float]:
+        """:attr:`sensor_position` as two floats, computed once (m)."""
         x, y, theta = self.robot_pose
         ox, oy = self.sensor_offset
         c, s = math.cos(theta), math.sin(theta)
-        return np.array([x + c * ox - s * oy, y + s * ox + c * oy])
+        return (x + c * ox - s * oy, y + s * ox + c * oy)
 
 
 @dataclass(frozen=True)

@@ -14,8 +14,9 @@ import pytest
 from gtsam.symbol_shorthand import A, C, L, X
 
 import backends.batch as batch_module
-from backends.batch import RangeArrays, fit_ranges, solve_ranges
+from backends.batch import fit_ranges, solve_ranges
 from backends.factor_graph import (
+    RangeArrays,
     RangeSpec,
     _calibration_terms,
     calibrated_pose_range_factor,
@@ -24,7 +25,7 @@ from backends.factor_graph import (
     range_block_arrays,
     robust_noise,
 )
-from backends.isam2 import residual_curvature
+from backends.isam2 import range_gaussian, residual_curvature
 from mono_ssl import (
     ConfigError,
     MeasurementError,
@@ -383,15 +384,42 @@ def test_isam2_refold_gaussian_equals_gtsam_linearisation_of_the_range_blocks(ca
         reference = gtsam.NonlinearFactorGraph(isam._folded_other)
         scale, offset = ((1.0, 0.0) if cal_key is None
                          else _calibration_terms(calibration, point.atVector(cal_key)))
-        for key, chunks in isam._folded_ranges.items():
-            rows = chunks[0]
-            reference.add(range_block_arrays(key, cal_key, calibration, rows[:, :2], rows[:, 2], rows[:, 3]))
-            expected = residual_curvature(rows, point.atPoint2(key), scale, offset)
+        for key, buffer in isam._folded_ranges.items():
+            arrays = buffer.view([])
+            reference.add(range_block_arrays(key, cal_key, calibration, arrays.sensors, arrays.ranges, arrays.sigmas))
+            expected = residual_curvature(arrays, point.atPoint2(key), scale, offset)
             np.testing.assert_allclose(curvature[key], expected, rtol=1e-9, atol=1e-9 * np.max(np.abs(expected)))
         fast, slow = gtsam.HessianFactor(linear), gtsam.HessianFactor(reference.linearize(point))
         assert list(fast.keys()) == list(slow.keys())
         want = slow.augmentedInformation()
         np.testing.assert_allclose(fast.augmentedInformation(), want, rtol=1e-9, atol=1e-9 * np.max(np.abs(want)))
+
+
+@pytest.mark.parametrize("calibration, cal", [("none", None), ("scale_offset", np.array([1.1, 0.2]))])
+def test_range_gaussian_and_residual_curvature_add_up_to_the_exact_hessian(calibration, cal):
+    # Gauss-Newton's J^T W J plus the residual curvature M is the Hessian of half the cost; check both
+    # against finite differences of that cost, and the information vector against its gradient.
+    rng = np.random.default_rng(2)
+    sensors = rng.uniform(-1, 1, (300, 2))
+    measured = np.abs(np.hypot(*(sensors - SOURCE).T) + 0.3 + 0.2 * rng.standard_normal(300))
+    arrays = RangeArrays(sensors[:, 0].copy(), sensors[:, 1].copy(), measured, neural_sigma(measured))
+    scale, offset = (1.0, 0.0) if cal is None else _calibration_terms(calibration, cal)
+
+    def half_cost(point):
+        r = scale * np.hypot(*(point - sensors).T) + offset - measured
+        return 0.5 * np.sum((r / arrays.sigmas) ** 2)
+
+    point, h = np.array([1.7, 2.2]), 1e-4
+    eye = np.eye(2)
+    exact = np.array([[(half_cost(point + h * (a + b)) - half_cost(point + h * (a - b)) - half_cost(point - h * (a - b))
+                        + half_cost(point - h * (a + b))) / (4 * h * h) for b in eye] for a in eye])
+    gradient = np.array([(half_cost(point + h * a) - half_cost(point - h * a)) / (2 * h) for a in eye])
+    hessian, vector, constant, curvature = range_gaussian(arrays, point, calibration, cal)
+    np.testing.assert_allclose(hessian[:2, :2] + curvature, exact, rtol=1e-5, atol=1e-6 * np.max(np.abs(exact)))
+    np.testing.assert_allclose(curvature, residual_curvature(arrays, point, scale, offset), rtol=1e-12)
+    np.testing.assert_allclose(vector[:2], -gradient, rtol=1e-6)
+    assert constant == pytest.approx(2 * half_cost(point), rel=1e-12)
+    assert np.max(np.abs(curvature)) > 0.05 * np.max(np.abs(exact))  # biased ranges: M is not negligible
 
 
 # ------------------------------------------------------------------------- batch against a from-scratch solve
