@@ -217,12 +217,12 @@ class RangeStream:
         self._check_open()
         t = finite_float("pose time", time)
         try:
-            p = tuple(float(v) for v in pose)
+            p = tuple(map(float, pose))
         except (TypeError, ValueError):
             raise MeasurementError(f"pose must be (x, y, theta) numbers, got {pose!r}") from None
         if len(p) != 3:
             raise MeasurementError(f"pose must have 3 elements (x, y, theta), got {len(p)}: {pose!r}")
-        if not all(math.isfinite(v) for v in p):
+        if not all(map(math.isfinite, p)):
             raise MeasurementError(f"pose at t={t:.6f} s must be finite, got {p!r}")
         if self._pose_times and t <= self._pose_times[-1]:
             raise MeasurementError(f"pose time went backwards or repeated: t={t:.6f} s after "
