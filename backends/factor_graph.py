@@ -20,7 +20,9 @@ in ``gtsam.noiseModel.Robust`` (Huber, Cauchy or Tukey). With calibration the fa
 single range factors into blocks of ``BLOCK_SIZE`` (one vectorised ``CustomFactor`` each, exactly the
 same cost function): relinearising then costs one Python call per block rather than one per measurement.
 ``isam2`` merges only calibrated factors (its uncalibrated singles are C++ and it summarises them
-anyway); ``batch`` merges both, into one block per landmark (rebuilt every ``BLOCK_SIZE`` new ranges).
+anyway); ``batch`` merges both, into one block per landmark (rebuilt every ``BLOCK_SIZE`` new ranges), and
+without calibration or robust noise solves them in numpy instead (:func:`backends.batch.solve_ranges`).
+Both keep the ranges themselves in growable columns (:class:`RangeBuffer`) for their numpy passes.
 
 Initialisation: a landmark's measurements are held back until linear least-squares multilateration
 (:func:`mono_ssl.geometry.multilaterate`) over their sensor positions succeeds (``result.ok``); the

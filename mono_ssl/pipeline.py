@@ -167,9 +167,7 @@ class RangeStream:
         if audio.ndim != 1:
             raise MeasurementError(f"audio chunk must be 1-D (mono), got shape {audio.shape}; "
                                    f"select a channel first")
-        # The sum is finite when every sample is (barring overflow, which the exact check below clears):
-        # one pass instead of two on every chunk.
-        if not math.isfinite(float(audio.sum())) and not np.all(np.isfinite(audio)):
+        if not np.isfinite(audio).all():
             bad = int(np.argmax(~np.isfinite(audio)))
             raise MeasurementError(f"audio chunk has a non-finite sample at index {bad} ({audio[bad]!r}); "
                                    f"the stream is unchanged")

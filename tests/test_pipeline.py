@@ -287,10 +287,16 @@ def test_bad_poses_are_rejected_and_leave_the_stream_unchanged(time, pose, messa
 
 def test_bad_audio_chunks_are_rejected():
     loc = OnlineLocalizer(oracle(), RecordingBackend())
-    bad = noise_audio(0.1)
-    bad[7] = np.nan
-    with pytest.raises(MeasurementError, match="non-finite sample at index 7"):
-        loc.feed_audio(bad, 0.0)
+    for index, value in ((7, np.nan), (9, -np.inf), (1599, np.inf)):
+        bad = noise_audio(0.1)
+        bad[index] = value
+        with pytest.raises(MeasurementError, match=f"non-finite sample at index {index} "):
+            loc.feed_audio(bad, 0.0)
+    assert loc.stream.audio_end_time is None  # nothing was kept
+    huge = np.full(1600, 1e308)  # finite, however large
+    loc.feed_audio(huge, 0.0)
+    assert loc.stream.audio_end_time == pytest.approx(0.1)
+    loc = OnlineLocalizer(oracle(), RecordingBackend())
     with pytest.raises(MeasurementError, match=r"must be 1-D \(mono\), got shape \(1600, 2\)"):
         loc.feed_audio(np.zeros((1600, 2)), 0.0)
     loc.feed_audio(noise_audio(0.5), 0.0)
