@@ -291,12 +291,6 @@ class RangeArrays:
     def empty(cls) -> RangeArrays:
         return cls(np.empty(0), np.empty(0), np.empty(0), np.empty(0))
 
-    @classmethod
-    def of(cls, specs: list[RangeSpec]) -> RangeArrays:
-        """The ranges of ``specs`` (one landmark's)."""
-        columns = np.array([(sp.sensor[0], sp.sensor[1], sp.range, sp.sigma) for sp in specs], dtype=float)
-        return cls(*columns.reshape(-1, 4).T.copy())
-
     def __len__(self) -> int:
         return len(self.ranges)
 
@@ -340,10 +334,12 @@ class RangeBuffer:
         self.count = count
 
     def append(self, specs: list[RangeSpec]) -> RangeArrays:
-        """Append and commit ``specs``; all the ranges."""
-        arrays = self.view(specs)
-        self.commit(len(arrays))
-        return arrays
+        """Append and commit ``specs``; the appended ranges alone."""
+        start = self.count
+        self.commit(len(self.view(specs)))
+        d = self._data
+        return RangeArrays(d[0, start:self.count], d[1, start:self.count], d[2, start:self.count],
+                           d[3, start:self.count], weights=d[4, start:self.count], xy=d[:2, start:self.count])
 
 
 def _geometry(ranges: RangeArrays, point: np.ndarray, scale: float, offset: float
@@ -408,7 +404,9 @@ def residual_curvature(ranges: RangeArrays, point: np.ndarray, scale: float, off
 def _curvature(q: np.ndarray, u: np.ndarray, scale: float) -> np.ndarray:
     """``M = scale * sum_i q_i (I - u_i u_i^T)`` from ``q_i = r_i / (sigma_i² d_i)`` and the unit lines of
     sight ``u`` (2, n)."""
-    return scale * (float(np.sum(q)) * np.eye(2) - (u * q) @ u.T)
+    (qxx, qxy), (_, qyy) = ((u * q) @ u.T).tolist()
+    total = float(q.sum())
+    return np.array([[scale * (total - qxx), -scale * qxy], [-scale * qxy, scale * (total - qyy)]])
 
 
 @dataclass

@@ -338,8 +338,7 @@ class ISAM2Backend(FactorGraphBackend):
             by_landmark.setdefault(spec.landmark_key, []).append(spec)
         moved = {}
         for key, group in by_landmark.items():
-            moved[key] = RangeArrays.of(group)
-            self._folded_ranges.setdefault(key, RangeBuffer()).append(group)
+            moved[key] = self._folded_ranges.setdefault(key, RangeBuffer()).append(group)
         for factor in self._unfolded_other:
             self._folded_other.add(factor)
         self._unfolded_ranges, self._unfolded_other = [], []
