@@ -201,9 +201,9 @@ def main(argv: list[str] | None = None) -> int:
     print(f"# python {platform.python_version()}, numpy {np.__version__}, filterpy {version('filterpy')}, "
           f"gtsam {version('gtsam')}; one landmark, circle trajectory, {sigma_text}{range_text}, seed {args.seed}")
     print("# cost at n = median (mean) wall time of one update() over updates [0.9 n, n); ratios of the medians")
-    head = ["backend", "config"] + [f"n={n:,}" for n in sizes] + [f"{_count(sizes[-1])}/{_count(sizes[0])}",
-                                                                 f"{_count(sizes[-1])}/{_count(sizes[-2])}",
-                                                                 "final err", "goal"]
+    tail_ratio = len(sizes) > 2  # with two sizes the second ratio would repeat the first
+    head = (["backend", "config"] + [f"n={n:,}" for n in sizes] + [f"{_count(sizes[-1])}/{_count(sizes[0])}"]
+            + ([f"{_count(sizes[-1])}/{_count(sizes[-2])}"] if tail_ratio else []) + ["final err", "goal"])
     rows = [head]
     notes = []
     finals: dict[str, tuple[int, Estimate]] = {}
@@ -216,14 +216,14 @@ def main(argv: list[str] | None = None) -> int:
             costs, estimate, backend = time_updates(name, data[:cap], overrides[name])
             error = estimate.error_to(SOURCE)
         except Exception as exc:  # a benchmark reports a broken backend and goes on with the others
-            rows.append([name, label] + ["error"] * (len(sizes) + 3) + [GOALS.get(name, "")])
+            rows.append([name, label] + ["error"] * (len(sizes) + 2 + tail_ratio) + [GOALS.get(name, "")])
             notes.append(f"{name}: {type(exc).__name__}: {exc}")
             continue
         at = [window_cost(costs, n) if n <= cap else None for n in sizes]
         ratio_all = f"{at[-1][0] / at[0][0]:.2f}" if at[-1] is not None else "n/a"
         ratio_tail = f"{at[-1][0] / at[-2][0]:.2f}" if at[-1] is not None and at[-2] is not None else "n/a"
-        rows.append([name, label] + [format_cost(c) for c in at] + [ratio_all, ratio_tail, f"{error:.4f} m",
-                                                                   GOALS.get(name, "")])
+        rows.append([name, label] + [format_cost(c) for c in at] + [ratio_all] + ([ratio_tail] if tail_ratio else [])
+                    + [f"{error:.4f} m", GOALS.get(name, "")])
         finals[name] = (cap, estimate)
         summaries = f", {backend.summaries} summaries" if hasattr(backend, "summaries") else ""
         notes.append(f"{name}: mean over all {len(costs):,} updates {_seconds(float(np.mean(costs)))}{summaries}")

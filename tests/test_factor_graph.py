@@ -17,6 +17,7 @@ import backends.batch as batch_module
 from backends.batch import fit_ranges, solve_ranges
 from backends.factor_graph import (
     RangeArrays,
+    RangeBuffer,
     RangeSpec,
     _calibration_terms,
     calibrated_pose_range_factor,
@@ -501,6 +502,28 @@ def test_batch_general_path_matches_one_solve_at_the_end(config):
     a, b = online.estimate(), offline.estimate()
     np.testing.assert_allclose(a.position, b.position, atol=1e-5)
     np.testing.assert_allclose(a.covariance, b.covariance, rtol=1e-4, atol=1e-10)
+
+
+def test_range_buffer_grows_keeps_committed_rows_and_drops_uncommitted_ones():
+    def specs(start, n):
+        return [RangeSpec(L(0), (float(i), -float(i)), 1.0 + i, 0.1 + 0.001 * i) for i in range(start, start + n)]
+
+    buffer = RangeBuffer()
+    first = buffer.append(specs(0, 50))
+    assert len(first) == 50 and buffer.count == 50
+    tentative = buffer.view(specs(50, 100))  # past the first capacity: grows
+    assert len(tentative) == 150 and buffer.count == 50  # not committed
+    again = buffer.view(specs(1000, 3))  # a retry writes over the uncommitted rows
+    np.testing.assert_array_equal(again.x[50:], [1000.0, 1001.0, 1002.0])
+    new = buffer.append(specs(50, 100))  # the appended rows alone
+    assert len(new) == 100 and new.x[0] == 50.0 and buffer.count == 150
+    everything = buffer.view([])
+    np.testing.assert_array_equal(everything.x, np.arange(150.0))
+    np.testing.assert_array_equal(everything.y, -np.arange(150.0))
+    np.testing.assert_array_equal(everything.ranges, 1.0 + np.arange(150.0))
+    np.testing.assert_allclose(everything.weights, 1.0 / everything.sigmas**2, rtol=1e-15)
+    np.testing.assert_array_equal(everything.xy, np.stack([everything.x, everything.y]))
+    np.testing.assert_array_equal(first.x, np.arange(50.0))  # earlier views are unchanged by the growth
 
 
 def test_a_warm_started_solve_reaches_the_cold_solve_minimum_with_its_sums():
