@@ -19,7 +19,8 @@ Two things keep the constant small, neither changing the cost function:
   converges only linearly when the residuals are large, as with biased ranges (about 30 iterations per
   update, often the 100-iteration limit, on the neural front-end's ranges); Newton converges
   quadratically. Each solve is warm-started from the last: that fit's Hessian plus the new rows' sums
-  give the first step without a pass over the old rows, and one full pass usually finishes it. The
+  give the first step without a pass over the old rows, and three numpy passes over all of them (the cost
+  at the step's end, the sums there, the information) usually finish it, against five cold. The
   covariance is the inverse of the Gauss-Newton information there, what gtsam's marginals give. When a
   fit does not converge or its information is near singular, LM and gtsam's marginals solve the whole
   graph instead (``gtsam_solves``), so a rank-deficient system is still caught as before.
@@ -63,10 +64,11 @@ def _at_least_one(x: Any) -> bool:
 class RangeFit:
     """What :func:`solve_ranges` returns.
 
-    ``point`` (m) and whether the last step was below the tolerance; ``count``, the rows it fitted; at
-    ``evaluated``, the last point where the sums were taken (within the tolerance of ``point`` when
-    converged): the ``cost``, the exact ``hessian`` and the Gauss-Newton ``information`` J^T W J + P,
-    each 2x2 as (xx, xy, yy) in 1/m², halved like the gradient (None where not reached).
+    ``point`` (m) and whether it converged; ``count``, the rows it fitted; at ``evaluated``, the last point
+    where the sums were taken (when converged, ``point`` is ``evaluated`` plus the last Newton step, at most
+    a few micrometres): the ``cost``, the exact ``hessian`` and the Gauss-Newton ``information``
+    J^T W J + P, each 2x2 as (xx, xy, yy) in 1/m², halved like the gradient (None where not reached);
+    ``passes``, how many times it went over all the rows.
     """
 
     point: np.ndarray
@@ -76,6 +78,7 @@ class RangeFit:
     cost: float
     hessian: tuple[float, float, float] | None
     information: tuple[float, float, float] | None
+    passes: int = 0  # numpy passes over all the rows (cost, sums or information): what a solve costs
 
 
 def fit_ranges(start: np.ndarray, ranges: RangeArrays, prior_mean: np.ndarray | None = None,
@@ -99,10 +102,14 @@ def solve_ranges(start: np.ndarray, ranges: RangeArrays, prior_mean: np.ndarray 
     """:func:`fit_ranges`, returning the :class:`RangeFit` with its cost, Hessian and information.
 
     ``warm``: the converged fit of the first ``warm.count`` rows of ``ranges`` (the same prior), whose
-    ``evaluated`` point is ``start``. The gradient of those rows is then zero to the tolerance, so the
-    first Newton step needs the sums of the new rows only: ``warm``'s Hessian plus theirs, O(new rows)
-    instead of O(n). The step is still checked by the cost at its end (O(n)), and then the usual
-    iterations follow: the minimum reached is the one :func:`fit_ranges` reaches from ``start``.
+    ``evaluated`` point is ``start``. There the old rows' gradient is -H s (H their Hessian, s the Newton
+    step from ``evaluated`` to ``warm.point``), so the first Newton step needs the sums of the new rows
+    only: O(new rows) instead of O(n), the same step as a cold start's to rounding. The step is still
+    checked by the cost at its end (O(n)), and then the usual iterations follow.
+
+    Converged: a step below ``step_tolerance``, or a Newton step after a whole one that it is less than a
+    tenth of, with ``length³ / previous² <= step_tolerance`` (quadratic convergence: the next step, and so
+    the returned point's distance from the minimum, is about that small).
     """
     xy, weights = ranges.stacked()
     measured = ranges.ranges
@@ -118,8 +125,11 @@ def solve_ranges(start: np.ndarray, ranges: RangeArrays, prior_mean: np.ndarray 
         ex, ey = px - mx, py - my
         return pxx * ex * ex + 2.0 * pxy * ex * ey + pyy * ey * ey
 
+    passes = [0]  # over all the rows
+
     def evaluate(px: float, py: float, lo: int = 0) -> tuple[np.ndarray, np.ndarray, np.ndarray, float]:
         """(delta (2, k), distances, weighted residuals, range cost) of rows lo.. at (px, py)."""
+        passes[0] += lo == 0
         delta = np.array([[px], [py]]) - xy[:, lo:]
         square = delta * delta
         d = np.sqrt(square[0] + square[1])  # np.hypot is twice as slow, and no range comes near overflow
@@ -129,6 +139,7 @@ def solve_ranges(start: np.ndarray, ranges: RangeArrays, prior_mean: np.ndarray 
     def sums(delta: np.ndarray, d: np.ndarray, wres: np.ndarray,
              lo: int = 0) -> tuple[float, float, float, float, float, np.ndarray]:
         """Halved gradient (gx, gy) and exact Hessian (hxx, hxy, hyy) of the range rows lo.., and 1 / d."""
+        passes[0] += lo == 0
         if d.min() > _MIN_DISTANCE:
             inv = 1.0 / d
         else:  # zero Jacobian where the direction is undefined, as the factors do
@@ -143,6 +154,7 @@ def solve_ranges(start: np.ndarray, ranges: RangeArrays, prior_mean: np.ndarray 
         return gx, gy, hxx + curv, hxy, hyy + curv, inv
 
     def information(delta: np.ndarray, inv: np.ndarray, lo: int = 0) -> tuple[float, float, float]:
+        passes[0] += lo == 0
         (ixx, ixy), (_, iyy) = ((delta * (weights[lo:] * inv * inv)) @ delta.T).tolist()
         return ixx, ixy, iyy
 
@@ -199,7 +211,8 @@ def solve_ranges(start: np.ndarray, ranges: RangeArrays, prior_mean: np.ndarray 
                 if info_at is None:
                     ixx, ixy, iyy = information(delta, inv)
                     info_at = (ixx + pxx, ixy + pxy, iyy + pyy)
-                return RangeFit(np.array([px + step_x, py + step_y]), True, n, np.array([px, py]), f, full, info_at)
+                return RangeFit(np.array([px + step_x, py + step_y]), True, n, np.array([px, py]), f, full, info_at,
+                                passes[0])
             # Within a micrometre of the minimum, the decrease of a large-residual cost drowns in
             # rounding: accept a step no worse to rounding (Newton's steps then shrink quadratically).
             slack = 1e-13 * abs(f) if length < 1e-6 else 0.0
@@ -222,8 +235,8 @@ def solve_ranges(start: np.ndarray, ranges: RangeArrays, prior_mean: np.ndarray 
                 f += prior_cost(px, py)
             continue
         if not moved:  # no descent along either step: at the minimum to rounding, or degenerate
-            return RangeFit(np.array([px, py]), False, n, np.array([px, py]), f, hessian_at, None)
-    return RangeFit(np.array([px, py]), False, n, np.array([px, py]), f, hessian_at, None)
+            return RangeFit(np.array([px, py]), False, n, np.array([px, py]), f, hessian_at, None, passes[0])
+    return RangeFit(np.array([px, py]), False, n, np.array([px, py]), f, hessian_at, None, passes[0])
 
 
 class BatchBackend(FactorGraphBackend):

@@ -543,6 +543,7 @@ def test_a_warm_started_solve_reaches_the_cold_solve_minimum_with_its_sums():
     warm = solve_ranges(old.evaluated, arrays(401), *prior, warm=old)
     cold = solve_ranges(old.point, arrays(401), *prior)
     assert warm.converged and cold.converged and warm.count == 401
+    assert warm.passes <= 3 < cold.passes  # the warm step cost no pass over the old rows
     assert not np.allclose(warm.point, old.point, atol=1e-6)  # the new row did move the minimum
     np.testing.assert_allclose(warm.point, cold.point, atol=1e-9)
     np.testing.assert_allclose(warm.information, cold.information, rtol=1e-5)
