@@ -111,6 +111,9 @@ def solve_ranges(start: np.ndarray, ranges: RangeArrays, prior_mean: np.ndarray 
     tenth of, with ``length³ / previous² <= step_tolerance`` (quadratic convergence: the next step, and so
     the returned point's distance from the minimum, is about that small).
     """
+    # Written out rather than built on factor_graph.range_gaussian (whose G + M is the same exact Hessian):
+    # the line search needs the cost alone, the warm start the sums of the new rows alone, and this runs
+    # on every update.
     xy, weights = ranges.stacked()
     measured = ranges.ranges
     n = len(measured)
@@ -125,11 +128,12 @@ def solve_ranges(start: np.ndarray, ranges: RangeArrays, prior_mean: np.ndarray 
         ex, ey = px - mx, py - my
         return pxx * ex * ex + 2.0 * pxy * ex * ey + pyy * ey * ey
 
-    passes = [0]  # over all the rows
+    passes = 0  # over all the rows
 
     def evaluate(px: float, py: float, lo: int = 0) -> tuple[np.ndarray, np.ndarray, np.ndarray, float]:
         """(delta (2, k), distances, weighted residuals, range cost) of rows lo.. at (px, py)."""
-        passes[0] += lo == 0
+        nonlocal passes
+        passes += lo == 0
         delta = np.array([[px], [py]]) - xy[:, lo:]
         square = delta * delta
         d = np.sqrt(square[0] + square[1])  # np.hypot is twice as slow, and no range comes near overflow
@@ -139,7 +143,8 @@ def solve_ranges(start: np.ndarray, ranges: RangeArrays, prior_mean: np.ndarray 
     def sums(delta: np.ndarray, d: np.ndarray, wres: np.ndarray,
              lo: int = 0) -> tuple[float, float, float, float, float, np.ndarray]:
         """Halved gradient (gx, gy) and exact Hessian (hxx, hxy, hyy) of the range rows lo.., and 1 / d."""
-        passes[0] += lo == 0
+        nonlocal passes
+        passes += lo == 0
         if d.min() > _MIN_DISTANCE:
             inv = 1.0 / d
         else:  # zero Jacobian where the direction is undefined, as the factors do
@@ -154,7 +159,8 @@ def solve_ranges(start: np.ndarray, ranges: RangeArrays, prior_mean: np.ndarray 
         return gx, gy, hxx + curv, hxy, hyy + curv, inv
 
     def information(delta: np.ndarray, inv: np.ndarray, lo: int = 0) -> tuple[float, float, float]:
-        passes[0] += lo == 0
+        nonlocal passes
+        passes += lo == 0
         (ixx, ixy), (_, iyy) = ((delta * (weights[lo:] * inv * inv)) @ delta.T).tolist()
         return ixx, ixy, iyy
 
@@ -212,7 +218,7 @@ def solve_ranges(start: np.ndarray, ranges: RangeArrays, prior_mean: np.ndarray 
                     ixx, ixy, iyy = information(delta, inv)
                     info_at = (ixx + pxx, ixy + pxy, iyy + pyy)
                 return RangeFit(np.array([px + step_x, py + step_y]), True, n, np.array([px, py]), f, full, info_at,
-                                passes[0])
+                                passes)
             # Within a micrometre of the minimum, the decrease of a large-residual cost drowns in
             # rounding: accept a step no worse to rounding (Newton's steps then shrink quadratically).
             slack = 1e-13 * abs(f) if length < 1e-6 else 0.0
@@ -235,8 +241,8 @@ def solve_ranges(start: np.ndarray, ranges: RangeArrays, prior_mean: np.ndarray 
                 f += prior_cost(px, py)
             continue
         if not moved:  # no descent along either step: at the minimum to rounding, or degenerate
-            return RangeFit(np.array([px, py]), False, n, np.array([px, py]), f, hessian_at, None, passes[0])
-    return RangeFit(np.array([px, py]), False, n, np.array([px, py]), f, hessian_at, None, passes[0])
+            return RangeFit(np.array([px, py]), False, n, np.array([px, py]), f, hessian_at, None, passes)
+    return RangeFit(np.array([px, py]), False, n, np.array([px, py]), f, hessian_at, None, passes)
 
 
 class BatchBackend(FactorGraphBackend):
@@ -297,9 +303,10 @@ class BatchBackend(FactorGraphBackend):
                 new.setdefault(spec.landmark_key, []).append(spec)
         return others, singles, new
 
-    def _views(self, new: dict[int, list[RangeSpec]]) -> dict[int, RangeArrays]:
-        """Every landmark's ranges, the new ones appended (uncommitted)."""
-        views = {key: buffer.view([]) for key, buffer in self._buffers.items()}
+    def _views(self, new: dict[int, list[RangeSpec]], every: bool = True) -> dict[int, RangeArrays]:
+        """The ranges of the landmarks in ``new`` with those appended (uncommitted), and with ``every``
+        those of the other landmarks too."""
+        views = {key: buffer.view([]) for key, buffer in self._buffers.items() if key not in new} if every else {}
         for key, group in new.items():
             views[key] = self._buffers.setdefault(key, RangeBuffer()).view(group)
         return views
@@ -347,7 +354,8 @@ class BatchBackend(FactorGraphBackend):
         Gauss-Newton information there, what gtsam's marginals give. If a fit did not converge or its
         information is near singular, LM and gtsam's marginals decide on the whole graph, as before."""
         others, _, new = self._split(factors, specs)
-        ranges = self._views(new)
+        ranges = self._views(new, every=False)
+        anchors = [key for key in values.keys() if gtsam.Symbol(key).chr() != ord("l")]
         fits: dict[int, RangeFit] = {}
         well_posed = True
         for key in new:
@@ -365,12 +373,12 @@ class BatchBackend(FactorGraphBackend):
             covariances = {key: _inverse(fit.information) for key, fit in fits.items()}
             iterations = 0
         else:  # LM over everything, from the fits so far; the marginals catch a rank-deficient system
+            ranges = self._views(new)
             graph = gtsam.NonlinearFactorGraph()
             graph.push_back(others)
             initial = gtsam.Values()
-            for key in values.keys():
-                if gtsam.Symbol(key).chr() != ord("l"):
-                    initial.insert(key, values.atPose2(key))  # the anchor
+            for key in anchors:
+                initial.insert(key, values.atPose2(key))
             for key in self._result.keys():
                 initial.insert(key, self._result.atPose2(key))
             for key, arrays in ranges.items():
@@ -388,9 +396,8 @@ class BatchBackend(FactorGraphBackend):
         self._others = others
         for key, arrays in ranges.items():
             self._buffers[key].commit(len(arrays))
-        for key in values.keys():
-            if gtsam.Symbol(key).chr() != ord("l"):
-                self._result.insert(key, values.atPose2(key))
+        for key in anchors:
+            self._result.insert(key, values.atPose2(key))
         self._points.update(points)
         self._covariances.update(covariances)
         for key in points:

@@ -287,10 +287,6 @@ class RangeArrays:
     weights: np.ndarray | None = None
     xy: np.ndarray | None = None
 
-    @classmethod
-    def empty(cls) -> RangeArrays:
-        return cls(np.empty(0), np.empty(0), np.empty(0), np.empty(0))
-
     def __len__(self) -> int:
         return len(self.ranges)
 
@@ -327,8 +323,7 @@ class RangeBuffer:
             rows = np.array([(sp.sensor[0], sp.sensor[1], sp.range, sp.sigma) for sp in specs], dtype=float).T
             self._data[:4, self.count:n] = rows
             self._data[4, self.count:n] = 1.0 / (rows[3] * rows[3])
-        d = self._data
-        return RangeArrays(d[0, :n], d[1, :n], d[2, :n], d[3, :n], weights=d[4, :n], xy=d[:2, :n])
+        return self._arrays(0, n)
 
     def commit(self, count: int) -> None:
         self.count = count
@@ -337,9 +332,11 @@ class RangeBuffer:
         """Append and commit ``specs``; the appended ranges alone."""
         start = self.count
         self.commit(len(self.view(specs)))
-        d = self._data
-        return RangeArrays(d[0, start:self.count], d[1, start:self.count], d[2, start:self.count],
-                           d[3, start:self.count], weights=d[4, start:self.count], xy=d[:2, start:self.count])
+        return self._arrays(start, self.count)
+
+    def _arrays(self, lo: int, hi: int) -> RangeArrays:
+        d = self._data[:, lo:hi]
+        return RangeArrays(d[0], d[1], d[2], d[3], weights=d[4], xy=d[:2])
 
 
 def _geometry(ranges: RangeArrays, point: np.ndarray, scale: float, offset: float
@@ -416,7 +413,6 @@ class LandmarkState:
     landmark: LandmarkId
     index: int
     waiting: list[tuple[RangeMeasurement, Any, RangeSpec | None]] = field(default_factory=list)
-    waiting_rows: list[tuple[float, float, float, float]] = field(default_factory=list)  # sx, sy, range, sigma
     in_graph: bool = False       # L(j) is a variable of the solver
     pending: bool = False        # L(j) and its factors are queued for the next commit
     count: int = 0               # measurements received
@@ -647,8 +643,6 @@ class FactorGraphBackend(Backend):
             self._queue(factor, spec)
         else:
             state.waiting.append((m, factor, spec))
-            sx, sy = m.sensor_xy
-            state.waiting_rows.append((sx, sy, m.range, m.sigma))
             self._try_initialise(state)
 
     def _try_initialise(self, state: LandmarkState) -> None:
@@ -657,7 +651,7 @@ class FactorGraphBackend(Backend):
         if n < 3 or (n > 64 and n % max(1, n // 32) != 0):
             return
         state.attempts += 1
-        rows = np.array(state.waiting_rows)
+        rows = np.array([(*w[0].sensor_xy, w[0].range, w[0].sigma) for w in state.waiting])
         sensors, ranges, weights = rows[:, :2], rows[:, 2], 1.0 / rows[:, 3] ** 2
         result = multilaterate(sensors, ranges, weights, min_spread=self.config["min_spread"],
                                max_condition=self.config["max_condition"])
@@ -675,7 +669,7 @@ class FactorGraphBackend(Backend):
             self._calibration_in_graph = True
         for _, factor, spec in state.waiting:
             self._queue(factor, spec)
-        state.waiting, state.waiting_rows = [], []
+        state.waiting = []
         state.pending = True
 
     def _flush(self) -> None:
