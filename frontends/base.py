@@ -4,21 +4,13 @@ from __future__ import annotations
 
 from abc import ABC, abstractmethod
 from collections.abc import Sequence
-from dataclasses import dataclass
 
 import numpy as np
 
 from mono_ssl.registry import Configurable
-from mono_ssl.types import RangeEstimate
+from mono_ssl.types import RangeEstimate, SegmentContext
 
-
-@dataclass(frozen=True)
-class SegmentContext:
-    """What the pipeline knows about a segment besides its audio: its centre ``time`` (s) and the
-    sensor's global ``sensor_position`` (m) there. Learned front-ends ignore it; the oracle uses it."""
-
-    time: float
-    sensor_position: tuple[float, float] | None = None
+__all__ = ["RangeFrontend", "SegmentContext"]
 
 
 class RangeFrontend(Configurable, ABC):

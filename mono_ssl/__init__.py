@@ -14,7 +14,7 @@ from .errors import (
     UserError,
 )
 from .registry import build_backend, build_frontend, register
-from .types import Estimate, RangeEstimate, RangeMeasurement
+from .types import PSEUDORANGE, RANGE, Estimate, RangeEstimate, RangeMeasurement, SegmentContext
 
 __version__ = "0.1.0"
 
@@ -26,9 +26,12 @@ __all__ = [
     "MeasurementError",
     "MonoSSLError",
     "OnlineLocalizer",
+    "PSEUDORANGE",
+    "RANGE",
     "Param",
     "RangeEstimate",
     "RangeMeasurement",
+    "SegmentContext",
     "UnknownLandmarkError",
     "UserError",
     "build_backend",

@@ -27,7 +27,7 @@ from typing import Any
 import numpy as np
 
 from .errors import MeasurementError, MonoSSLError
-from .types import Estimate, LandmarkId, RangeMeasurement, finite_float
+from .types import RANGE, Estimate, LandmarkId, RangeMeasurement, SegmentContext, finite_float
 
 
 @dataclass
@@ -248,8 +248,6 @@ class RangeStream:
         self.stats.without_pose += 1
 
     def _drain(self) -> list[RangeMeasurement]:
-        from frontends.base import SegmentContext
-
         out: list[RangeMeasurement] = []
         times = self._pose_times
         while self._pending:
@@ -300,7 +298,8 @@ class RangeStream:
                     raise MeasurementError(f"the front-end returned {type(result).__name__}; expected a "
                                            f"RangeEstimate or None")
                 out.append(RangeMeasurement(seg.centre, pose, result.range, result.sigma,
-                                            sensor_offset=self.sensor_offset, landmark=self.landmark))
+                                            sensor_offset=self.sensor_offset, landmark=self.landmark,
+                                            kind=getattr(result, "kind", RANGE)))
                 self.stats.measured += 1
         self._trim_poses()
         return out

@@ -17,6 +17,18 @@ from .errors import MeasurementError
 
 LandmarkId = int | str
 
+#: What a measured value means (``RangeMeasurement.kind``, ``RangeEstimate.kind``):
+#:
+#: * ``range``: a distance, ``measured = scale * d + offset + noise`` with ``d`` the horizontal (2-D)
+#:   sensor-landmark distance (scale 1 and offset 0 unless a backend estimates them);
+#: * ``pseudorange``: a time of flight in metres on an unsynchronised clock,
+#:   ``measured = sqrt(d² + Δh²) + b + β (t - t₀) + noise``: the 3-D distance (``Δh`` the landmark-sensor
+#:   height difference), plus the clock's offset ``b`` (m) and drift ``β`` (m/s) since the landmark's
+#:   first pseudo-range at ``t₀``, each unknown and estimated per landmark by the backends.
+RANGE = "range"
+PSEUDORANGE = "pseudorange"
+MEASUREMENT_KINDS = (RANGE, PSEUDORANGE)
+
 
 def _finite_tuple(name: str, value: Any, length: int) -> tuple[float, ...]:
     try:
@@ -47,6 +59,12 @@ def _check_landmark(value: Any) -> LandmarkId:
     return int(value) if isinstance(value, np.integer) else value
 
 
+def _check_kind(value: Any) -> str:
+    if value not in MEASUREMENT_KINDS:
+        raise MeasurementError(f"kind must be one of {', '.join(map(repr, MEASUREMENT_KINDS))}, got {value!r}")
+    return str(value)
+
+
 def _frozen_array(value: Any, shape: tuple[int, ...]) -> np.ndarray:
     arr = np.array(value, dtype=float)  # a copy: callers cannot mutate it afterwards
     if arr.shape != shape:
@@ -61,7 +79,9 @@ class RangeMeasurement:
 
     ``robot_pose`` is the robot's ``(x, y, theta)`` in the global frame at ``time`` (s, m, rad);
     ``sensor_offset`` is the sensor's ``(x, y)`` in the robot frame (the paper's p_M, eq. 2);
-    ``range`` and ``sigma`` (its standard deviation) are in metres.
+    ``range`` and ``sigma`` (its standard deviation) are in metres; ``kind`` says which measurement model
+    ``range`` follows (:data:`RANGE` or :data:`PSEUDORANGE`, see :data:`MEASUREMENT_KINDS`). A pseudo-range
+    may be negative (the clock offset is arbitrary); a range may not.
     """
 
     time: float
@@ -70,14 +90,17 @@ class RangeMeasurement:
     sigma: float
     sensor_offset: tuple[float, float] = (0.0, 0.0)
     landmark: LandmarkId = 0
+    kind: str = RANGE
 
     def __post_init__(self) -> None:
         set_ = object.__setattr__
         set_(self, "time", finite_float("time", self.time))
         set_(self, "robot_pose", _finite_tuple("robot_pose", self.robot_pose, 3))
         set_(self, "sensor_offset", _finite_tuple("sensor_offset", self.sensor_offset, 2))
+        kind = self.kind if self.kind is RANGE else _check_kind(self.kind)
+        set_(self, "kind", kind)
         rng = finite_float("range", self.range)
-        if rng < 0.0:
+        if rng < 0.0 and kind == RANGE:
             raise MeasurementError(f"range must be >= 0 m, got {rng!r}")
         set_(self, "range", rng)
         try:
@@ -129,17 +152,32 @@ class Estimate:
 
 @dataclass(frozen=True)
 class RangeEstimate:
-    """A front-end's output for one audio segment: ``range`` and its standard deviation ``sigma`` (m)."""
+    """A front-end's output for one audio segment: ``range`` and its standard deviation ``sigma`` (m), and
+    the measurement model it follows (``kind``, as :attr:`RangeMeasurement.kind`)."""
 
     range: float
     sigma: float
+    kind: str = RANGE
 
     def __post_init__(self) -> None:
+        kind = _check_kind(self.kind)
+        object.__setattr__(self, "kind", kind)
         rng = finite_float("range", self.range)
-        if rng < 0.0:
+        if rng < 0.0 and kind == RANGE:
             raise MeasurementError(f"range must be >= 0 m, got {rng!r}")
         sigma = finite_float("sigma", self.sigma)
         if sigma <= 0.0:
             raise MeasurementError(f"sigma must be > 0 m, got {sigma!r}")
         object.__setattr__(self, "range", rng)
         object.__setattr__(self, "sigma", sigma)
+
+
+@dataclass(frozen=True)
+class SegmentContext:
+    """What the pipeline knows about a segment besides its audio: its centre ``time`` (s, on the
+    microphone's clock: sample ``n`` of a stream is at ``t0 + n / fs``) and the sensor's global
+    ``sensor_position`` (m) there. Learned front-ends ignore it; the oracle and the time-of-arrival
+    front-end use it."""
+
+    time: float
+    sensor_position: tuple[float, float] | None = None
