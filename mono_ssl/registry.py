@@ -31,6 +31,7 @@ _BUILTIN: dict[str, dict[str, str]] = {
         "oracle": "frontends.oracle:OracleFrontend",
         "neural": "frontends.neural:NeuralFrontend",
         "seldnet": "frontends.neural:SeldNetFrontend",
+        "toa": "frontends.toa:ToaFrontend",
     },
 }
 _REGISTERED: dict[str, dict[str, Any]] = {kind: {} for kind in KINDS}
