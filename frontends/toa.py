@@ -23,8 +23,9 @@ or a pause in the segments longer than ``reacquire_after`` s, re-acquire. **Unwr
 so the tracked lag ``L`` is continuous; a fresh front-end reports its first segment's ``λ`` itself.
 
 **Coherent averaging**: the correlation is averaged over the segments that together cover the last
-``periods`` chirp periods (with 0.2 s segments of a 0.1 s chirp, ``periods: 4`` averages three segments), each older one first shifted by ``v Δt`` (``Δt`` its age) so that a moving robot does not smear
-the peak; a pause or a rejected segment restarts the average.
+``periods`` chirp periods (with 0.2 s segments of a 0.1 s chirp, ``periods: 4`` averages three
+segments), each older one first shifted by ``v Δt`` (``Δt`` its age) so that a moving robot does not
+smear the peak; a pause or a rejected segment restarts the average.
 
 **Sub-sample refinement**: the envelope is evaluated on a 1/8-sample grid over ±1 sample around the
 integer peak straight from the spectrum (``a(τ₀ + δ) = Σ_f 2 C(f) e^{2πi f (τ₀ + δ) / N}``) and a parabola
@@ -112,7 +113,8 @@ class ToaFrontend(RangeFrontend):
     }
 
     def __init__(self, period: float = 0.1, f0: float = 0.0, f1: float = 8000.0, speed_of_sound: float = 343.0,
-                 periods: int = 4, threshold_db: float = 20.0, track_threshold_db: float = 10.0, search_ms: float = 30.0, track_window: float = 1.0,
+                 periods: int = 4, threshold_db: float = 20.0, track_threshold_db: float = 10.0,
+                 search_ms: float = 30.0, track_window: float = 1.0,
                  max_misses: int = 3, reacquire_after: float = 1.0, sigma_floor: float = 0.002,
                  silence_level: float = 1e-5, clip_fraction: float = 0.05) -> None:
         n = period * MODEL_FS
