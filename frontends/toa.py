@@ -13,29 +13,40 @@ segment's correlation is on one time axis whatever its start. The correlation's 
 (a sine and a cosine sweep give the same envelope).
 
 **Acquisition** takes the earliest local maximum of the envelope that is ``threshold_db`` above the
-envelope's median (the folded tail and the noise) within ``search_ms`` before the main peak: the direct
-path is the first arrival, not always the strongest. **Tracking** then predicts the next arrival from
+envelope's median (the folded tail and the noise) and at most ``peak_ratio_db`` below the main peak,
+within ``search_ms`` before it: the direct path is the first arrival, not always the strongest. The
+candidates are read off the envelope of the correlation tapered by a Hann window over the chirp's band,
+whose sidelobes (about −31 dB) do not pass for arrivals. **Tracking** then predicts the next arrival from
 the last one and its rate of change (``v``, samples per second: the robot's radial speed and the
 clock drift) and takes the envelope's maximum within ``track_window`` samples of the prediction;
 one that falls below ``track_threshold_db`` or outside the window is a miss, and ``max_misses`` misses in a row,
 or a pause in the segments longer than ``reacquire_after`` s, re-acquire. **Unwrapping**: the arrival lag
 ``λ ∈ [0, N)`` is continued across the period boundary by the multiple of ``N`` nearest the prediction,
-so the tracked lag ``L`` is continuous; a fresh front-end reports its first segment's ``λ`` itself.
+so the tracked lag ``L`` is continuous, across re-acquisitions too; a fresh front-end (or one after
+:meth:`reset`) reports its first segment's ``λ`` itself.
 
 **Coherent averaging**: the correlation is averaged over the segments that together cover the last
 ``periods`` chirp periods (with 0.2 s segments of a 0.1 s chirp, ``periods: 4`` averages three
 segments), each older one first shifted by ``v Δt`` (``Δt`` its age) so that a moving robot does not
 smear the peak; a pause or a rejected segment restarts the average.
 
-**Sub-sample refinement**: the envelope is evaluated on a 1/8-sample grid over ±1 sample around the
-integer peak straight from the spectrum (``a(τ₀ + δ) = Σ_f 2 C(f) e^{2πi f (τ₀ + δ) / N}``) and a parabola
-through the three grid points at its maximum gives ``τ̂``.
+**Sub-sample refinement**: the envelope is evaluated straight from the spectrum
+(``a(τ₀ + δ) = Σ_f 2 C(f) e^{2πi f (τ₀ + δ) / N} / N``) on a 1/4-sample grid over the search window, then on
+a 1/16-sample grid around that maximum, and a parabola through the three points at the finer maximum
+gives ``τ̂``.
 
 **Sigma**: the delay's standard deviation from the envelope's curvature and the correlation's noise,
 ``σ_τ = σ_n / (A w)``, with ``A`` the peak, ``w² = -|a|²'' / (2 |a|²)`` its curvature (1/samples²) and
 ``σ_n`` the noise sigma of the correlation's real part, ``median |Re a| / 0.6745`` (the reverberant tail
 counts as noise, which makes it conservative), combined with ``sigma_floor``:
 ``σ = sqrt((c σ_τ / fs)² + sigma_floor²)`` m.
+
+**Range-Doppler coupling**: a microphone moving at radial speed ``v`` hears the sweep time-scaled by
+``1 + v/c``: a frequency shift of about ``f_c v / c`` (``f_c = (f0 + f1) / 2``), which the matched filter of a
+linear sweep (rate ``k = (f1 - f0) / P``) reads as a delay shift of ``(dτ/dt) f_c / k``: an approaching
+microphone's higher frequencies come from later in the sweep, so the arrival looks early (5 cm at 1 m/s
+for the 0-8 kHz, 0.1 s chirp). With ``doppler_correction`` the reported lag subtracts ``(dL/dt) f_c / k``,
+from the tracked rate ``v`` (a clock drift scales the sweep the same way and is corrected alike).
 
 The result is :class:`~mono_ssl.types.RangeEstimate` ``(ρ = c L / fs, σ, kind="pseudorange")``: the
 3-D source-microphone distance plus the source's unknown clock offset and drift, which the backends
@@ -62,8 +73,21 @@ from .base import RangeFrontend
 #: Gain of the arrival-rate tracker: each new rate measurement moves the rate this fraction of the way.
 RATE_GAIN = 0.3
 
-#: Sub-sample refinement grid: this many points per sample over ±1 sample around the integer peak.
-REFINE_STEPS = 8
+#: Acquisition: samples next to the main peak that belong to its own lobe (on the tapered envelope).
+MAIN_LOBE = 4
+
+#: Sub-sample refinement: a coarse grid of this many points per sample over the search window, then a
+#: fine one of ``FINE_STEPS`` points each side within one coarse step of its maximum.
+COARSE_STEPS = 4
+FINE_STEPS = 4
+
+#: The first segment after an acquisition looks for the arrival this many samples either side of the last
+#: one (a radial speed of up to 1.7 m/s at 0.1 s hops), later ones ``track_window`` around the prediction.
+FIRST_STEP_WINDOW = 8
+
+#: Tracked updates after an acquisition before older segments join the average (the arrival's rate,
+#: which aligns them, is not known before).
+RATE_SETTLE = 3
 
 
 def _at_least_one(x: Any) -> bool:
@@ -95,9 +119,11 @@ class ToaFrontend(RangeFrontend):
                               "median, dB", check=positive, check_doc="> 0"),
         "track_threshold_db": Param(10.0, "float", "tracking: the tracked arrival must stand this far above "
                                     "the envelope's median, dB", check=positive, check_doc="> 0"),
+        "peak_ratio_db": Param(20.0, "float", "acquisition: a first arrival may be this much weaker than the "
+                               "strongest, dB", check=positive, check_doc="> 0"),
         "search_ms": Param(30.0, "float", "acquisition: how far before the main peak to look for the first "
                            "arrival, ms", check=lambda x: x >= 0, check_doc=">= 0"),
-        "track_window": Param(1.0, "float", "tracking: half-width of the search around the predicted "
+        "track_window": Param(2.0, "float", "tracking: half-width of the search around the predicted "
                               "arrival, samples", check=positive, check_doc="> 0"),
         "max_misses": Param(3, "int", "tracking: misses in a row before re-acquiring", check=_at_least_one,
                             check_doc=">= 1"),
@@ -106,6 +132,8 @@ class ToaFrontend(RangeFrontend):
         "sigma_floor": Param(0.002, "float", "added in quadrature to the stated sigma, m (model errors: "
                              "nearby reflections, the microphone's and loudspeaker's own responses)",
                              check=positive, check_doc="> 0"),
+        "doppler_correction": Param(True, "bool", "remove the linear sweep's range-Doppler coupling (the peak of "
+                                    "a time-compressed chirp moves by its Doppler shift over the sweep rate)"),
         "silence_level": Param(1e-5, "float", "peak amplitude below which a segment is silence",
                                check=positive, check_doc="> 0"),
         "clip_fraction": Param(0.05, "float", "fraction of samples at the peak above which a segment is "
@@ -114,9 +142,9 @@ class ToaFrontend(RangeFrontend):
 
     def __init__(self, period: float = 0.1, f0: float = 0.0, f1: float = 8000.0, speed_of_sound: float = 343.0,
                  periods: int = 4, threshold_db: float = 20.0, track_threshold_db: float = 10.0,
-                 search_ms: float = 30.0, track_window: float = 1.0,
+                 peak_ratio_db: float = 20.0, search_ms: float = 30.0, track_window: float = 2.0,
                  max_misses: int = 3, reacquire_after: float = 1.0, sigma_floor: float = 0.002,
-                 silence_level: float = 1e-5, clip_fraction: float = 0.05) -> None:
+                 doppler_correction: bool = True, silence_level: float = 1e-5, clip_fraction: float = 0.05) -> None:
         n = period * MODEL_FS
         if abs(n - round(n)) > 1e-6 or round(n) < 16:
             raise ConfigError(f"<config>: key 'period' of type 'toa' must be a whole number (>= 16) of samples "
@@ -130,11 +158,14 @@ class ToaFrontend(RangeFrontend):
         self.periods = int(periods)
         self.threshold = 10.0 ** (float(threshold_db) / 20.0)
         self.track_threshold = 10.0 ** (float(track_threshold_db) / 20.0)
+        self.peak_ratio = 10.0 ** (float(peak_ratio_db) / 20.0)
         self.search = int(round(float(search_ms) * 1e-3 * MODEL_FS))
         self.track_window = float(track_window)
         self.max_misses = int(max_misses)
         self.reacquire_after = float(reacquire_after)
         self.sigma_floor = float(sigma_floor)
+        # range-Doppler coupling of a linear sweep: the peak moves by (dτ/dt) f_c / k seconds
+        self._coupling = (0.5 * (self.f0 + self.f1) * self.period / (self.f1 - self.f0)) if doppler_correction else 0.0
         self.checks = SegmentChecks(silence_level=silence_level, clip_fraction=clip_fraction, min_samples=self.n)
         spectrum = np.fft.rfft(chirp_period(MODEL_FS, self.f0, self.f1, self.period))
         self._template = np.conj(spectrum)
@@ -143,9 +174,15 @@ class ToaFrontend(RangeFrontend):
         self._analytic_weight[0] = 1.0
         if self.n % 2 == 0:
             self._analytic_weight[-1] = 1.0
-        grid = np.arange(-REFINE_STEPS, REFINE_STEPS + 1) / REFINE_STEPS
-        self._grid = grid
-        self._refine = np.exp(2j * np.pi * np.outer(grid, self._bins) / self.n) / self.n
+        # A Hann taper over the chirp's band for acquisition: sidelobes of the correlation fall to ~-31 dB.
+        freqs = np.arange(len(spectrum)) * MODEL_FS / self.n
+        inside = (freqs >= self.f0) & (freqs <= self.f1)
+        self._taper = np.where(inside, 0.5 - 0.5 * np.cos(2 * np.pi * (freqs - self.f0) / (self.f1 - self.f0)), 0.0)
+        half = math.ceil(self.track_window * COARSE_STEPS) + 1
+        self._coarse_grid = np.arange(-half, half + 1) / COARSE_STEPS
+        self._coarse = np.exp(2j * np.pi * np.outer(self._coarse_grid, self._bins) / self.n) / self.n
+        self._fine_grid = np.arange(-FINE_STEPS, FINE_STEPS + 1) / (FINE_STEPS * COARSE_STEPS)
+        self._fine = np.exp(2j * np.pi * np.outer(self._fine_grid, self._bins) / self.n) / self.n
         self._roots = np.exp(-2j * np.pi * np.arange(self.n) / self.n)
         self.reset()
 
@@ -153,10 +190,12 @@ class ToaFrontend(RangeFrontend):
     def reset(self) -> None:
         """Forget the track and the averaging history (the next segment acquires afresh)."""
         self._history: deque[tuple[float, np.ndarray]] = deque()
-        self._lag: float | None = None  # tracked, unwrapped arrival lag (samples) at self._time
+        self._lag: float | None = None  # last unwrapped arrival lag (samples) at self._time
+        self._locked = False  # tracking (else the next segment acquires, unwrapped against self._lag)
         self._time = -math.inf  # time of the tracked lag
         self._last_segment = -math.inf
         self._rate = 0.0  # samples per second
+        self._settled = 0  # rate measurements since the last acquisition
         self._misses = 0
         self.acquisitions = 0
         self.misses = 0
@@ -164,7 +203,7 @@ class ToaFrontend(RangeFrontend):
     @property
     def tracking(self) -> bool:
         """True while an arrival is tracked."""
-        return self._lag is not None
+        return self._locked
 
     # ------------------------------------------------------------------ RangeFrontend
     def estimate(self, audio: np.ndarray, fs: int, context: SegmentContext | None = None) -> RangeEstimate | None:
@@ -184,30 +223,34 @@ class ToaFrontend(RangeFrontend):
             raise MeasurementError(f"segment times must increase: t={t_centre:.6f} s after "
                                    f"t={self._last_segment:.6f} s")
         if t_centre - self._last_segment > self.reacquire_after:
-            self._lag = None
+            self._locked = False
             self._history.clear()
         self._last_segment = t_centre
         spectrum = self._correlation(segment, t_centre - 0.5 * len(segment) / MODEL_FS)
         averaged = self._average(t_centre, spectrum, len(segment) / MODEL_FS)
-        found = self._track(averaged, t_centre) if self._lag is not None else None
+        found = self._track(averaged, t_centre) if self._locked else None
         if found is None:
-            if self._lag is not None:
+            if self._locked:
                 self._misses += 1
                 self.misses += 1
                 if self._misses < self.max_misses:
                     return None
             found = self._acquire(averaged, t_centre)
             if found is None:
-                self._drop(keep_track=False)
+                self._locked = False
+                self._history.clear()
                 return None
         lag, sigma_samples = found
-        if self._lag is not None and self._misses == 0:
+        if self._locked and self._misses == 0:
             rate = (lag - self._lag) / (t_centre - self._time)
-            self._rate += RATE_GAIN * (rate - self._rate)
-        self._lag, self._time, self._misses = lag, t_centre, 0
+            self._rate += (RATE_GAIN if self._settled else 1.0) * (rate - self._rate)
+            self._settled += 1
+        else:
+            self._settled = 0
+        self._lag, self._time, self._misses, self._locked = lag, t_centre, 0, True
         scale = self.speed_of_sound / MODEL_FS
         sigma = math.hypot(scale * sigma_samples, self.sigma_floor)
-        return RangeEstimate(scale * lag, sigma, kind=PSEUDORANGE)
+        return RangeEstimate(scale * (lag - self._coupling * self._rate), sigma, kind=PSEUDORANGE)
 
     def describe(self) -> dict[str, Any]:
         return {"type": self.type_name, "period_s": self.period, "f0_hz": self.f0, "f1_hz": self.f1,
@@ -217,11 +260,9 @@ class ToaFrontend(RangeFrontend):
     def _history_len(self) -> int:
         return len(self._history)
 
-    def _drop(self, keep_track: bool = True) -> None:
-        """A segment without a usable signal: the average restarts; the track survives unless told."""
+    def _drop(self) -> None:
+        """A segment without a usable signal: the average restarts; the track survives."""
         self._history.clear()
-        if not keep_track:
-            self._lag = None
 
     def _ramp(self, shift: float) -> np.ndarray:
         """``exp(-2πi f shift / N)`` on the rfft bins: a circular delay of ``shift`` samples."""
@@ -234,13 +275,22 @@ class ToaFrontend(RangeFrontend):
         return np.cumprod(step)
 
     def _correlation(self, segment: np.ndarray, t_first: float) -> np.ndarray:
-        """The segment's folded correlation spectrum with lag 0 at a period start of the microphone clock."""
+        """The segment's correlation spectrum, lag 0 at a period start of the microphone clock: each whole
+        period's, shifted by the tracked rate to the segment's centre (a moving robot does not smear two
+        arrivals into one), plus the leftover samples folded onto the first period."""
         n = self.n
-        whole = (len(segment) // n) * n
-        folded = segment[:whole].reshape(-1, n).sum(axis=0, dtype=np.float64)
+        periods = len(segment) // n
+        whole = periods * n
+        blocks = segment[:whole].reshape(periods, n).astype(np.float64)
         if whole < len(segment):
-            folded[:len(segment) - whole] += segment[whole:]
-        return np.fft.rfft(folded) * self._template * self._ramp((t_first * MODEL_FS) % n)
+            blocks[0, :len(segment) - whole] += segment[whole:]
+        spectra = np.fft.rfft(blocks, axis=1)
+        centre = 0.5 * len(segment) / MODEL_FS
+        if periods > 1 and self._rate != 0.0:
+            for i in range(periods):
+                age = centre - (i + 0.5) * self.period  # s before the segment's centre
+                spectra[i] *= self._ramp(self._rate * age)
+        return spectra.sum(axis=0) * self._template * self._ramp((t_first * MODEL_FS) % n)
 
     def _average(self, t_centre: float, spectrum: np.ndarray, window: float) -> np.ndarray:
         """The motion-compensated mean of the correlation spectra of the segments (``window`` s long) that
@@ -249,6 +299,8 @@ class ToaFrontend(RangeFrontend):
         history = self._history
         while history and t_centre - history[0][0] > span + 1e-6:
             history.popleft()
+        if self._settled < RATE_SETTLE:
+            history.clear()
         total = spectrum.copy()
         for t_old, old in history:
             total += old * self._ramp(self._rate * (t_centre - t_old))  # the arrival moved since then
@@ -266,16 +318,22 @@ class ToaFrontend(RangeFrontend):
         full[:len(spectrum)] = spectrum * self._analytic_weight
         return np.abs(np.fft.ifft(full))
 
-    def _refined(self, spectrum: np.ndarray, tau0: int, noise: float) -> tuple[float, float, float] | None:
-        """``(τ̂ in [0, N), peak amplitude, delay sigma in samples)`` near the integer lag ``tau0`` given the
-        correlation's noise sigma; None without a maximum within ±1 sample."""
-        weighted = spectrum * self._analytic_weight * self._ramp(-tau0)
-        power = np.abs(self._refine @ weighted) ** 2
-        i = int(np.argmax(power))
-        if i == 0 or i == len(power) - 1:
-            return None  # no maximum inside ±1 sample
-        y0, y1, y2 = float(power[i - 1]), float(power[i]), float(power[i + 1])
-        h = 1.0 / REFINE_STEPS
+    def _refined(self, spectrum: np.ndarray, tau0: float, noise: float) -> tuple[float, float, float] | None:
+        """``(τ̂ in [0, N), peak amplitude, delay sigma in samples)``: the envelope's maximum within
+        ``track_window`` samples of ``tau0``, given the correlation's noise sigma; None without one inside."""
+        weighted = spectrum * self._analytic_weight
+        centre = float(round(tau0 * COARSE_STEPS) / COARSE_STEPS)
+        coarse = np.abs(self._coarse @ (weighted * self._ramp(-centre))) ** 2
+        i = int(np.argmax(coarse))
+        if i == 0 or i == len(coarse) - 1:
+            return None  # no maximum inside the window
+        centre += self._coarse_grid[i]
+        power = np.abs(self._fine @ (weighted * self._ramp(-centre))) ** 2
+        j = int(np.argmax(power))
+        if j == 0 or j == len(power) - 1:
+            return None
+        y0, y1, y2 = float(power[j - 1]), float(power[j]), float(power[j + 1])
+        h = self._fine_grid[1] - self._fine_grid[0]
         denominator = y0 - 2.0 * y1 + y2
         if not denominator < 0.0:
             return None
@@ -283,7 +341,7 @@ class ToaFrontend(RangeFrontend):
         peak_power = y1 - 0.25 * (y0 - y2) * offset
         w2 = -denominator / (h * h) / (2.0 * peak_power)  # -(|a|²)'' / (2 |a|²), 1/samples²
         sigma = noise / math.sqrt(peak_power * w2) if w2 > 0 and peak_power > 0 else math.inf
-        tau = (tau0 + self._grid[i] + offset * h) % self.n
+        tau = (centre + self._fine_grid[j] + offset * h) % self.n
         return tau, math.sqrt(max(peak_power, 0.0)), sigma
 
     def _level(self, noise: float) -> float:
@@ -296,19 +354,25 @@ class ToaFrontend(RangeFrontend):
         floor = float(np.median(env))
         noise = floor / math.sqrt(2.0 * math.log(2.0))
         main = int(np.argmax(env))
-        level = self.threshold * floor
-        if not env[main] > level:
+        if not env[main] > self.threshold * floor:
             return None
+        # Candidates on the tapered envelope, whose sidelobes sit below the peak ratio: an arrival must
+        # stand above the floor and within `peak_ratio` of the main peak.
+        env = self._envelope(spectrum * self._taper)
+        main = int(np.argmax(env))
+        level = max(self.threshold * float(np.median(env)), env[main] / self.peak_ratio)
         n = self.n
         first = main
         # local maxima above the level within `search` samples before the main peak, earliest first
-        for back in range(self.search, 0, -1):
+        for back in range(self.search, MAIN_LOBE, -1):
             k = (main - back) % n
             value = env[k]
             if value > level and value >= env[(k - 1) % n] and value >= env[(k + 1) % n]:
                 first = k
                 break
         refined = self._refined(spectrum, first, noise)
+        if refined is None and first != main:  # a weak first arrival whose maximum the taper moved: look again
+            refined = self._refined(spectrum, (first + 1) % n, noise) or self._refined(spectrum, (first - 1) % n, noise)
         if refined is None:
             return None
         tau, _, sigma = refined
@@ -320,12 +384,18 @@ class ToaFrontend(RangeFrontend):
         assert self._lag is not None
         predicted = self._lag + self._rate * (t_centre - self._time)
         noise = self._noise(spectrum)
-        refined = self._refined(spectrum, int(round(predicted)) % self.n, noise)
+        start = predicted % self.n
+        if not self._settled:  # the rate is not known yet: the nearest peak within a wider window
+            env = self._envelope(spectrum * self._taper)
+            around = (int(round(start)) + np.arange(-FIRST_STEP_WINDOW, FIRST_STEP_WINDOW + 1)) % self.n
+            start = float(around[int(np.argmax(env[around]))])
+        refined = self._refined(spectrum, start, noise)
         if refined is None:
             return None
         tau, amplitude, sigma = refined
         lag = self._unwrap(tau, t_centre)
-        if abs(lag - predicted) > self.track_window or not amplitude > self._level(noise):
+        window = self.track_window if self._settled else FIRST_STEP_WINDOW + self.track_window
+        if abs(lag - predicted) > window or not amplitude > self._level(noise):
             return None
         return lag, sigma
 
