@@ -18,7 +18,8 @@ within ``search_ms`` before it: the direct path is the first arrival, not always
 candidates are read off the envelope of the correlation tapered by a Hann window over the chirp's band,
 whose sidelobes (about −31 dB) do not pass for arrivals. **Tracking** then predicts the next arrival from
 the last one and its rate of change (``v``, samples per second: the robot's radial speed and the
-clock drift) and takes the envelope's maximum within ``track_window`` samples of the prediction;
+clock drift; at acquisition from the segment's first and last periods, then smoothed from segment to
+segment) and takes the envelope's maximum within ``track_window`` samples of the prediction;
 one that falls below ``track_threshold_db`` or outside the window is a miss, and ``max_misses`` misses in a row,
 or a pause in the segments longer than ``reacquire_after`` s, re-acquire. **Unwrapping**: the arrival lag
 ``λ ∈ [0, N)`` is continued across the period boundary by the multiple of ``N`` nearest the prediction,
@@ -73,17 +74,23 @@ from .base import RangeFrontend
 #: Gain of the arrival-rate tracker: each new rate measurement moves the rate this fraction of the way.
 RATE_GAIN = 0.3
 
-#: Acquisition: samples next to the main peak that belong to its own lobe (on the tapered envelope).
-MAIN_LOBE = 4
+#: Acquisition: a first arrival is a local maximum at least this many samples before the main peak (any
+#: local maximum of the tapered envelope is a separate arrival: its sidelobes sit below the peak ratio).
+MAIN_LOBE = 1
 
 #: Sub-sample refinement: a coarse grid of this many points per sample over the search window, then a
 #: fine one of ``FINE_STEPS`` points each side within one coarse step of its maximum.
 COARSE_STEPS = 4
 FINE_STEPS = 4
 
-#: The first segment after an acquisition looks for the arrival this many samples either side of the last
-#: one (a radial speed of up to 1.7 m/s at 0.1 s hops), later ones ``track_window`` around the prediction.
-FIRST_STEP_WINDOW = 8
+#: Tracking and refinement: local maxima this much weaker than the strongest in the window are not
+#: arrivals (the untapered envelope's first sidelobes are at -13 dB), dB; as a power ratio.
+NEAR_PEAK_DB = 6.0
+NEAR_PEAK_POWER = 10.0 ** (-NEAR_PEAK_DB / 10.0)
+
+#: Acquisition: how far (samples) either side of the arrival each period's own peak is looked for to
+#: measure the arrival's rate (a radial speed of 1.7 m/s at 0.1 s periods).
+RATE_WINDOW = 8
 
 #: Tracked updates after an acquisition before older segments join the average (the arrival's rate,
 #: which aligns them, is not known before).
@@ -121,7 +128,7 @@ class ToaFrontend(RangeFrontend):
                                     "the envelope's median, dB", check=positive, check_doc="> 0"),
         "peak_ratio_db": Param(20.0, "float", "acquisition: a first arrival may be this much weaker than the "
                                "strongest, dB", check=positive, check_doc="> 0"),
-        "search_ms": Param(30.0, "float", "acquisition: how far before the main peak to look for the first "
+        "search_ms": Param(50.0, "float", "acquisition: how far before the main peak to look for the first "
                            "arrival, ms", check=lambda x: x >= 0, check_doc=">= 0"),
         "track_window": Param(2.0, "float", "tracking: half-width of the search around the predicted "
                               "arrival, samples", check=positive, check_doc="> 0"),
@@ -142,7 +149,7 @@ class ToaFrontend(RangeFrontend):
 
     def __init__(self, period: float = 0.1, f0: float = 0.0, f1: float = 8000.0, speed_of_sound: float = 343.0,
                  periods: int = 4, threshold_db: float = 20.0, track_threshold_db: float = 10.0,
-                 peak_ratio_db: float = 20.0, search_ms: float = 30.0, track_window: float = 2.0,
+                 peak_ratio_db: float = 20.0, search_ms: float = 50.0, track_window: float = 2.0,
                  max_misses: int = 3, reacquire_after: float = 1.0, sigma_floor: float = 0.002,
                  doppler_correction: bool = True, silence_level: float = 1e-5, clip_fraction: float = 0.05) -> None:
         n = period * MODEL_FS
@@ -195,6 +202,7 @@ class ToaFrontend(RangeFrontend):
         self._time = -math.inf  # time of the tracked lag
         self._last_segment = -math.inf
         self._rate = 0.0  # samples per second
+        self._periods_seen: tuple[np.ndarray, np.ndarray] = (np.zeros((0, 1)), np.zeros(1))
         self._settled = 0  # rate measurements since the last acquisition
         self._misses = 0
         self.acquisitions = 0
@@ -236,14 +244,21 @@ class ToaFrontend(RangeFrontend):
                 if self._misses < self.max_misses:
                     return None
             found = self._acquire(averaged, t_centre)
+            if found is not None and len(segment) >= 2 * self.n:
+                # Again on the segment's periods aligned with the rate just measured: at speed, the
+                # unaligned periods' arrivals are apart and the earlier of them is not the first arrival.
+                self._history.clear()
+                found = self._acquire(self._correlation(segment, t_centre - 0.5 * len(segment) / MODEL_FS),
+                                      t_centre) or found
             if found is None:
                 self._locked = False
                 self._history.clear()
                 return None
+            self.acquisitions += 1
         lag, sigma_samples = found
         if self._locked and self._misses == 0:
             rate = (lag - self._lag) / (t_centre - self._time)
-            self._rate += (RATE_GAIN if self._settled else 1.0) * (rate - self._rate)
+            self._rate += RATE_GAIN * (rate - self._rate)
             self._settled += 1
         else:
             self._settled = 0
@@ -290,7 +305,9 @@ class ToaFrontend(RangeFrontend):
             for i in range(periods):
                 age = centre - (i + 0.5) * self.period  # s before the segment's centre
                 spectra[i] *= self._ramp(self._rate * age)
-        return spectra.sum(axis=0) * self._template * self._ramp((t_first * MODEL_FS) % n)
+        ramp = self._template * self._ramp((t_first * MODEL_FS) % n)
+        self._periods_seen = (spectra, ramp)
+        return spectra.sum(axis=0) * ramp
 
     def _average(self, t_centre: float, spectrum: np.ndarray, window: float) -> np.ndarray:
         """The motion-compensated mean of the correlation spectra of the segments (``window`` s long) that
@@ -319,14 +336,19 @@ class ToaFrontend(RangeFrontend):
         return np.abs(np.fft.ifft(full))
 
     def _refined(self, spectrum: np.ndarray, tau0: float, noise: float) -> tuple[float, float, float] | None:
-        """``(τ̂ in [0, N), peak amplitude, delay sigma in samples)``: the envelope's maximum within
-        ``track_window`` samples of ``tau0``, given the correlation's noise sigma; None without one inside."""
+        """``(τ̂ in [0, N), peak amplitude, delay sigma in samples)``: of the envelope's local maxima within
+        ``track_window`` samples of ``tau0`` and within ``NEAR_PEAK_DB`` of the strongest of them, the one
+        nearest ``tau0``, given the correlation's noise sigma; None without one."""
         weighted = spectrum * self._analytic_weight
         centre = float(round(tau0 * COARSE_STEPS) / COARSE_STEPS)
         coarse = np.abs(self._coarse @ (weighted * self._ramp(-centre))) ** 2
-        i = int(np.argmax(coarse))
-        if i == 0 or i == len(coarse) - 1:
+        inner = coarse[1:-1]
+        peaks = np.flatnonzero((inner >= coarse[:-2]) & (inner > coarse[2:])) + 1
+        if len(peaks) == 0:
             return None  # no maximum inside the window
+        # the maximum nearest tau0 among those within NEAR_PEAK_DB of the strongest (not a sidelobe)
+        peaks = peaks[coarse[peaks] >= coarse[peaks].max() * NEAR_PEAK_POWER]
+        i = int(peaks[np.argmin(np.abs(self._coarse_grid[peaks]))])
         centre += self._coarse_grid[i]
         power = np.abs(self._fine @ (weighted * self._ramp(-centre))) ** 2
         j = int(np.argmax(power))
@@ -376,26 +398,38 @@ class ToaFrontend(RangeFrontend):
         if refined is None:
             return None
         tau, _, sigma = refined
-        self.acquisitions += 1
         lag = self._unwrap(tau, t_centre) if self._lag is not None else tau
+        self._rate = self._acquisition_rate(tau, noise)
         return lag, sigma
+
+    def _acquisition_rate(self, tau: float, noise: float) -> float:
+        """The arrival's rate (samples/s) from the segment's first and last whole periods, each refined near
+        ``tau``: the rate they were aligned with plus what is left between them (that rate alone for a
+        one-period segment or where either has no peak there)."""
+        spectra, ramp = self._periods_seen
+        if len(spectra) < 2:
+            return self._rate
+        near = (int(round(tau)) + np.arange(-RATE_WINDOW, RATE_WINDOW + 1)) % self.n
+        found = []
+        for spectrum in (spectra[0] * ramp, spectra[-1] * ramp):
+            env = self._envelope(spectrum * self._taper)
+            found.append(self._refined(spectrum, float(near[int(np.argmax(env[near]))]), noise))
+        first, last = found
+        if first is None or last is None:
+            return self._rate
+        step = (last[0] - first[0] + 0.5 * self.n) % self.n - 0.5 * self.n
+        return self._rate + step / ((len(spectra) - 1) * self.period)
 
     def _track(self, spectrum: np.ndarray, t_centre: float) -> tuple[float, float] | None:
         assert self._lag is not None
         predicted = self._lag + self._rate * (t_centre - self._time)
         noise = self._noise(spectrum)
-        start = predicted % self.n
-        if not self._settled:  # the rate is not known yet: the nearest peak within a wider window
-            env = self._envelope(spectrum * self._taper)
-            around = (int(round(start)) + np.arange(-FIRST_STEP_WINDOW, FIRST_STEP_WINDOW + 1)) % self.n
-            start = float(around[int(np.argmax(env[around]))])
-        refined = self._refined(spectrum, start, noise)
+        refined = self._refined(spectrum, predicted % self.n, noise)
         if refined is None:
             return None
         tau, amplitude, sigma = refined
         lag = self._unwrap(tau, t_centre)
-        window = self.track_window if self._settled else FIRST_STEP_WINDOW + self.track_window
-        if abs(lag - predicted) > window or not amplitude > self._level(noise):
+        if abs(lag - predicted) > self.track_window or not amplitude > self._level(noise):
             return None
         return lag, sigma
 
