@@ -20,22 +20,36 @@ trajectory:                     # the paper's: a 1 m circle from the origin head
   rate: 10.0                    # pose rate, Hz
 audio:
   fs: 16000
-  snr_db: null                  # sensor noise SNR, dB; null: none
+  snr_db: 20.0                  # sensor noise SNR, dB; null: none
   update_interval: 0.1          # the RIR follows the microphone every 0.1 s
+  source_clock_ppm: 40.0        # the loudspeaker's clock runs this much fast against the microphone's
+  source_phase: null            # when in its period the loudspeaker started, s; null: drawn from the seed
 seed: 0
 pipeline:
   window: 0.2                   # segment length fed to the front-end, s (the paper's default)
   hop: 0.1                      # a new segment every 0.1 s (the robot publishes 0.1 s of audio)
   chunk: null                   # audio chunk size fed to the pipeline, s; null: the hop
-frontend:
-  type: neural                  # the shipped Filter-Attention model
-backends:                       # label: a shipped configs/backends/<name>.yaml, a YAML path, or {type: ..., ...}
-  ekf: ekf
-  ukf: ukf
-  isam2: isam2
-  batch: batch
+frontends:                      # label: front-end; each runs on every segment
+  neural: {type: neural}        # the shipped Filter-Attention model: a range from the reverberation
+  toa: {type: toa}              # the chirp's arrival time: a pseudo-range (distance + clock offset + drift)
+# label: a shipped configs/backends/<name>.yaml, a YAML path, or {type: ..., ...}; `frontends:` names the
+# front-ends whose measurements the backend takes (all of them when absent).
+backends:
+  ekf: {type: ekf, frontends: [neural]}
+  ukf: {type: ukf, frontends: [neural]}
+  isam2: {type: isam2, frontends: [neural]}
+  batch: {type: batch, frontends: [neural]}
   # iSAM2 that also estimates a range scale shared by all ranges: a learned distance estimator in a room it
   # has not heard makes distance-proportional errors, which a filter cannot absorb and a smoother can.
-  isam2-scale: {type: isam2, calibration: scale}
+  isam2-scale: {type: isam2, calibration: scale, frontends: [neural]}
+  # On pseudo-ranges every backend estimates the loudspeaker's clock offset and drift and the height
+  # difference next to the position.
+  toa-ekf: {type: ekf, frontends: [toa]}
+  toa-ukf: {type: ukf, frontends: [toa]}
+  toa-isam2: {type: isam2, frontends: [toa]}
+  toa-batch: {type: batch, frontends: [toa]}
+  # Both: the neural ranges (with their own scale) and the pseudo-ranges (with their clock).
+  fused-ekf: {type: ekf, frontends: [neural, toa]}
+  fused-isam2: {type: isam2, calibration: scale, frontends: [neural, toa]}
 scoring:
   radius: 0.5                   # converged = error stays within this many metres, m

@@ -8,8 +8,9 @@ Two layers:
 * :class:`OnlineLocalizer` is a :class:`RangeStream` feeding one backend; it returns
   :class:`~mono_ssl.types.Estimate` objects.
 
-:func:`localize_recording` runs one front-end pass over a whole recording and feeds several backends
-side by side (what the demo and the comparison do), timing every backend update.
+:class:`MultiStream` runs several front-ends on the same segments; :func:`localize_recording` runs one
+pass of the front-end(s) over a whole recording and feeds several backends side by side, each the
+measurements of the front-ends it names (what the demo and the comparison do), timing every update.
 
 Times are seconds on the poses' clock, positions metres, angles radians.
 """
@@ -337,8 +338,8 @@ class RangeStream:
             del self._poses[:i]
 
 
-def replay(stream: RangeStream | OnlineLocalizer, audio: np.ndarray, pose_times: np.ndarray, poses: np.ndarray,
-           start_time: float = 0.0, chunk_seconds: float | None = None) -> Iterator[Any]:
+def replay(stream: RangeStream | OnlineLocalizer | MultiStream, audio: np.ndarray, pose_times: np.ndarray,
+           poses: np.ndarray, start_time: float = 0.0, chunk_seconds: float | None = None) -> Iterator[Any]:
     """Feed a whole recording to ``stream`` as a live system would, yielding what it returns.
 
     The audio (mono, at the stream's rate, first sample at ``start_time`` s) goes in chunks of
@@ -452,7 +453,8 @@ class OnlineLocalizer:
 @dataclass
 class BackendTrace:
     """One backend's run: estimate ``times`` (s), ``positions`` (N, 2) m, ``covariances`` (N, 2, 2) m²,
-    wall time of each ``update`` (s), and the failures (measurements it raised on, skipped)."""
+    wall time of each ``update`` (s), the failures (measurements it raised on, skipped), the front-ends
+    whose measurements it took (``frontends``) and the last estimate's ``final_info``."""
 
     name: str
     times: list[float] = field(default_factory=list)
@@ -462,6 +464,7 @@ class BackendTrace:
     failures: int = 0
     last_error: str | None = None
     final_info: dict[str, Any] = field(default_factory=dict)
+    frontends: tuple[str, ...] = ()
 
     def arrays(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """``(times (N,), positions (N, 2), covariances (N, 2, 2))`` as numpy arrays."""
@@ -472,31 +475,83 @@ class BackendTrace:
 
 @dataclass
 class RecordingResult:
-    """What :func:`localize_recording` returns: one trace per backend, the measurements and the stream report."""
+    """What :func:`localize_recording` returns: one trace per backend, the measurements (of every
+    front-end, in time order), the stream report of each front-end (``reports``; ``report`` is the first's)
+    and ``sources``, the front-end label of each measurement."""
 
     traces: dict[str, BackendTrace]
     measurements: list[RangeMeasurement]
     report: StreamReport
     audio_seconds: float
+    reports: dict[str, StreamReport] = field(default_factory=dict)
+    sources: list[str] = field(default_factory=list)
+
+
+#: The front-end label :func:`localize_recording` gives a single front-end passed on its own.
+DEFAULT_FRONTEND = "frontend"
+
+
+class MultiStream:
+    """Several front-ends over one audio stream: one :class:`RangeStream` each (same ``window``, ``hop``
+    and clock), fed the same chunks and poses. ``feed_audio`` and ``feed_pose`` return ``(label,
+    measurement)`` pairs of every front-end, in time order (front-ends in their given order at equal
+    times), so that a backend fed several of them sees non-decreasing times."""
+
+    def __init__(self, frontends: Mapping[str, Any], **stream: Any) -> None:
+        if not frontends:
+            raise MeasurementError("MultiStream needs at least one front-end")
+        self.streams = {str(label): RangeStream(frontend, **stream) for label, frontend in frontends.items()}
+        first = next(iter(self.streams.values()))
+        self.fs, self.hop, self.window = first.fs, first.hop, first.window
+
+    def feed_audio(self, chunk: Any, start_time: float) -> list[tuple[str, RangeMeasurement]]:
+        return self._merge({label: s.feed_audio(chunk, start_time) for label, s in self.streams.items()})
+
+    def feed_pose(self, time: float, pose: Sequence[float]) -> list[tuple[str, RangeMeasurement]]:
+        return self._merge({label: s.feed_pose(time, pose) for label, s in self.streams.items()})
+
+    def close(self) -> dict[str, StreamReport]:
+        return {label: s.close() for label, s in self.streams.items()}
+
+    @staticmethod
+    def _merge(batches: Mapping[str, list[RangeMeasurement]]) -> list[tuple[str, RangeMeasurement]]:
+        pairs = [(label, m) for label, ms in batches.items() for m in ms]
+        if len(batches) > 1:
+            pairs.sort(key=lambda pair: pair[1].time)  # stable: front-end order at equal times
+        return pairs
 
 
 def localize_recording(frontend: Any, backends: Mapping[str, Any], audio: np.ndarray, fs: int,
                        pose_times: np.ndarray, poses: np.ndarray, window: float = 0.2, hop: float = 0.1,
                        sensor_offset: Sequence[float] = (0.0, 0.0), landmark: LandmarkId = 0,
-                       start_time: float = 0.0, chunk_seconds: float | None = None) -> RecordingResult:
-    """Run the front-end once over a recording, online, and feed every backend each measurement.
+                       start_time: float = 0.0, chunk_seconds: float | None = None,
+                       routes: Mapping[str, Sequence[str]] | None = None) -> RecordingResult:
+    """Run the front-end(s) once over a recording, online, and feed every backend its measurements.
 
-    The backends see the same measurement sequence side by side, as each would online; a backend
-    that raises a mono-ssl error on a measurement keeps its state, the failure is counted in its
-    trace and the run goes on.
+    ``frontend`` is one front-end or a mapping label -> front-end (several run side by side on the same
+    segments); ``routes`` maps a backend label to the front-end labels whose measurements it takes (a
+    backend not named takes every front-end's). The backends see their measurement sequences side by
+    side, as each would online; a backend that raises a mono-ssl error on a measurement keeps its state,
+    the failure is counted in its trace and the run goes on.
     """
-    stream = RangeStream(frontend, fs=fs, window=window, hop=hop, sensor_offset=sensor_offset, landmark=landmark)
-    traces = {name: BackendTrace(name) for name in backends}
+    frontends = dict(frontend) if isinstance(frontend, Mapping) else {DEFAULT_FRONTEND: frontend}
+    routes = dict(routes or {})
+    for name, wanted in routes.items():
+        unknown = [w for w in wanted if w not in frontends]
+        if name not in backends or unknown or not wanted:
+            raise MeasurementError(f"route of backend {name!r}: {list(wanted)!r} must name one or more of the "
+                                   f"front-ends {', '.join(map(repr, frontends))}, for a backend in the run")
+    takes = {name: tuple(routes.get(name, tuple(frontends))) for name in backends}
+    stream = MultiStream(frontends, fs=fs, window=window, hop=hop, sensor_offset=sensor_offset, landmark=landmark)
+    traces = {name: BackendTrace(name, frontends=takes[name]) for name in backends}
+    listeners = {label: [(name, backends[name], traces[name]) for name in backends if label in takes[name]]
+                 for label in frontends}
     measurements: list[RangeMeasurement] = []
-    for m in replay(stream, audio, pose_times, poses, start_time=start_time, chunk_seconds=chunk_seconds):
+    sources: list[str] = []
+    for label, m in replay(stream, audio, pose_times, poses, start_time=start_time, chunk_seconds=chunk_seconds):
         measurements.append(m)
-        for name, backend in backends.items():
-            trace = traces[name]
+        sources.append(label)
+        for _, backend, trace in listeners[label]:
             tic = _time.perf_counter()
             try:
                 est = backend.update(m)
@@ -509,5 +564,5 @@ def localize_recording(frontend: Any, backends: Mapping[str, Any], audio: np.nda
             trace.positions.append(np.array(est.position))
             trace.covariances.append(np.array(est.covariance))
             trace.final_info = dict(est.info)
-    report = stream.close()
-    return RecordingResult(traces, measurements, report, len(audio) / fs)
+    reports = stream.close()
+    return RecordingResult(traces, measurements, next(iter(reports.values())), len(audio) / fs, reports, sources)

@@ -154,13 +154,18 @@ def test_shipped_configs_parse_and_every_key_is_declared():
     from mono_ssl.cli.compare import parse_plan
     from mono_ssl.cli.demo import parse_demo
 
-    for name, backends in (("demo", [*BACKENDS, "isam2-scale"]), ("demo_tiny", BACKENDS)):
+    toa = ["toa-ekf", "toa-ukf", "toa-isam2", "toa-batch"]
+    for name, backends in (("demo", [*BACKENDS, "isam2-scale", *toa, "fused-ekf", "fused-isam2"]),
+                           ("demo_tiny", BACKENDS)):
         path = configs_dir() / f"{name}.yaml"
         plan = parse_demo(load_config(path), str(path))
         assert plan["source"]["position"] == SOURCE and plan["room"]["dim"] == (5.9, 6.9, 2.9)
         assert list(plan["backends"]) == backends
     demo = parse_demo(load_config(configs_dir() / "demo.yaml"), "demo.yaml")
-    assert demo["frontend"]["type"] == "neural" and demo["room"]["rt60"] == 0.6
+    assert {k: v["type"] for k, v in demo["frontends"].items()} == {"neural": "neural", "toa": "toa"}
+    assert demo["room"]["rt60"] == 0.6 and demo["audio"]["source_clock_ppm"] == 40.0
+    assert demo["routes"]["toa-isam2"] == ["toa"] and demo["routes"]["fused-isam2"] == ["neural", "toa"]
+    assert "frontends" not in demo["backends"]["fused-isam2"]
     assert demo["trajectory"].duration == pytest.approx(2 * np.pi / 0.04, abs=0.1)
     plan = parse_plan(load_config(configs_dir() / "compare.yaml"), "compare.yaml")
     assert plan["sources"] == {"A": (2.0, 2.5), "B": (2.5, 2.5), "C": (1.5, 2.5), "D": (2.0, 2.0)}

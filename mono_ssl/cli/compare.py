@@ -18,7 +18,7 @@ from typing import Any
 
 DEFAULT_CONFIG = "compare"
 COMPARE_KEYS = ("rooms", "frame_origin", "sources", "source_height", "microphone", "trajectories", "seeds",
-                "windows", "audio", "pipeline", "frontend", "backends", "scoring", "seed")
+                "windows", "audio", "pipeline", "frontend", "frontends", "backends", "scoring", "seed")
 CSV_COLUMNS = ("room", "rt60_s", "source", "source_x", "source_y", "trajectory", "seed", "window_s", "backend",
                "final_error_m", "mean_error_m", "median_error_m", "convergence_time_s", "final_x", "final_y",
                "final_sigma_m", "final_nees", "update_cost_us", "updates", "failures", "segments", "rejected",
@@ -44,9 +44,10 @@ def parse_plan(config: Mapping[str, Any], owner: str) -> dict[str, Any]:
         backend_configs,
         build_trajectory,
         check_keys,
-        frontend_config,
+        frontend_configs,
         int_key,
         parse_section,
+        split_routes,
         vector_key,
     )
 
@@ -87,11 +88,18 @@ def parse_plan(config: Mapping[str, Any], owner: str) -> dict[str, Any]:
         "trajectories": {k: (t.times.copy(), t.poses.copy()) for k, t in trajectories.items()},
         "seeds": seeds, "windows": windows,
         "audio": parse_section(config, "audio", owner, required=False), "pipeline": pipe,
-        "frontend": frontend_config(config, owner),
-        "backends": {k: dict(v) for k, v in backend_configs(config, owner).items()},
+        **_frontends_and_backends(config, owner, frontend_configs, backend_configs, split_routes),
         "scoring": parse_section(config, "scoring", owner, required=False),
         "base_seed": int_key(config, "seed", 0, owner) if "seed" in config else 0,
     }
+
+
+def _frontends_and_backends(config: Mapping[str, Any], owner: str, frontend_configs: Any, backend_configs: Any,
+                            split_routes: Any) -> dict[str, Any]:
+    frontends = frontend_configs(config, owner)
+    backends, routes = split_routes(backend_configs(config, owner), list(frontends))
+    return {"frontends": frontends, "frontend": next(iter(frontends.values())),
+            "backends": {k: dict(v) for k, v in backends.items()}, "routes": routes}
 
 
 def _list(config: Mapping[str, Any], key: str, owner: str) -> list[Any]:
@@ -134,11 +142,15 @@ def units(plan: Mapping[str, Any]) -> list[tuple[int, str, str, int]]:
 _FRONTEND_CACHE: dict[str, Any] = {}
 
 
+#: Front-ends with state from segment to segment (or per-run settings): rebuilt for every run.
+_STATEFUL_FRONTENDS = ("oracle", "toa")
+
+
 def _frontend(cfg: Mapping[str, Any]) -> Any:
-    # A learned front-end is loaded once per worker process; the oracle is rebuilt per run (its source).
+    # A learned front-end is loaded once per worker process; the others are rebuilt per run.
     from mono_ssl.registry import build_frontend
 
-    if cfg.get("type") == "oracle":
+    if cfg.get("type") in _STATEFUL_FRONTENDS:
         return build_frontend(cfg)
     key = repr(sorted(cfg.items()))
     if key not in _FRONTEND_CACHE:
@@ -170,21 +182,23 @@ def run_unit(plan: Mapping[str, Any], unit: tuple[int, str, str, int]) -> list[d
                          run_seed)
     rows = []
     for window in plan["windows"]:
-        fe_cfg = dict(plan["frontend"])
-        if fe_cfg.get("type") == "oracle":
-            fe_cfg.setdefault("source", list(truth))
-            fe_cfg.setdefault("seed", run_seed)
-        frontend = _frontend(fe_cfg)
+        frontends = {}
+        for label, cfg in plan["frontends"].items():
+            fe_cfg = dict(cfg)
+            if fe_cfg.get("type") == "oracle":
+                fe_cfg.setdefault("source", list(truth))
+                fe_cfg.setdefault("seed", run_seed)
+            frontends[label] = _frontend(fe_cfg)
         backends = build_backends(plan["backends"])
-        result = localize_recording(frontend, backends, recording.audio, recording.fs, recording.trajectory.times,
+        result = localize_recording(frontends, backends, recording.audio, recording.fs, recording.trajectory.times,
                                     recording.trajectory.poses, window=window, hop=plan["pipeline"]["hop"],
                                     sensor_offset=plan["microphone"]["offset"],
                                     start_time=float(recording.trajectory.times[0]),
-                                    chunk_seconds=plan["pipeline"]["chunk"])
+                                    chunk_seconds=plan["pipeline"]["chunk"], routes=plan["routes"])
         scores = score_traces(result, truth, plan["scoring"]["radius"],
                               start_time=float(recording.trajectory.times[0]))
-        stats = result.report.stats
         for name, sc in scores.items():
+            stats = _stats_of(result, result.traces[name].frontends)
             final = sc.get("final_position") or (np.nan, np.nan)
             rows.append({
                 "room": room["name"], "rt60_s": room["rt60"], "source": s, "source_x": truth[0],
@@ -198,6 +212,19 @@ def run_unit(plan: Mapping[str, Any], unit: tuple[int, str, str, int]) -> list[d
                 "frontend_ms_per_segment": 1e3 * stats.frontend_seconds / max(stats.segments, 1),
             })
     return rows
+
+
+def _stats_of(result: Any, labels: Any) -> Any:
+    """The stream counters of a backend's front-ends, summed (segments, rejections, front-end time)."""
+    from mono_ssl.pipeline import StreamStats
+
+    total = StreamStats()
+    for label in labels:
+        s = result.reports[label].stats
+        total.segments += s.segments
+        total.rejected += s.rejected
+        total.frontend_seconds += s.frontend_seconds
+    return total
 
 
 def _run_unit_star(job: tuple[Mapping[str, Any], tuple[int, str, str, int]]) -> list[dict[str, Any]]:

@@ -24,7 +24,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--config", default=DEFAULT_CONFIG, metavar="FILE",
                         help="demo config: a YAML file or a shipped config name (default: demo)")
     parser.add_argument("--out", default="out/demo", metavar="DIR", help="output directory (default: out/demo)")
-    parser.add_argument("--backend", nargs="+", metavar="NAME", dest="backends",
+    parser.add_argument("--backend", action="extend", nargs="+", metavar="NAME", dest="backends",
                         help="run only these backends of the config (labels under 'backends:')")
     parser.add_argument("--threads", type=int, default=1, metavar="N",
                         help="torch threads for the front-end (default 1: per-segment work is too small to share)")
@@ -77,6 +77,10 @@ def _params() -> dict[str, dict[str, Any]]:
             "snr_db": Param(None, "float", "sensor noise SNR, dB (null: no noise)", nullable=True),
             "update_interval": Param(0.1, "float", "how often the simulated RIR follows the microphone, s",
                                      check=positive, check_doc="> 0"),
+            "source_clock_ppm": Param(0.0, "float", "how fast the loudspeaker's clock runs against the "
+                                      "microphone's, ppm (acts on the emitted chirp)"),
+            "source_phase": Param(None, "float", "the loudspeaker's start phase, s into a period (null: drawn "
+                                  "from the seed)", nullable=True),
         },
         "pipeline": {
             "window": Param(0.2, "float", "segment length fed to the front-end, s", check=positive, check_doc="> 0"),
@@ -210,7 +214,10 @@ def frontend_config(config: Mapping[str, Any], owner: str, truth: Sequence[float
 
     sec = section(config, "frontend", owner)
     assert sec is not None
-    out = dict(sec)
+    return _with_truth(dict(sec), truth, seed)
+
+
+def _with_truth(out: dict[str, Any], truth: Sequence[float] | None, seed: int | None) -> dict[str, Any]:
     if out.get("type") == "oracle":
         if "source" not in out and truth is not None:
             out["source"] = [float(truth[0]), float(truth[1])]
@@ -219,11 +226,110 @@ def frontend_config(config: Mapping[str, Any], owner: str, truth: Sequence[float
     return out
 
 
+def frontend_configs(config: Mapping[str, Any], owner: str, truth: Sequence[float] | None = None,
+                     seed: int | None = None) -> dict[str, dict[str, Any]]:
+    """label -> front-end config, from ``frontend:`` (one, labelled by its type) or ``frontends:`` (label:
+    config, several side by side on the same segments); exactly one of the two."""
+    from mono_ssl.config import section, where
+    from mono_ssl.errors import ConfigError
+
+    if ("frontend" in config) == ("frontends" in config):
+        raise ConfigError(f"{where(config)}: {owner} needs exactly one of 'frontend' (one front-end) and "
+                          f"'frontends' (label: front-end, several)")
+    if "frontend" in config:
+        single = frontend_config(config, owner, truth, seed)
+        return {str(single.get("type", "frontend")): single}
+    sec = section(config, "frontends", owner)
+    assert sec is not None
+    if not sec:
+        raise ConfigError(f"{where(config, 'frontends')}: section 'frontends' of {owner} names no front-end")
+    out: dict[str, dict[str, Any]] = {}
+    for label, value in sec.items():
+        if not isinstance(value, Mapping):
+            raise ConfigError(f"{where(sec, label)}: front-end {label!r} must be a mapping with 'type', got {value!r}")
+        out[str(label)] = _with_truth(dict(value), truth, seed)
+    return out
+
+
+def split_routes(configs: Mapping[str, Mapping[str, Any]], frontends: Sequence[str]
+                 ) -> tuple[dict[str, Mapping[str, Any]], dict[str, list[str]]]:
+    """Backend configs without their ``frontends:`` key, and label -> the front-end labels it named (a
+    backend that names none takes every front-end's measurements)."""
+    from mono_ssl.config import where
+    from mono_ssl.errors import ConfigError
+
+    out: dict[str, Mapping[str, Any]] = {}
+    routes: dict[str, list[str]] = {}
+    for label, cfg in configs.items():
+        if "frontends" not in cfg:
+            out[label] = cfg
+            continue
+        wanted = cfg["frontends"]
+        if isinstance(wanted, str):
+            wanted = [wanted]
+        if (not isinstance(wanted, Sequence) or not wanted
+                or any(not isinstance(w, str) or w not in frontends for w in wanted)):
+            raise ConfigError(f"{where(cfg, 'frontends')}: key 'frontends' of backend {label!r} must list front-end "
+                              f"labels from {', '.join(map(repr, frontends))}; got {cfg['frontends']!r}")
+        routes[label] = list(wanted)
+        out[label] = {k: v for k, v in cfg.items() if k != "frontends"}
+    return out, routes
+
+
+def build_frontends(configs: Mapping[str, Mapping[str, Any]]) -> dict[str, Any]:
+    """Fresh front-ends from label -> config."""
+    from mono_ssl.registry import build_frontend
+
+    return {label: build_frontend(cfg) for label, cfg in configs.items()}
+
+
 def frontend_runner(frontend: Any) -> str | None:
     """What runs a neural front-end's segments one at a time (``OnnxRunner``, ``RecursiveScriptModule``, ...),
     for results.json; None for front-ends without a network."""
     describe = getattr(frontend, "describe", None)
     return describe().get("small_batch_runner") if describe is not None else None
+
+
+def used_frontends(configs: Mapping[str, Any], backends: Mapping[str, Any], routes: Mapping[str, Sequence[str]]
+                   ) -> dict[str, Any]:
+    """The front-end configs some selected backend takes measurements from (all, if one names none)."""
+    if any(name not in routes for name in backends):
+        return dict(configs)
+    wanted = {label for name in backends for label in routes[name]}
+    return {label: cfg for label, cfg in configs.items() if label in wanted}
+
+
+def frontend_seconds_per_segment(result: Any) -> dict[str, float]:
+    """Front-end label -> its wall time per segment (s)."""
+    return {label: report.stats.frontend_seconds / max(report.stats.segments, 1)
+            for label, report in result.reports.items()}
+
+
+def add_rtf(scores: Mapping[str, dict[str, Any]], result: Any, per_segment: Mapping[str, float], hop: float) -> None:
+    """Each backend's real-time factor: (its front-ends' time + its update cost) per hop over the hop."""
+    for name, row in scores.items():
+        cost = row.get("update_cost_us")
+        frontend_s = sum(per_segment.get(label, 0.0) for label in result.traces[name].frontends)
+        row["rtf"] = None if cost is None else (frontend_s + cost * 1e-6) / hop
+
+
+def frontend_payload(configs: Mapping[str, Any], frontends: Mapping[str, Any], result: Any) -> dict[str, Any]:
+    """results.json's front-end part: the first front-end's config and runner as ``frontend`` and
+    ``frontend_runner``, the first's stream counters as ``stream``, and all of them by label."""
+    first = next(iter(frontends))
+    return {"frontend": configs[first], "frontend_runner": frontend_runner(frontends[first]),
+            "stream": result.reports[first].stats.as_dict(),
+            "frontends": {label: {"config": configs[label], "runner": frontend_runner(fe),
+                                  "stream": result.reports[label].stats.as_dict()}
+                          for label, fe in frontends.items()}}
+
+
+def print_stream_summary(result: Any, per_segment: Mapping[str, float]) -> None:
+    """One line per front-end: measurements, rejections and cost per segment."""
+    for label, report in result.reports.items():
+        s = report.stats
+        print(f"front-end {label!r}: {s.measured} measurements from {s.segments} segments ({s.rejected} rejected, "
+              f"{s.without_pose} without a pose), {1e3 * per_segment[label]:.2f} ms per segment")
 
 
 def check_keys(config: Mapping[str, Any], allowed: Sequence[str], owner: str) -> None:
@@ -268,7 +374,8 @@ def simulate(room: Mapping[str, Any], frame_origin: Sequence[float], source: Map
         return simulate_recording(room["dim"], room["rt60"], (float(x), float(y), source["height"]), trajectory,
                                   mic_offset=mic["offset"], mic_height=mic["height"], frame_origin=tuple(frame_origin),
                                   fs=audio["fs"], snr_db=audio["snr_db"], seed=seed,
-                                  calibrate_t60=room["calibrate_t60"], update_interval=audio["update_interval"])
+                                  calibrate_t60=room["calibrate_t60"], update_interval=audio["update_interval"],
+                                  source_clock_ppm=audio["source_clock_ppm"], source_phase=audio["source_phase"])
     except (MeasurementError, ValueError) as exc:
         if isinstance(exc, ConfigError):
             raise
@@ -295,6 +402,10 @@ def score_traces(result: Any, truth: Sequence[float] | None, radius: float, star
         row["final_position"] = list(row["final_position"]) if row.get("final_position") is not None else None
         row["failures"] = trace.failures
         row["last_error"] = trace.last_error
+        row["frontends"] = list(trace.frontends)
+        row["initialised"] = trace.final_info.get("initialised", bool(len(times)))
+        if "clock" in trace.final_info:
+            row["clock"] = trace.final_info["clock"]
         row["update_cost_max_us"] = max(trace.update_seconds) * 1e6 if trace.update_seconds else None
         out[name] = row
     return out
@@ -389,7 +500,7 @@ def _json_default(value: Any) -> Any:
 
 # --------------------------------------------------------------------------- the command
 DEMO_KEYS = ("room", "frame_origin", "source", "microphone", "trajectory", "audio", "seed", "pipeline", "frontend",
-             "backends", "scoring")
+             "frontends", "backends", "scoring")
 
 
 def parse_demo(config: Mapping[str, Any], owner: str) -> dict[str, Any]:
@@ -409,8 +520,9 @@ def parse_demo(config: Mapping[str, Any], owner: str) -> dict[str, Any]:
         "frame_origin": room["frame_origin"] or vector_key(config, "frame_origin", 3, (0.0, 0.0, 0.0), owner),
         "trajectory": build_trajectory(section(config, "trajectory", owner), owner="section 'trajectory'"),
         "backends": backend_configs(config, owner),
-        "frontend": frontend_config(config, owner, truth=source["position"], seed=seed),
+        "frontends": frontend_configs(config, owner, truth=source["position"], seed=seed),
     }
+    plan["backends"], plan["routes"] = split_routes(plan["backends"], list(plan["frontends"]))
     return plan
 
 
@@ -421,8 +533,6 @@ def run(args: argparse.Namespace) -> int:
     from mono_ssl.geometry import sensor_positions
     from mono_ssl.paths import find_config
     from mono_ssl.pipeline import localize_recording
-    from mono_ssl.registry import build_frontend
-
     tic = time.perf_counter()
     path = find_config(args.config)
     plan = parse_demo(load_config(path), str(path))
@@ -430,7 +540,8 @@ def run(args: argparse.Namespace) -> int:
     scoring, seed, trajectory, frame_origin = plan["scoring"], plan["seed"], plan["trajectory"], plan["frame_origin"]
     truth = source["position"]
     backend_cfgs = select_backends(plan["backends"], args.backends)
-    frontend = build_frontend(plan["frontend"])
+    routes = {name: labels for name, labels in plan["routes"].items() if name in backend_cfgs}
+    frontends = build_frontends(used_frontends(plan["frontends"], backend_cfgs, routes))
     limit_threads(args.threads)
     backends = build_backends(backend_cfgs)
     out_dir = Path(args.out)
@@ -444,38 +555,35 @@ def run(args: argparse.Namespace) -> int:
 
     tic = time.perf_counter()
     t0 = float(recording.trajectory.times[0])
-    result = localize_recording(frontend, backends, recording.audio, recording.fs, recording.trajectory.times,
+    result = localize_recording(frontends, backends, recording.audio, recording.fs, recording.trajectory.times,
                                 recording.trajectory.poses, window=pipe["window"], hop=pipe["hop"],
-                                sensor_offset=mic["offset"], chunk_seconds=pipe["chunk"], start_time=t0)
+                                sensor_offset=mic["offset"], chunk_seconds=pipe["chunk"], start_time=t0, routes=routes)
     loop_s = time.perf_counter() - tic
     scores = score_traces(result, truth, scoring["radius"], start_time=t0)
-    stats = result.report.stats
-    per_segment = stats.frontend_seconds / max(stats.segments, 1)
-    for row in scores.values():
-        cost = row.get("update_cost_us")
-        # compute per hop (front-end + this backend) over the hop's duration
-        row["rtf"] = None if cost is None else (per_segment + cost * 1e-6) / pipe["hop"]
+    per_segment = frontend_seconds_per_segment(result)
+    add_rtf(scores, result, per_segment, pipe["hop"])
     payload = {
         "command": "demo", "config": str(path),
         "truth": {"source": list(truth), "source_height_m": source["height"]},
         "scene": {"room_dim_m": list(room["dim"]), "rt60_s": room["rt60"], "calibrate_t60": room["calibrate_t60"],
                   "frame_origin": list(frame_origin), "microphone_offset_m": list(mic["offset"]),
                   "microphone_height_m": mic["height"], "duration_s": trajectory.duration, "seed": seed},
-        "frontend": plan["frontend"], "frontend_runner": frontend_runner(frontend), "pipeline": pipe,
-        "stream": stats.as_dict(),
+        "source_clock_ppm": plan["audio"]["source_clock_ppm"],
+        **frontend_payload(plan["frontends"], frontends, result),
+        "pipeline": pipe,
         "unposed_segments": len(result.report.unposed_times),
         "timing": {"setup_s": setup_s, "simulation_s": sim_s, "localisation_s": loop_s,
-                   "audio_s": result.audio_seconds, "frontend_ms_per_segment": 1e3 * per_segment},
+                   "audio_s": result.audio_seconds,
+                   "frontend_ms_per_segment": {k: 1e3 * v for k, v in per_segment.items()}},
     }
     robot_xy = sensor_positions(recording.trajectory.poses, mic["offset"])
     write_outputs(out_dir, result, scores, payload, robot_xy, truth, scoring["radius"],
-                  title=f"demo: T60 {room['rt60']} s, window {pipe['window']} s, front-end {frontend.type_name}")
-    print(f"front-end {frontend.type_name!r}: {stats.measured} ranges from {stats.segments} segments "
-          f"({stats.rejected} rejected, {stats.without_pose} without a pose), {1e3 * per_segment:.2f} ms per segment")
+                  title=f"demo: T60 {room['rt60']} s, window {pipe['window']} s, front-ends {', '.join(frontends)}")
+    print_stream_summary(result, per_segment)
     print(results_table(scores, scoring["radius"]))
     for name, row in scores.items():
         if row["failures"]:
             print(f"note: {name} raised on {row['failures']} measurements (skipped); last: {row['last_error']}")
     print(f"simulation {sim_s:.1f} s, localisation {loop_s:.1f} s for {result.audio_seconds:.1f} s of audio; "
-          f"wrote {out_dir / 'results.json'}, trajectory.png, error_vs_time.png")
+          f"wrote {out_dir / 'results.json'}, estimates.csv, trajectory.png, error_vs_time.png")
     return 0

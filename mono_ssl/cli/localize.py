@@ -12,7 +12,8 @@ import argparse
 from typing import Any
 
 DEFAULT_CONFIG = "localize"
-LOCALIZE_KEYS = ("audio", "poses", "microphone", "pipeline", "frontend", "backends", "truth", "scoring")
+LOCALIZE_KEYS = ("audio", "poses", "microphone", "pipeline", "frontend", "frontends", "backends", "truth",
+                 "scoring")
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -22,7 +23,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--config", default=DEFAULT_CONFIG, metavar="CONFIG.yaml",
                         help="front-end, backends and pipeline settings (default: the shipped localize.yaml)")
     parser.add_argument("--out", default="out/localize", metavar="DIR", help="output directory (default: out/localize)")
-    parser.add_argument("--backend", nargs="+", metavar="NAME", dest="backends",
+    parser.add_argument("--backend", action="extend", nargs="+", metavar="NAME", dest="backends",
                         help="run only these backends of the config (labels under 'backends:')")
     parser.add_argument("--threads", type=int, default=1, metavar="N", help="torch threads for the front-end "
                         "(default 1)")
@@ -49,19 +50,23 @@ def run(args: argparse.Namespace) -> int:
     from mono_ssl.io import read_poses, read_wav
     from mono_ssl.paths import find_config
     from mono_ssl.pipeline import localize_recording
-    from mono_ssl.registry import build_frontend
 
     from .demo import (
+        add_rtf,
         backend_configs,
         build_backends,
+        build_frontends,
         check_keys,
-        frontend_config,
-        frontend_runner,
+        frontend_configs,
+        frontend_payload,
+        frontend_seconds_per_segment,
         limit_threads,
         parse_section,
         results_table,
         score_traces,
         select_backends,
+        split_routes,
+        used_frontends,
         vector_key,
         write_outputs,
     )
@@ -79,9 +84,11 @@ def run(args: argparse.Namespace) -> int:
     pipe = parse_section(config, "pipeline", owner, required=False)
     scoring = parse_section(config, "scoring", owner, required=False)
     truth = vector_key(config, "truth", 2, None, owner) if config.get("truth") is not None else None
-    backend_cfgs = select_backends(backend_configs(config, owner), args.backends)
-    fe_cfg = frontend_config(config, owner, truth=truth)
-    frontend = build_frontend(fe_cfg)
+    fe_cfgs = frontend_configs(config, owner, truth=truth)
+    all_backends, all_routes = split_routes(backend_configs(config, owner), list(fe_cfgs))
+    backend_cfgs = select_backends(all_backends, args.backends)
+    routes = {name: labels for name, labels in all_routes.items() if name in backend_cfgs}
+    frontends = build_frontends(used_frontends(fe_cfgs, backend_cfgs, routes))
     limit_threads(args.threads)
     backends = build_backends(backend_cfgs)
 
@@ -95,28 +102,31 @@ def run(args: argparse.Namespace) -> int:
                         f"on the poses' clock")
 
     tic = time.perf_counter()
-    result = localize_recording(frontend, backends, audio, fs, trajectory.times, trajectory.poses,
+    result = localize_recording(frontends, backends, audio, fs, trajectory.times, trajectory.poses,
                                 window=pipe["window"], hop=pipe["hop"], sensor_offset=mic["offset"],
-                                start_time=start, chunk_seconds=pipe["chunk"])
+                                start_time=start, chunk_seconds=pipe["chunk"], routes=routes)
     loop_s = time.perf_counter() - tic
-    stats = result.report.stats
-    if stats.measured == 0:
+    if not result.measurements:
         raise UserError(f"no range measurements from {args.audio}: {result.report.summary()}")
     scores = score_traces(result, truth, scoring["radius"], start_time=start)
+    per_segment = frontend_seconds_per_segment(result)
+    add_rtf(scores, result, per_segment, pipe["hop"])
     payload = {
         "command": "localize", "config": str(path), "audio": str(args.audio), "poses": str(args.poses),
         "fs": fs, "channel": audio_cfg["channel"], "truth": None if truth is None else {"source": list(truth)},
-        "frontend": fe_cfg, "frontend_runner": frontend_runner(frontend), "pipeline": pipe,
-        "stream": stats.as_dict(),
+        **frontend_payload(fe_cfgs, frontends, result), "pipeline": pipe,
         "unposed_segments": len(result.report.unposed_times),
         "timing": {"localisation_s": loop_s, "audio_s": result.audio_seconds,
-                   "frontend_ms_per_segment": 1e3 * stats.frontend_seconds / max(stats.segments, 1)},
+                   "frontend_ms_per_segment": {k: 1e3 * v for k, v in per_segment.items()}},
     }
     out_dir = Path(args.out)
     robot_xy = sensor_positions(trajectory.poses, mic["offset"])
     write_outputs(out_dir, result, scores, payload, robot_xy, truth, scoring["radius"],
-                  title=f"{Path(args.audio).name}: window {pipe['window']} s, front-end {frontend.type_name}")
-    print(f"{args.audio}: {result.audio_seconds:.1f} s at {fs} Hz; {result.report.summary()}")
+                  title=f"{Path(args.audio).name}: window {pipe['window']} s, front-ends {', '.join(frontends)}")
+    print(f"{args.audio}: {result.audio_seconds:.1f} s at {fs} Hz")
+    for label, report in result.reports.items():
+        print(f"front-end {label!r}: {report.summary()}")
     print(results_table(scores, scoring["radius"], with_truth=truth is not None))
-    print(f"localisation {loop_s:.1f} s; wrote {out_dir / 'results.json'}")
+    print(f"localisation {loop_s:.1f} s; wrote {out_dir / 'results.json'}, estimates.csv, trajectory.png"
+          + (", error_vs_time.png" if truth is not None else ""))
     return 0
