@@ -198,7 +198,7 @@ def test_recording_geometry_and_distance_function():
 @pytest.mark.parametrize("calibrate", [False, True])
 def test_recording_has_no_clicks_at_rir_updates(calibrate):
     traj = through_waypoints([[0.0, 0.0], [1.5, 0.0]], speed=0.5)  # fast: RIR updates every 1 cm = 20 ms
-    rec = simulate_recording(ROOM, 0.6, SOURCE, traj, seed=2, calibrate_t60=calibrate)
+    rec = simulate_recording(ROOM, 0.6, SOURCE, traj, seed=2, calibrate_t60=calibrate, source_phase=0.0)
     assert rec.update_interval == pytest.approx(0.02)
     audio, responses = rec.audio.astype(float), rec.info["responses"]
     # no sample-to-sample jump beyond what the static steady-state signals themselves have

@@ -36,6 +36,7 @@ __all__ = [
     "load_dataset_spec",
     "periodic_response",
     "schroeder_t60",
+    "simulate_ism_recording",
     "simulate_recording",
     "simulate_rir",
 ]
@@ -46,6 +47,7 @@ _LAZY = {
     "load_dataset_spec": "datasets",
     "Recording": "recording",
     "simulate_recording": "recording",
+    "simulate_ism_recording": "ism",
 }
 
 
