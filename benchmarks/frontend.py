@@ -1,10 +1,10 @@
-"""Inference speed of the Filter-Attention front-end: eager vs folded (vs TorchScript), and SeldNet.
+"""Inference speed of the front-ends: Filter-Attention eager vs folded (vs TorchScript), SeldNet, and toa.
 
 Prints per-segment latency at batch 1 on one thread (best of several repeats, 0.2 s segments) and
 batched throughput, for random weights (speed does not depend on them). Outputs of every variant
 are checked against the eager model. The ``estimate`` rows are whole ``NeuralFrontend.estimate`` calls
-(segment checks + network) with each batch-1 runner; they and the onnxruntime graphs are timed in
-interleaved rounds. Usage::
+(segment checks + network) with each batch-1 runner; the ``toa`` row is whole ``ToaFrontend.estimate``
+calls while tracking (goal: <= 0.2 ms). They and the onnxruntime graphs are timed in interleaved rounds. Usage::
 
     python benchmarks/frontend.py [--seconds 0.2] [--batch 64] [--repeats 200] [--threads 1]
 """
@@ -103,6 +103,7 @@ def main() -> None:
             print(f"(no onnxruntime front-end: {exc})")
     finally:
         os.unlink(path)
+    calls["toa estimate (tracking)"] = toa_call(args.seconds)
     exported = onnx_session(fused, one, args.threads)
     if exported is not None:
         session, delta = exported
@@ -119,6 +120,29 @@ def main() -> None:
     for name, latency in latencies.items():
         delta_text = f"{deltas[name]:>14.2e}" if name in deltas else ""
         print(f"{name:<31} {latency * 1e3:>17.3f} {'':>21} {delta_text}".rstrip())
+
+
+def toa_call(seconds: float) -> Callable[[], object]:
+    """One ``toa`` estimate per call on a periodic chirp at 10 dB SNR, segments every 0.1 s (the tracking
+    path that runs on every hop once the arrival is acquired)."""
+    from frontends.toa import ToaFrontend, chirp_period
+    from mono_ssl.types import SegmentContext
+
+    n = int(round(seconds * 16000))
+    rng = np.random.default_rng(1)
+    period = np.roll(chirp_period(16000, 0.0, 8000.0, 0.1), 97)
+    clean = 0.05 * np.tile(period, 8)[:n + 1600 * 8]
+    audio = clean + rng.normal(0.0, np.sqrt(np.mean(clean**2) / 10), len(clean))
+    frontend = ToaFrontend()
+    state = {"i": 0}
+
+    def call() -> object:
+        i = state["i"]
+        state["i"] += 1
+        k = i % 8
+        return frontend.estimate(audio[1600 * k:1600 * k + n], 16000, SegmentContext(0.1 * i + 0.5 * seconds))
+
+    return call
 
 
 def interleaved_best(calls: dict[str, Callable[[], object]], repeats: int, rounds: int = 7) -> dict[str, float]:

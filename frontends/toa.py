@@ -92,6 +92,9 @@ NEAR_PEAK_POWER = 10.0 ** (-NEAR_PEAK_DB / 10.0)
 #: measure the arrival's rate (a radial speed of 1.7 m/s at 0.1 s periods).
 RATE_WINDOW = 8
 
+#: Tracking: the correlation's noise floor (which moves slowly) is re-measured every this many segments.
+NOISE_EVERY = 4
+
 #: Tracked updates after an acquisition before older segments join the average (the arrival's rate,
 #: which aligns them, is not known before).
 RATE_SETTLE = 3
@@ -204,6 +207,8 @@ class ToaFrontend(RangeFrontend):
         self._rate = 0.0  # samples per second
         self._periods_seen: tuple[np.ndarray, np.ndarray] = (np.zeros((0, 1)), np.zeros(1))
         self._settled = 0  # rate measurements since the last acquisition
+        self._noise_value: float | None = None  # the correlation's noise sigma while tracking
+        self._noise_age = 0
         self._misses = 0
         self.acquisitions = 0
         self.misses = 0
@@ -255,6 +260,7 @@ class ToaFrontend(RangeFrontend):
                 self._history.clear()
                 return None
             self.acquisitions += 1
+            self._noise_value = None
         lag, sigma_samples = found
         if self._locked and self._misses == 0:
             rate = (lag - self._lag) / (t_centre - self._time)
@@ -289,6 +295,13 @@ class ToaFrontend(RangeFrontend):
         step[0] = 1.0
         return np.cumprod(step)
 
+    def _ramps(self, shifts: np.ndarray) -> np.ndarray:
+        """:meth:`_ramp` of each of ``shifts`` (samples), shape (len(shifts), bins), by one cumulative product."""
+        angle = (-2.0 * np.pi / self.n) * np.asarray(shifts, dtype=float)
+        steps = np.repeat((np.cos(angle) + 1j * np.sin(angle))[:, None], len(self._bins), axis=1)
+        steps[:, 0] = 1.0
+        return np.cumprod(steps, axis=1)
+
     def _correlation(self, segment: np.ndarray, t_first: float) -> np.ndarray:
         """The segment's correlation spectrum, lag 0 at a period start of the microphone clock: each whole
         period's, shifted by the tracked rate to the segment's centre (a moving robot does not smear two
@@ -300,12 +313,12 @@ class ToaFrontend(RangeFrontend):
         if whole < len(segment):
             blocks[0, :len(segment) - whole] += segment[whole:]
         spectra = np.fft.rfft(blocks, axis=1)
-        centre = 0.5 * len(segment) / MODEL_FS
+        # period i's arrival is rate * age_i samples before the segment centre's (age_i in s); each is
+        # shifted onto the last period's, and the common shift joins the one to the clock's period start
+        ages = 0.5 * len(segment) / MODEL_FS - (np.arange(periods) + 0.5) * self.period
         if periods > 1 and self._rate != 0.0:
-            for i in range(periods):
-                age = centre - (i + 0.5) * self.period  # s before the segment's centre
-                spectra[i] *= self._ramp(self._rate * age)
-        ramp = self._template * self._ramp((t_first * MODEL_FS) % n)
+            spectra[:-1] *= self._ramps(self._rate * (ages[:-1] - ages[-1]))
+        ramp = self._template * self._ramp((t_first * MODEL_FS) % n + self._rate * ages[-1])
         self._periods_seen = (spectra, ramp)
         return spectra.sum(axis=0) * ramp
 
@@ -319,8 +332,9 @@ class ToaFrontend(RangeFrontend):
         if self._settled < RATE_SETTLE:
             history.clear()
         total = spectrum.copy()
-        for t_old, old in history:
-            total += old * self._ramp(self._rate * (t_centre - t_old))  # the arrival moved since then
+        if history:  # each older one shifted by how far the arrival moved since then
+            ages = np.array([t_centre - t_old for t_old, _ in history])
+            total += np.einsum("ij,ij->j", np.array([old for _, old in history]), self._ramps(self._rate * ages))
         history.append((t_centre, spectrum))
         return total / len(history)
 
@@ -335,13 +349,20 @@ class ToaFrontend(RangeFrontend):
         full[:len(spectrum)] = spectrum * self._analytic_weight
         return np.abs(np.fft.ifft(full))
 
-    def _refined(self, spectrum: np.ndarray, tau0: float, noise: float) -> tuple[float, float, float] | None:
+    def _refined(self, spectrum: np.ndarray, tau0: float, noise: float, fine_first: bool = False
+                 ) -> tuple[float, float, float] | None:
         """``(τ̂ in [0, N), peak amplitude, delay sigma in samples)``: of the envelope's local maxima within
         ``track_window`` samples of ``tau0`` and within ``NEAR_PEAK_DB`` of the strongest of them, the one
         nearest ``tau0``, given the correlation's noise sigma; None without one."""
         weighted = spectrum * self._analytic_weight
+        if fine_first:  # a prediction good to a quarter sample: the fine grid alone, if it holds the maximum
+            centre = float(round(tau0 * FINE_STEPS * COARSE_STEPS) / (FINE_STEPS * COARSE_STEPS))
+            power = np.abs(np.einsum("ij,j->i", self._fine, weighted * self._ramp(-centre))) ** 2
+            j = int(np.argmax(power))
+            if 0 < j < len(power) - 1:
+                return self._parabola(power, j, centre, noise)
         centre = float(round(tau0 * COARSE_STEPS) / COARSE_STEPS)
-        coarse = np.abs(self._coarse @ (weighted * self._ramp(-centre))) ** 2
+        coarse = np.abs(np.einsum("ij,j->i", self._coarse, weighted * self._ramp(-centre))) ** 2
         inner = coarse[1:-1]
         peaks = np.flatnonzero((inner >= coarse[:-2]) & (inner > coarse[2:])) + 1
         if len(peaks) == 0:
@@ -350,10 +371,15 @@ class ToaFrontend(RangeFrontend):
         peaks = peaks[coarse[peaks] >= coarse[peaks].max() * NEAR_PEAK_POWER]
         i = int(peaks[np.argmin(np.abs(self._coarse_grid[peaks]))])
         centre += self._coarse_grid[i]
-        power = np.abs(self._fine @ (weighted * self._ramp(-centre))) ** 2
+        power = np.abs(np.einsum("ij,j->i", self._fine, weighted * self._ramp(-centre))) ** 2
         j = int(np.argmax(power))
         if j == 0 or j == len(power) - 1:
             return None
+        return self._parabola(power, j, centre, noise)
+
+    def _parabola(self, power: np.ndarray, j: int, centre: float, noise: float
+                  ) -> tuple[float, float, float] | None:
+        """The parabola through the fine grid's maximum ``j`` and its neighbours: (τ̂, amplitude, sigma)."""
         y0, y1, y2 = float(power[j - 1]), float(power[j]), float(power[j + 1])
         h = self._fine_grid[1] - self._fine_grid[0]
         denominator = y0 - 2.0 * y1 + y2
@@ -423,8 +449,11 @@ class ToaFrontend(RangeFrontend):
     def _track(self, spectrum: np.ndarray, t_centre: float) -> tuple[float, float] | None:
         assert self._lag is not None
         predicted = self._lag + self._rate * (t_centre - self._time)
-        noise = self._noise(spectrum)
-        refined = self._refined(spectrum, predicted % self.n, noise)
+        if self._noise_age % NOISE_EVERY == 0 or self._noise_value is None:
+            self._noise_value = self._noise(spectrum)
+        self._noise_age += 1
+        noise = self._noise_value
+        refined = self._refined(spectrum, predicted % self.n, noise, fine_first=True)
         if refined is None:
             return None
         tau, amplitude, sigma = refined
