@@ -67,6 +67,38 @@ def test_localize_recording_feeds_every_backend_the_same_measurements():
     assert len(result.traces["ekf"].update_seconds) == 78 and result.report.complete
 
 
+def test_several_frontends_run_side_by_side_and_each_backend_takes_the_ones_it_names():
+    traj = circle(speed=0.4, laps=0.5)
+    frontends = {"near": oracle(noise_std=0.01), "far": oracle(noise_std=0.01, bias=1.0)}
+    backends = {"both": RecordingBackend(), "near-only": RecordingBackend(), "far-only": RecordingBackend()}
+    result = localize_recording(frontends, backends, noise_audio(traj.duration), FS, traj.times, traj.poses,
+                                routes={"near-only": ["near"], "far-only": ["far"]})
+    assert set(result.reports) == {"near", "far"} and result.reports["far"].stats.measured == 78
+    assert len(result.measurements) == len(result.sources) == 156
+    times = [m.time for m in backends["both"].measurements]
+    assert len(times) == 156 and times == sorted(times)  # merged in time order
+    far = {id(m) for m, label in zip(result.measurements, result.sources) if label == "far"}
+    assert all(id(m) in far for m in backends["far-only"].measurements)
+    assert not any(id(m) in far for m in backends["near-only"].measurements)
+    assert result.traces["far-only"].frontends == ("far",) and result.traces["both"].frontends == ("near", "far")
+    with pytest.raises(MeasurementError, match=r"route of backend 'near-only': \['nope'\] must name one or more"):
+        localize_recording(frontends, backends, noise_audio(1.0), FS, traj.times, traj.poses,
+                           routes={"near-only": ["nope"]})
+
+
+def test_a_pseudorange_frontend_makes_pseudorange_measurements():
+    class Pseudo:
+        def estimate(self, audio, fs, context=None):
+            from mono_ssl.types import PSEUDORANGE, RangeEstimate
+
+            return RangeEstimate(-3.0, 0.01, kind=PSEUDORANGE)  # a pseudo-range may be negative
+
+    traj = circle(speed=0.4, laps=0.1)
+    stream = RangeStream(Pseudo())
+    out = list(replay(stream, noise_audio(traj.duration), traj.times, traj.poses))
+    assert out and all(m.kind == "pseudorange" and m.range == -3.0 for m in out)
+
+
 # --------------------------------------------------------------------------------- segments and poses
 def test_segments_are_posed_at_their_centre_time():
     times, poses = linear_poses(3.0, rate=1.0)  # poses only every second: interpolation matters
