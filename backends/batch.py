@@ -25,7 +25,12 @@ Two things keep the constant small, neither changing the cost function:
   fit does not converge or its information is near singular, LM and gtsam's marginals solve the whole
   graph instead (``gtsam_solves``), so a rank-deficient system is still caught as before.
 
-About 0.1 ms per update at n = 1,570 (one lap) on a 2-core CPU, with constant or varying sigmas.
+Pseudo-ranges: ``exact_fit`` holds only while no pseudo-range is in the graph. When the first ones enter
+(held back until their landmark is initialised), the backend switches for good to LM over blocks: the
+committed landmarks become LM's starting values and each landmark's committed ranges one block, the same
+graph the numpy path solved. A landmark's known-pose Gaussian pseudo-ranges form one
+:func:`pseudorange_block_arrays` factor on ``[L(j), K(j)]``, rebuilt whenever it gets new ones (no single
+factors); the clocks' marginals come from gtsam's with the rest.
 """
 
 from __future__ import annotations
@@ -44,9 +49,13 @@ from .factor_graph import (
     BLOCK_SIZE,
     GRAPH_PARAMS,
     FactorGraphBackend,
+    PseudorangeArrays,
+    PseudorangeBuffer,
+    PseudorangeSpec,
     RangeArrays,
     RangeBuffer,
     RangeSpec,
+    pseudorange_block_arrays,
     range_block_arrays,
 )
 
@@ -272,6 +281,9 @@ class BatchBackend(FactorGraphBackend):
         self._buffers: dict[int, RangeBuffer] = {}  # landmark key -> all its committed mergeable ranges
         self._blocks: dict[int, gtsam.CustomFactor] = {}  # landmark key -> one block of its older ranges
         self._singles: list[tuple[gtsam.NonlinearFactor, int]] = []  # (factor, landmark key): not in a block yet
+        # known-pose Gaussian pseudo-ranges: all of a landmark's in one block, rebuilt when it gets new ones
+        self._pseudorange_buffers: dict[int, PseudorangeBuffer] = {}  # landmark key -> its pseudo-ranges
+        self._pseudorange_blocks: dict[int, gtsam.CustomFactor] = {}  # landmark key -> one block of them all
         self._graph = gtsam.NonlinearFactorGraph()
         self._result = gtsam.Values()
         self._marginals: gtsam.Marginals | None = None
@@ -284,24 +296,30 @@ class BatchBackend(FactorGraphBackend):
         self.lm_iterations = 0  # LM iterations of the last solve
         self.gtsam_solves = 0  # exact_fit: solves that needed LM and gtsam's marginals
 
-    def _split(self, factors: gtsam.NonlinearFactorGraph, specs: list[RangeSpec | None]
+    def _split(self, factors: gtsam.NonlinearFactorGraph, specs: list[RangeSpec | PseudorangeSpec | None]
                ) -> tuple[gtsam.NonlinearFactorGraph, list[tuple[gtsam.NonlinearFactor, int]],
-                          dict[int, list[RangeSpec]]]:
-        """The committed factors with the new ones: (others, singles, new mergeable ranges per landmark),
-        copies where they change, so that a failed solve leaves the committed state untouched."""
+                          dict[int, list[RangeSpec]], dict[int, list[PseudorangeSpec]]]:
+        """The committed factors with the new ones: (others, singles, new mergeable ranges per landmark, new
+        mergeable pseudo-ranges per landmark), copies where they change, so that a failed solve leaves the
+        committed state untouched."""
         others = self._others
-        if any(spec is None for spec in specs):
+        if any(spec is None or (type(spec) is PseudorangeSpec and self.robust != "none") for spec in specs):
             others = gtsam.NonlinearFactorGraph()
             others.push_back(self._others)  # copies pointers, in C++
         singles = list(self._singles)
         new: dict[int, list[RangeSpec]] = {}
+        new_pseudo: dict[int, list[PseudorangeSpec]] = {}
         for i, spec in enumerate(specs):
             if spec is None:
+                others.add(factors.at(i))
+            elif type(spec) is PseudorangeSpec and self.robust == "none":  # its block is rebuilt instead
+                new_pseudo.setdefault(spec.landmark_key, []).append(spec)
+            elif type(spec) is PseudorangeSpec:  # robust: a single factor
                 others.add(factors.at(i))
             else:
                 singles.append((factors.at(i), spec.landmark_key))
                 new.setdefault(spec.landmark_key, []).append(spec)
-        return others, singles, new
+        return others, singles, new, new_pseudo
 
     def _views(self, new: dict[int, list[RangeSpec]], every: bool = True) -> dict[int, RangeArrays]:
         """The ranges of the landmarks in ``new`` with those appended (uncommitted), and with ``every``
@@ -311,13 +329,24 @@ class BatchBackend(FactorGraphBackend):
             views[key] = self._buffers.setdefault(key, RangeBuffer()).view(group)
         return views
 
-    def _commit(self, factors: gtsam.NonlinearFactorGraph, specs: list[RangeSpec | None],
+    def _commit(self, factors: gtsam.NonlinearFactorGraph, specs: list[RangeSpec | PseudorangeSpec | None],
                 values: gtsam.Values) -> None:
+        if self.exact_fit and any(type(spec) is PseudorangeSpec for spec in specs):
+            self._leave_exact_fit()
         if self.exact_fit:
             self._commit_exact(factors, specs, values)
             return
-        others, singles, new = self._split(factors, specs)
+        others, singles, new, new_pseudo = self._split(factors, specs)
         ranges = self._views(new)
+        pseudoranges: dict[int, PseudorangeArrays] = {}
+        pseudorange_blocks = self._pseudorange_blocks
+        if new_pseudo:
+            pseudorange_blocks = dict(pseudorange_blocks)
+            for key, group in new_pseudo.items():
+                arrays = pseudoranges[key] = self._pseudorange_buffers.setdefault(key, PseudorangeBuffer()).view(group)
+                pseudorange_blocks[key] = pseudorange_block_arrays(key, group[0].clock_key, self.height_q,
+                                                                   arrays.sensors, arrays.taus, arrays.ranges,
+                                                                   arrays.sigmas)
         blocks = self._blocks
         if len(singles) >= BLOCK_SIZE:
             # A landmark's singles are its newest ranges: its new block covers all of them.
@@ -333,6 +362,8 @@ class BatchBackend(FactorGraphBackend):
             graph.add(block)
         for factor, _ in singles:
             graph.add(factor)
+        for block in pseudorange_blocks.values():
+            graph.add(block)
         initial = gtsam.Values(self._result)
         initial.insert(values)
         optimizer = gtsam.LevenbergMarquardtOptimizer(graph, initial, self._lm_params)
@@ -342,18 +373,34 @@ class BatchBackend(FactorGraphBackend):
         self._others, self._blocks, self._singles = others, blocks, singles
         for key, arrays in ranges.items():
             self._buffers[key].commit(len(arrays))
+        self._pseudorange_blocks = pseudorange_blocks
+        for key, pseudo in pseudoranges.items():
+            self._pseudorange_buffers[key].commit(len(pseudo))
         self._graph, self._result, self._marginals = graph, result, marginals
         self._covariances = {}
         self.solves += 1
         self.lm_iterations = iterations
 
-    def _commit_exact(self, factors: gtsam.NonlinearFactorGraph, specs: list[RangeSpec | None],
+    def _leave_exact_fit(self) -> None:
+        """Switch from the numpy path to LM over blocks (the first pseudo-range has arrived): the committed
+        landmarks move into the LM estimate and each landmark's committed ranges into one block, the same
+        graph the exact path solved; the covariances stand until the next solve."""
+        self.exact_fit = False
+        for key, point in self._points.items():
+            self._result.insert(key, np.asarray(point, dtype=float))
+        for key, buffer in self._buffers.items():
+            arrays = buffer.view([])
+            self._blocks[key] = range_block_arrays(key, None, "none", arrays.sensors, arrays.ranges, arrays.sigmas)
+        self._singles = []
+        self._points, self._fits = {}, {}
+
+    def _commit_exact(self, factors: gtsam.NonlinearFactorGraph, specs: list[RangeSpec | PseudorangeSpec | None],
                       values: gtsam.Values) -> None:
         """Known poses, Gaussian noise, no calibration: each landmark that received ranges is solved by
         :func:`solve_ranges` (warm-started from its last fit) and its covariance is the inverse of the
         Gauss-Newton information there, what gtsam's marginals give. If a fit did not converge or its
         information is near singular, LM and gtsam's marginals decide on the whole graph, as before."""
-        others, _, new = self._split(factors, specs)
+        others, _, new, _ = self._split(factors, specs)
         ranges = self._views(new, every=False)
         anchors = [key for key in values.keys() if gtsam.Symbol(key).chr() != ord("l")]
         fits: dict[int, RangeFit] = {}
@@ -407,6 +454,11 @@ class BatchBackend(FactorGraphBackend):
                 self._fits.pop(key, None)
         self.solves += 1
         self.lm_iterations = iterations
+
+    def _reseed(self, values: dict[int, np.ndarray]) -> None:
+        """The next solve starts from ``values`` (key -> value) instead of the last solution."""
+        for key, value in values.items():
+            self._result.update(key, value)
 
     def _point(self, key: int) -> np.ndarray:
         if self.exact_fit:

@@ -4,14 +4,17 @@ The factor graph is built by :mod:`backends.factor_graph`. Plain iSAM2 slows dow
 range factor touches the one landmark variable, so each update re-eliminates a clique holding all of
 them. With known poses this backend therefore SUMMARISES: every ``summarize_every`` factors it
 linearises the active graph at the current estimate, folds it into one dense Gaussian
-(``HessianFactor``) on the landmarks, the calibration and the anchor, wraps it in a
+(``HessianFactor``) on the landmarks, the clocks, the calibration and the anchor, wraps it in a
 ``LinearContainerFactor`` (the marginal at a fixed linearisation point) and restarts iSAM2 on that one
-factor, so iSAM2 never holds more than about ``summarize_every`` range factors.
+factor, so iSAM2 never holds more than about ``summarize_every`` range factors. Pseudo-ranges count as
+factors too; each landmark's newest ones (up to ``BLOCK_SIZE``) form one block factor on ``[L(j), K(j)]``
+that every update replaces by a longer one, so an update relinearises one Python factor per landmark.
 
 The answer then differs from the full nonlinear solution (``batch``) only through the fixed
 linearisation of the summarised factors. For a landmark that moved D (m) from the points where they
-were linearised (calibration shifts counted in range units and added to D), the summary's gradient is
-off by two terms, each read as a position error (m):
+were linearised (calibration shifts counted in range units and added to D for a landmark with ranges;
+for one with pseudo-ranges, its clock's q shift |Δq| as ``|Δq| / (2 d)``, what it moves a pseudo-range
+by at most), the summary's gradient is off by two terms, each read as a position error (m):
 
 - ``S D`` with ``S = |Sigma M|``: ``M = sum_i r_i / sigma_i² d²h_i/dl²`` is the residual-curvature
   term of the Hessian that Gauss-Newton leaves out (:func:`residual_curvature`), Sigma the landmark's
@@ -19,16 +22,21 @@ off by two terms, each read as a position error (m):
   neural front-end's, ~1e-3 for unbiased ones: the residuals' signs then cancel); it is also how far one
   Gauss-Newton step falls short of the optimum, which is where iSAM2 stops.
 - ``D² / (2 d)``: the range's curvature, 1 / d across the line of sight at distance d from the nearest
-  sensor position.
+  sensor position (a pseudo-range's, ``(I - u uᵀ) / sqrt(d² + q)``, is no larger).
+
+The clock's offset b and drift β do not count: a pseudo-range is linear in them, so its Jacobian and the
+summary's linearisation do not depend on where they were linearised; its M (the same sum with
+``D = sqrt(d² + q)``) joins the landmark's.
 
 Once this estimate exceeds ``summarize_error`` the backend RE-FOLDS: it linearises all the original
-factors (kept in memory; the Gaussian known-pose ranges as arrays, whose Hessian, information vector
-and residual curvature :func:`range_gaussian` builds in one numpy pass per landmark, without a gtsam
-factor) at the current estimate into a fresh summary. A re-fold is one
+factors (kept in memory; the Gaussian known-pose ranges and pseudo-ranges as arrays, whose Hessian,
+information vector and residual curvature :func:`range_gaussian` and :func:`pseudorange_gaussian` build
+in one numpy pass per landmark, without a gtsam factor) at the current estimate into a fresh summary.
+A re-fold is one
 Gauss-Newton step on the whole problem, so successive re-folds follow the nonlinear solution, even
 across a change of basin, and the error stays near ``summarize_error`` (measured: 1.4e-3 m from
 ``batch`` with the default 2e-3 on a lap of neural-like ranges, 2e-5 m with unbiased ones). A re-fold
-costs O(n) (~0.1 ms at n = 1,570), so its frequency sets the cost: once per D_max = the displacement at
+costs O(n), so its frequency sets the cost: once per D_max = the displacement at
 which the estimate reaches the bound, about ``summarize_error / S``. The marginal sigma plays no part:
 the old rule below waited for it to drop below 0.02 m, which neural ranges (sigmas 0.2-0.8 m) never
 reach within a lap, and then nothing was summarised at all. A landmark that keeps moving (biased
@@ -39,6 +47,9 @@ re-folded on every update, costing about what plain iSAM2 costs.
 ``summarize_tolerance`` (m) since the previous check and its marginal sigma is below that too, and never
 re-fold. The robust weights of summarised factors are frozen between re-folds. In SLAM mode
 (``poses: odometry``) nothing is summarised.
+
+A landmark moved to its pseudo-range solution (:meth:`FactorGraphBackend._check_clock`) is re-folded there
+(rebuilt from there in SLAM mode or with ``summarize_every: 0``).
 """
 
 from __future__ import annotations
@@ -57,11 +68,18 @@ from .factor_graph import (
     BLOCK_SIZE,
     GRAPH_PARAMS,
     FactorGraphBackend,
+    LandmarkState,
+    PseudorangeArrays,
+    PseudorangeBuffer,
+    PseudorangeSpec,
     RangeArrays,
     RangeBuffer,
     RangeSpec,
     _calibration_terms,  # the calibration vector's layout, shared rather than copied
     _optional_positive,
+    pseudorange_block,
+    pseudorange_curvature,
+    pseudorange_gaussian,
     range_block,
     range_gaussian,
     residual_curvature,
@@ -114,6 +132,9 @@ class ISAM2Backend(FactorGraphBackend):
         self._isam = gtsam.ISAM2(self._isam_params)
         self._factors: dict[int, gtsam.NonlinearFactor] = {}  # iSAM2 factor index -> factor (rebuilds, summaries)
         self._singles: list[tuple[int, RangeSpec]] = []  # committed single factors that may be merged into blocks
+        # known-pose Gaussian pseudo-ranges: each landmark's newest (up to BLOCK_SIZE) in one "tail" block,
+        # replaced by a longer one with each new pseudo-range: landmark key -> (factor index, its specs)
+        self._tails: dict[int, tuple[int, list[PseudorangeSpec]]] = {}
         self._theta = gtsam.Values()  # a value for every variable in it (initial guesses or a summary point)
         self._active = 0  # range and prior factors since the last summary
         self._next_check = summarize_every
@@ -125,6 +146,11 @@ class ISAM2Backend(FactorGraphBackend):
         self._folded_other = gtsam.NonlinearFactorGraph()
         self._unfolded_ranges: list[RangeSpec] = []
         self._unfolded_other: list[gtsam.NonlinearFactor] = []
+        # Known-pose Gaussian pseudo-ranges likewise (re-folded as one pseudorange_gaussian per landmark)
+        self._folded_pseudoranges: dict[int, PseudorangeBuffer] = {}  # landmark key -> its folded pseudo-ranges
+        self._unfolded_pseudoranges: list[PseudorangeSpec] = []
+        self._clock_keys: dict[int, int] = {}  # landmark key -> its clock key, for landmarks with pseudo-ranges
+        self._ranged: set[int] = set()  # landmark keys with ranges: the calibration moves only their factors
         self._linearised_at: dict[int, _Ball] = {}  # key -> where the summary's factors were linearised (m)
         self._nearest: dict[int, _NearestSensor] = {}  # landmark key -> sensor positions of its ranges
         self._curvature: dict[int, np.ndarray] = {}  # landmark key -> residual curvature M of its folded ranges
@@ -138,24 +164,39 @@ class ISAM2Backend(FactorGraphBackend):
         return len(self._factors)
 
     # ------------------------------------------------------------------ solver
-    def _commit(self, factors: gtsam.NonlinearFactorGraph, specs: list[RangeSpec | None],
+    def _commit(self, factors: gtsam.NonlinearFactorGraph, specs: list[RangeSpec | PseudorangeSpec | None],
                 values: gtsam.Values) -> None:
-        new_landmark = any(gtsam.Symbol(k).chr() == ord("l") for k in values.keys())
+        new_landmark = any(gtsam.Symbol(k).chr() in (ord("l"), ord("k")) for k in values.keys())
+        pseudo = [spec for spec in specs if type(spec) is PseudorangeSpec]
+        graph, removed, tails = (self._with_tails(factors, specs, pseudo) if pseudo and self.robust == "none"
+                                 else (factors, [], {}))
         try:
-            result = self._isam.update(factors, values)
+            result = self._isam.update(graph, values, removed)
             for _ in range(INIT_ITERATIONS if new_landmark else 0):
                 self._isam.update(gtsam.NonlinearFactorGraph(), gtsam.Values(), [], None, None, None, True)
         except RuntimeError:
             self._rebuild()
             raise
-        for i, index in enumerate(result.getNewFactorsIndices()):
-            self._factors[index] = factors.at(i)
-            if specs[i] is not None and self.calibration != "none":  # uncalibrated singles are C++ already
-                self._singles.append((index, specs[i]))
-            if specs[i] is not None:
-                self._unfolded_ranges.append(specs[i])
+        for index in removed:
+            del self._factors[index]
+        indices = result.getNewFactorsIndices()
+        # the graph's first factors, in order; robust pseudo-ranges stay singles (their specs re-fold them)
+        kept = specs if not tails else [spec for spec in specs if type(spec) is not PseudorangeSpec]
+        for i, spec in enumerate(kept):
+            index = indices[i]
+            self._factors[index] = graph.at(i)
+            if spec is None:
+                self._unfolded_other.append(graph.at(i))
+            elif type(spec) is PseudorangeSpec:
+                pass
             else:
-                self._unfolded_other.append(factors.at(i))
+                if self.calibration != "none":  # uncalibrated singles are C++ already
+                    self._singles.append((index, spec))
+                self._unfolded_ranges.append(spec)
+        for i, (key, tail) in enumerate(tails.items(), start=len(kept)):
+            self._factors[indices[i]] = graph.at(i)
+            self._tails[key] = (indices[i], tail)
+        self._unfolded_pseudoranges.extend(pseudo)
         self._theta.insert(values)
         self._active += factors.size()
         if len(self._singles) >= BLOCK_SIZE:
@@ -167,6 +208,30 @@ class ISAM2Backend(FactorGraphBackend):
         elif self._active >= self._next_check:
             self._maybe_summarise()
 
+    def _with_tails(self, factors: gtsam.NonlinearFactorGraph, specs: list[RangeSpec | PseudorangeSpec | None],
+                    pseudo: list[PseudorangeSpec]) -> tuple[gtsam.NonlinearFactorGraph, list[int],
+                                                            dict[int, list[PseudorangeSpec]]]:
+        """The new factors with the pseudo-range singles replaced by each landmark's new tail block (its
+        previous tail's pseudo-ranges and the new ones; a tail of ``BLOCK_SIZE`` or more is kept and a new one
+        started): (graph, the old tails' factor indices to remove, the new tails' specs per landmark key).
+        One Python factor per landmark to relinearise instead of up to ``BLOCK_SIZE`` singles."""
+        graph = gtsam.NonlinearFactorGraph()
+        for i, spec in enumerate(specs):
+            if type(spec) is not PseudorangeSpec:
+                graph.add(factors.at(i))
+        by_landmark: dict[int, list[PseudorangeSpec]] = {}
+        for spec in pseudo:
+            by_landmark.setdefault(spec.landmark_key, []).append(spec)
+        removed, tails = [], {}
+        for key, group in by_landmark.items():
+            old = self._tails.get(key)
+            if old is not None and len(old[1]) < BLOCK_SIZE:
+                removed.append(old[0])
+                group = old[1] + group
+            tails[key] = group
+            graph.add(pseudorange_block(self.height_q, group))
+        return graph, removed, tails
+
     def _committed_graph(self) -> gtsam.NonlinearFactorGraph:
         graph = gtsam.NonlinearFactorGraph()
         for index in sorted(self._factors):
@@ -176,7 +241,15 @@ class ISAM2Backend(FactorGraphBackend):
     def _range_factor(self, m: RangeMeasurement, landmark_key: int) -> tuple[gtsam.NonlinearFactor, RangeSpec | None]:
         if self.poses_mode == "known":  # the re-fold threshold needs the distance to the nearest sensor
             self._nearest.setdefault(landmark_key, _NearestSensor()).add(m.sensor_xy)
+            self._ranged.add(landmark_key)
         return super()._range_factor(m, landmark_key)
+
+    def _pseudorange_factor(self, m: RangeMeasurement, state: LandmarkState
+                            ) -> tuple[gtsam.NonlinearFactor, PseudorangeSpec | None]:
+        if self.poses_mode == "known":
+            self._nearest.setdefault(state.key, _NearestSensor()).add(m.sensor_xy)
+            self._clock_keys[state.key] = state.clock_key
+        return super()._pseudorange_factor(m, state)
 
     def _merge_singles(self) -> None:
         """Replace the committed single calibrated range factors by one block factor per landmark."""
@@ -218,6 +291,7 @@ class ISAM2Backend(FactorGraphBackend):
         renumber = dict(zip(old_indices, result.getNewFactorsIndices()))
         self._factors = {renumber[i]: f for i, f in self._factors.items()}
         self._singles = [(renumber[i], spec) for i, spec in self._singles]
+        self._tails = {key: (renumber[i], tail) for key, (i, tail) in self._tails.items()}
 
     def _maybe_summarise(self) -> None:
         estimate = self._isam.calculateEstimate()
@@ -263,37 +337,51 @@ class ISAM2Backend(FactorGraphBackend):
             self._next_check = self._active + self.summarize_every
 
     def _tangent_state(self, estimate: gtsam.Values) -> dict[int, np.ndarray]:
-        """The landmarks (m) and the calibration (in range units, m) of ``estimate``."""
+        """The landmarks (m), the calibration (in range units, m) and the clocks' q (m²; b and β enter the
+        model linearly, so their linearisation point does not matter) of ``estimate``."""
         state = {landmark.key: np.asarray(estimate.atPoint2(landmark.key)) for landmark in self._landmarks.values()
                  if estimate.exists(landmark.key)}
         key = self._calibration_key
         if key is not None and estimate.exists(key):
             state[key] = np.asarray(estimate.atVector(key)) * self._calibration_range_weights()
+        if self.height_q is None:
+            for clock_key in self._clock_keys.values():
+                if estimate.exists(clock_key):
+                    state[clock_key] = np.asarray(estimate.atVector(clock_key))[1:2]
         return state
 
     def _linearisation_error(self, estimate: gtsam.Values) -> float:
         """Estimated error (m) of the summary's fixed linearisation at ``estimate``, the worst landmark:
-        ``S D + D² / (2 d)`` for a displacement D from the linearisation points (see the module docstring)."""
+        ``S D + D² / (2 d)`` for a displacement D from the linearisation points (see the module docstring).
+
+        D adds to the landmark's shift the calibration's (for a landmark with ranges) and its clock's q
+        shift in range units, ``|Δq| / (2 d)`` (a pseudo-range moves by ``Δq / (2 sqrt(d² + q))``)."""
         state = self._tangent_state(estimate)
         cal_key = self._calibration_key
         cal_shift = (self._linearised_at[cal_key].farthest(state[cal_key])
                      if cal_key in self._linearised_at and cal_key in state else 0.0)
+        clocks = self._clock_keys
         worst = 0.0
         for key, ball in self._linearised_at.items():
-            if key == cal_key or key not in state:
-                continue
-            shift = ball.farthest(state[key]) + cal_shift
+            if key == cal_key or key not in state or key not in self._nearest:
+                continue  # the calibration and the clocks count with their landmarks
+            shift = ball.farthest(state[key])
+            if key in self._ranged:
+                shift += cal_shift
             nearest = self._nearest.get(key)
             distance = nearest.distance(state[key]) if nearest is not None else math.inf
             if distance <= 0.0:
                 return math.inf
+            clock_key = clocks.get(key)
+            if clock_key is not None and clock_key in state and clock_key in self._linearised_at:
+                shift += self._linearised_at[clock_key].farthest(state[clock_key]) / (2.0 * distance)
             worst = max(worst, self._sensitivity.get(key, 0.0) * shift + shift * shift / (2.0 * distance))
         return worst
 
     def _fold(self, estimate: gtsam.Values, refold: bool) -> bool:
         """Restart iSAM2 on one summary linearised at ``estimate``: of the committed graph (the previous
         summary and the active factors), or with ``refold`` of all the original factors. False if gtsam fails."""
-        new_rows = self._fold_originals()
+        new_rows, new_pseudoranges = self._fold_originals()
         try:
             if refold:
                 linear, curvature = self._refold_linear(estimate)
@@ -315,6 +403,10 @@ class ISAM2Backend(FactorGraphBackend):
             for key, moved in new_rows.items():
                 self._curvature[key] = (self._curvature.get(key, 0.0)
                                         + residual_curvature(moved, estimate.atPoint2(key), scale, offset))
+            for key, pseudo in new_pseudoranges.items():
+                self._curvature[key] = (self._curvature.get(key, 0.0) + pseudorange_curvature(
+                    pseudo, estimate.atPoint2(key), estimate.atVector(self._clock_keys[key]), self.height_q,
+                    self.robust, self.robust_param))
         self._sensitivity = {key: float(np.linalg.norm(isam.marginalCovariance(key) @ m))
                              for key, m in self._curvature.items()}
         for key, point in self._tangent_state(estimate).items():
@@ -325,28 +417,37 @@ class ISAM2Backend(FactorGraphBackend):
         self._isam, self._theta = isam, estimate
         self._factors = {result.getNewFactorsIndices()[0]: summary}
         self._singles = []
+        self._tails = {}
         self._active = 0
         self._next_check = self.summarize_every
         self.summaries += 1
         return True
 
-    def _fold_originals(self) -> dict[int, RangeArrays]:
+    def _fold_originals(self) -> tuple[dict[int, RangeArrays], dict[int, PseudorangeArrays]]:
         """Move the committed active factors to the folded originals (a fold keeps them either way); the
-        ranges moved, per landmark key."""
+        ranges and the pseudo-ranges moved, per landmark key."""
         by_landmark: dict[int, list[RangeSpec]] = {}
         for spec in self._unfolded_ranges:
             by_landmark.setdefault(spec.landmark_key, []).append(spec)
         moved = {}
         for key, group in by_landmark.items():
             moved[key] = self._folded_ranges.setdefault(key, RangeBuffer()).append(group)
+        pseudo_by_landmark: dict[int, list[PseudorangeSpec]] = {}
+        for pseudo_spec in self._unfolded_pseudoranges:
+            pseudo_by_landmark.setdefault(pseudo_spec.landmark_key, []).append(pseudo_spec)
+        moved_pseudo = {}
+        for key, pseudo_group in pseudo_by_landmark.items():
+            moved_pseudo[key] = self._folded_pseudoranges.setdefault(key, PseudorangeBuffer()).append(pseudo_group)
         for factor in self._unfolded_other:
             self._folded_other.add(factor)
-        self._unfolded_ranges, self._unfolded_other = [], []
-        return moved
+        self._unfolded_ranges, self._unfolded_pseudoranges, self._unfolded_other = [], [], []
+        return moved, moved_pseudo
 
     def _refold_linear(self, estimate: gtsam.Values) -> tuple[gtsam.GaussianFactorGraph, dict[int, np.ndarray]]:
-        """All the original factors linearised at ``estimate`` (the non-range ones by gtsam, each landmark's
-        ranges as one :func:`range_gaussian`), and the residual curvature M of each landmark's ranges."""
+        """All the original factors linearised at ``estimate`` (the others by gtsam, each landmark's ranges
+        as one :func:`range_gaussian` and its pseudo-ranges, robust ones with their m-estimator weights, as
+        one :func:`pseudorange_gaussian` on the landmark and its clock), and the residual curvature M of each
+        landmark's ranges and pseudo-ranges."""
         linear = self._folded_other.linearize(estimate)
         cal_key = self._calibration_key if self.calibration != "none" else None
         cal = np.asarray(estimate.atVector(cal_key)) if cal_key is not None else None
@@ -359,7 +460,27 @@ class ISAM2Backend(FactorGraphBackend):
             else:
                 linear.add(gtsam.HessianFactor(key, cal_key, hessian[:2, :2], hessian[:2, 2:], vector[:2],
                                                hessian[2:, 2:], vector[2:], constant))
+        for key, pseudo in self._folded_pseudoranges.items():
+            clock_key = self._clock_keys[key]
+            hessian, vector, constant, m = pseudorange_gaussian(pseudo.view([]), estimate.atPoint2(key),
+                                                                estimate.atVector(clock_key), self.height_q,
+                                                                self.robust, self.robust_param)
+            linear.add(gtsam.HessianFactor(key, clock_key, hessian[:2, :2], hessian[:2, 2:], vector[:2],
+                                           hessian[2:, 2:], vector[2:], constant))
+            curvature[key] = curvature[key] + m if key in curvature else m
         return linear, curvature
+
+    def _reseed(self, values: dict[int, np.ndarray]) -> None:
+        """Continue from the current estimate with ``values`` replaced: with known poses re-fold every
+        original factor there into a new summary, else rebuild iSAM2 on the committed graph from there."""
+        estimate = self._isam.calculateEstimate()
+        for key, value in values.items():
+            estimate.update(key, value)
+        if self.poses_mode == "known" and self.summarize_every > 0 and self._fold(estimate, refold=True):
+            self.refolds += 1
+            return
+        self._theta = estimate
+        self._rebuild()
 
     # ------------------------------------------------------------------ read-outs
     def _point(self, key: int) -> np.ndarray:

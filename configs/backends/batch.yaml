@@ -16,3 +16,9 @@ max_condition: 10000.0        # multilateration: largest condition number accept
 max_iterations: 100           # LM iteration limit per solve
 relative_tolerance: 1.0e-10   # LM relative error decrease to stop
 absolute_tolerance: 1.0e-12   # LM absolute error decrease to stop
+# pseudo-ranges (the toa front-end): each landmark's clock offset and drift and height difference are estimated
+clock_drift_sigma_ppm: 200.0  # prior sigma of the clock drift, ppm of the speed of sound
+clock_noise: 0.0              # random walk of the clock offset, m²/s (the smoothers take 0 only)
+height_difference: null       # landmark-sensor height difference, m, when known; null: estimated
+height_prior_sigma: 4.0       # prior sigma of the squared height difference around 0, m²
+speed_of_sound: 343.0         # m/s, to report the drift in ppm
