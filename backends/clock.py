@@ -150,3 +150,21 @@ class SensorSpread:
         elif kind == GEOMETRY_STATIONARY:
             cov = cov + np.asarray(prior_covariance, dtype=float)
         return cov, kind
+
+
+def spread_geometry(spread: SensorSpread, min_spread: float) -> str:
+    """:meth:`SensorSpread.geometry` from the closed-form eigenvalues of the 2x2 moment matrix (no numpy),
+    for read-outs made after every measurement."""
+    if spread.n == 0:
+        return GEOMETRY_STATIONARY
+    n = spread.n
+    mx, my = spread._sx / n, spread._sy / n
+    cxx = max(spread._sxx / n - mx * mx, 0.0)
+    cyy = max(spread._syy / n - my * my, 0.0)
+    cxy = spread._sxy / n - mx * my
+    half_trace, root = 0.5 * (cxx + cyy), math.hypot(0.5 * (cxx - cyy), cxy)
+    if math.sqrt(max(half_trace + root, 0.0)) < min_spread:
+        return GEOMETRY_STATIONARY
+    if math.sqrt(max(half_trace - root, 0.0)) < min_spread:
+        return GEOMETRY_COLLINEAR
+    return GEOMETRY_OK

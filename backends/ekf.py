@@ -1,24 +1,85 @@
-"""The paper's extended Kalman filter for static range-only landmarks (Sec. III-C, eqs. 6-10).
+"""The paper's extended Kalman filter for static range-only landmarks (Sec. III-C, eqs. 6-10), and its
+extension to pseudo-ranges.
 
 State per landmark: its position ``s = (x, y)`` (m) and covariance ``P`` (m²). Every measurement is a
 range ``z`` (m) from the sensor at ``m_k = R(theta) p_M + p`` (eq. 2) with standard deviation ``sigma``.
 
 The 2-D algebra is written out in plain floats: numpy's per-call overhead on 2x2 arrays costs more
 than the arithmetic itself, and the per-update budget is a few microseconds.
+
+Pseudo-ranges (:data:`~mono_ssl.types.PSEUDORANGE`, model in :mod:`backends.clock`): at its first
+pseudo-range a landmark's state grows to ``s = (x, y, b, β, q)`` (``(x, y, b, β)`` with a fixed
+``height_difference``), see :func:`augment_with_clock`. That first pseudo-range carries no information
+about the position (``b`` is free), so conditioning on it *is* the clock's initialisation. Ranges the
+landmark had before only set the mean it starts from: its position covariance restarts from
+``initial_covariance``, because those ranges were fused without the range calibration below and their
+information cannot be recalibrated afterwards. Every later pseudo-range ``ρ = sqrt(d² + q) + b + β τ``
+(``τ = t − t₀``) updates the whole state with the Jacobian ``H = (dx/r, dy/r, 1, τ, 1/(2r))``,
+``r = sqrt(d² + q)``.
+
+Ranges of a landmark with a clock are ``scale d + offset``: its first range after the first pseudo-range
+appends ``(scale, offset) ~ N((1, 0 m), diag(RANGE_SCALE_SIGMA², RANGE_OFFSET_SIGMA²))`` to the state, and a
+range updates it with ``H = (scale dx/d, scale dy/d, 0, ..., d, 1)`` (the clock follows through its
+correlation with the position). Once the pseudo-ranges fix the position, a biased range front-end no
+longer pulls it: with learned ranges 27 % short (0.73 d − 0.08 m, claiming sigma 0.3 m) fused with 2 mm
+pseudo-ranges over one lap, the joint least-squares optimum without the calibration is 25-57 mm off at
+A, C and D, with it 2-4 mm.
+
+Two things make precise pseudo-ranges (sigma of millimetres) from the paper's 1 m prior hard for any
+Gaussian filter, and :class:`ClockFit` handles both:
+
+* the linearisation error of ``r`` over the prior's extent is much larger than the noise. Its expected
+  size is the second-order term ``½ tr((∇²r P_g)²)`` (``P_g`` the covariance of ``(x, y, q)``; for the 2-D
+  range ``∇²h = (I − u uᵀ)/d`` gives ``½ (p⊥/d)²``, ``p⊥ = u⊥ᵀ P u⊥``), which is added to the innovation
+  variance of every pseudo-range (:func:`second_order_variance`);
+* but that term treats each measurement's linearisation error as independent, while consecutive
+  pseudo-ranges from a slowly moving sensor share theirs: summed over hundreds of them the filter still
+  becomes confident around a wrong linearisation point. Relinearising only the current measurement (the
+  iterated EKF) does not help, because the earlier ones stay linearised where they were. On one lap of the
+  paper's circle with exact pseudo-ranges (sources A-D, drift ±60 and ±200 ppm) every variant of the
+  filter alone (plain, second-order term, iterated, both; also with the state anchored on the first
+  pseudo-range) ends 0.1-3 m off, while the joint least-squares fit of the same measurements is exact.
+
+So until the clock is *settled*, a landmark also keeps its measurements since the first pseudo-range in a
+:class:`ClockFit` and, every quarter of their number (at least :data:`MIN_FIT_INTERVAL`), replaces the
+filter's mean and covariance by the Laplace approximation of their joint posterior (the prior the filter
+had at the first pseudo-range times every buffered measurement, maximised by Levenberg-Marquardt). It
+settles, drops the buffer and leaves the filter alone once the second-order term of the latest
+pseudo-range under the fit's covariance is below :data:`SETTLE_NONLINEARITY` of its noise variance: from
+then on the linearisation error is negligible and the filter is the optimal estimator it was meant to be
+(settling at a looser bound, a fit position sigma of 5 cm, left the final NEES at 8-12 at A, C and D
+instead of 2-3; 2 mm noise).
+Between fits the filter's own update (with the second-order term, not iterated: iterating makes the
+filter more confident between fits, see :func:`second_order_variance`) keeps the estimate current. The
+innovation gate (``gate``) applies to a landmark with a clock only once it has settled: before, its
+covariance is replaced at every fit and may be overconfident in between, and a gate on it can reject
+every later measurement (the fit then never gets them).
 """
 
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
+from operator import mul
 from typing import Any
 
 import numpy as np
 
 from mono_ssl.config import Param, non_negative
 from mono_ssl.errors import MeasurementError, UnknownLandmarkError
-from mono_ssl.types import Estimate, LandmarkId, RangeMeasurement
+from mono_ssl.types import PSEUDORANGE, RANGE, Estimate, LandmarkId, RangeMeasurement
 
 from .base import Backend
+from .clock import (
+    CLOCK_PARAMS,
+    GEOMETRY_OK,
+    SPEED_OF_SOUND,
+    SensorSpread,
+    clock_info,
+    drift_sigma,
+    pseudorange_distance,
+    spread_geometry,
+)
 
 #: Below this sensor-to-estimate distance (m) the Jacobian of eq. 10 has no direction; the correction
 #: is skipped (and counted) instead of dividing by zero.
@@ -68,6 +129,390 @@ def unknown_landmark(landmark: Any, known: list[LandmarkId]) -> UnknownLandmarkE
     return UnknownLandmarkError(f"unknown landmark {landmark!r}; landmarks seen so far: {seen}")
 
 
+# -- pseudo-ranges: the clock state, shared with backends.ukf -----------------------------------------------
+
+#: Principal spread (m) of a landmark's sensor positions below which its geometry is not "ok"
+#: (:meth:`backends.clock.SensorSpread.geometry`).
+MIN_SPREAD = 0.05
+#: The clock settles once the second-order term of the latest pseudo-range under the fit's covariance is
+#: below this fraction of that pseudo-range's noise variance.
+SETTLE_NONLINEARITY = 0.01
+#: Fewest new measurements between two clock fits; the interval is a quarter of the buffer once that is larger.
+MIN_FIT_INTERVAL = 16
+#: Most measurements a clock fit buffers: past this it settles whatever its covariance.
+MAX_FIT_MEASUREMENTS = 4096
+#: Levenberg-Marquardt iterations per start of a clock fit; the fit that settles the clock continues to
+#: convergence (up to :data:`SETTLE_FIT_ITERATIONS`).
+FIT_ITERATIONS = 10
+SETTLE_FIT_ITERATIONS = 100
+#: A clock fit has converged when Gauss-Newton predicts a smaller decrease of its cost (a chi-square).
+FIT_TOLERANCE = 1e-6
+
+#: Index of each clock quantity in the augmented state ``(x, y, b, β, q)``.
+B, BETA, Q = 2, 3, 4
+#: Prior sigmas of a clock landmark's range calibration: the scale around 1 and the offset around 0 m.
+RANGE_SCALE_SIGMA = 0.2
+RANGE_OFFSET_SIGMA = 1.0
+
+
+class ClockSettings:
+    """The parsed :data:`~backends.clock.CLOCK_PARAMS` of a backend, plus its position random walk.
+
+    ``q_fixed`` is ``height_difference²`` (m²) or None (then ``q`` is estimated and the state has 5
+    entries, else 4); ``drift_sigma`` is in m/s, ``q_sigma`` in m².
+    """
+
+    __slots__ = ("drift_sigma", "clock_noise", "q_fixed", "q_sigma", "speed_of_sound", "process_noise")
+
+    def __init__(self, clock_drift_sigma_ppm: float, clock_noise: float, height_difference: float | None,
+                 height_prior_sigma: float, speed_of_sound: float, process_noise: float) -> None:
+        self.drift_sigma = drift_sigma({"clock_drift_sigma_ppm": clock_drift_sigma_ppm,
+                                        "speed_of_sound": speed_of_sound})
+        self.clock_noise = float(clock_noise)
+        self.q_fixed = None if height_difference is None else float(height_difference) ** 2
+        self.q_sigma = float(height_prior_sigma)
+        self.speed_of_sound = float(speed_of_sound)
+        self.process_noise = float(process_noise)
+
+    @property
+    def dim(self) -> int:
+        """Length of the augmented state: 5 with ``q`` estimated, 4 with it fixed."""
+        return 5 if self.q_fixed is None else 4
+
+
+def augment_with_clock(position: tuple[float, float], cov: np.ndarray, sensor: tuple[float, float], rho: float,
+                       sigma: float, clock: ClockSettings) -> tuple[np.ndarray, np.ndarray]:
+    """The augmented mean and covariance after conditioning on a landmark's first pseudo-range ``rho``.
+
+    Before it, ``β ~ N(0, drift_sigma²)`` and ``q ~ N(0, height_prior_sigma²)`` are independent of the
+    position ``N(position, cov)`` and the offset ``b`` is unknown. Linearising
+    ``ρ = r(x, y, q) + b + ε`` at the mean, ``b = ρ − r̂ − G (g − ĝ) − ε`` with ``g = (x, y, q)`` and
+    ``G = ∂r/∂g = (dx/r̂, dy/r̂, 1/(2 r̂))``, so ``b̂ = ρ − r̂``, ``var(b) = G P_g Gᵀ + σ²`` and
+    ``cov(b, g) = −G P_g`` (``cov(b, β) = 0``): the exact joint Gaussian of the linearised model, and the
+    measurement's whole information (it says nothing about ``g`` while ``b`` is free).
+    """
+    n = clock.dim
+    q = 0.0 if clock.q_fixed is None else clock.q_fixed
+    dx, dy = position[0] - sensor[0], position[1] - sensor[1]
+    r = pseudorange_distance(dx * dx + dy * dy, q)
+    s = np.zeros(n)
+    s[0], s[1], s[B] = position[0], position[1], rho - r
+    P = np.zeros((n, n))
+    P[:2, :2] = cov
+    P[BETA, BETA] = clock.drift_sigma ** 2
+    G = np.zeros(n)
+    G[0], G[1] = dx / r, dy / r
+    if n == 5:
+        P[Q, Q] = clock.q_sigma ** 2
+        G[Q] = 0.5 / r
+    PG = P @ G
+    P[B, :] = -PG
+    P[:, B] = -PG
+    P[B, B] = float(G @ PG) + sigma * sigma
+    return s, P
+
+
+def second_order_variance(P: Sequence[Sequence[float]], dx: float, dy: float, q: float, r: float,
+                          estimate_q: bool) -> float:
+    """``½ tr((∇²r P_g)²)`` (m²): the variance the second-order term of ``r = sqrt(dx² + dy² + q)`` adds to
+    a pseudo-range.
+
+    For ``g = (x, y, q) ~ N(ĝ, P_g)``, ``r(g) ≈ r̂ + G δ + ½ δᵀ ∇²r δ`` and the quadratic term has
+    variance ``½ tr((∇²r P_g)²)``, with ``∇²r = [[dy² + q, −dx dy, −dx/2], [·, dx² + q, −dy/2], [·, ·, −1/4]] / r³``
+    (its mean, ``½ tr(∇²r P_g)``, is left out: the innovation stays centred on ``r(ĝ)``, the convention of
+    the range update and of the UKF's central predicted range). With ``q`` fixed ``g = (x, y)`` and the
+    upper-left 2x2 blocks are used; for ``q = 0`` that is ``½ (p⊥/d)²``, ``p⊥ = u⊥ᵀ P u⊥``. ``P`` is the
+    full state covariance (rows and columns in the order of the state, ``q`` at index 4).
+
+    Iterating the update on top (Gauss-Newton relinearisation at the updated mean, the iterated EKF) was
+    measured too: between clock fits it leaves the filter more often overconfident (median position NEES
+    5.3 against 2.5 with this term alone, 72 iterated without it, 49 with neither; sources A-D, 2 mm
+    noise), so it is not used.
+    """
+    r3 = r * r * r
+    m00, m01, m11 = (dy * dy + q) / r3, -dx * dy / r3, (dx * dx + q) / r3
+    p0, p1 = P[0], P[1]
+    p00, p01, p11 = p0[0], p0[1], p1[1]
+    if not estimate_q:
+        a00, a01 = m00 * p00 + m01 * p01, m00 * p01 + m01 * p11  # A = M P_g
+        a10, a11 = m01 * p00 + m11 * p01, m01 * p01 + m11 * p11
+        return 0.5 * (a00 * a00 + 2.0 * a01 * a10 + a11 * a11)
+    m02, m12, m22 = -0.5 * dx / r3, -0.5 * dy / r3, -0.25 / r3
+    p02, p12, p22 = p0[Q], p1[Q], P[Q][Q]
+    a00 = m00 * p00 + m01 * p01 + m02 * p02
+    a01 = m00 * p01 + m01 * p11 + m02 * p12
+    a02 = m00 * p02 + m01 * p12 + m02 * p22
+    a10 = m01 * p00 + m11 * p01 + m12 * p02
+    a11 = m01 * p01 + m11 * p11 + m12 * p12
+    a12 = m01 * p02 + m11 * p12 + m12 * p22
+    a20 = m02 * p00 + m12 * p01 + m22 * p02
+    a21 = m02 * p01 + m12 * p11 + m22 * p12
+    a22 = m02 * p02 + m12 * p12 + m22 * p22
+    return 0.5 * (a00 * a00 + a11 * a11 + a22 * a22 + 2.0 * (a01 * a10 + a02 * a20 + a12 * a21))
+
+
+class ClockFit:
+    """A landmark's measurements since its first pseudo-range, fitted jointly until its clock settles.
+
+    The fit maximises ``p(s) Π p(z_k | s)`` over the augmented state ``s`` subject to ``q >= 0`` (``q`` is a
+    squared height; below ``−d²`` the model has no real range and the optimiser would stall there): ``p(s)``
+    is the filter's prior at the first pseudo-range with ``b`` left free (``N(position, initial_covariance)``,
+    ``β ~ N(0, drift²)``, ``q ~ N(0, q_sigma²)``), ``z_k`` every buffered pseudo-range (``r + b + β τ``) and
+    range (``d``), each with its ``sigma``. Levenberg-Marquardt (:meth:`fit`) starts from the filter's mean
+    and from the prior's mean and keeps the cheaper; the result is the Laplace approximation
+    ``N(ŝ, (JᵀJ + Π)⁻¹)`` at the optimum (whitened Jacobian ``J``, prior information ``Π``). Positions are
+    taken relative to the first pseudo-range's sensor and ``b`` relative to its value, so the normal
+    equations stay well scaled far from the origin or with a large offset.
+
+    Once the landmark has a range calibration (:meth:`add_calibration`) its ranges are ``scale d + offset``
+    and the state ends with ``(scale, offset)``. The model has a static source and a constant drift. With
+    ``process_noise`` or ``clock_noise`` the fit still treats them as constant over the buffer and adds the
+    random walk over its whole span to the position or offset variance (a conservative approximation).
+    """
+
+    __slots__ = ("clock", "anchor", "rho0", "t0", "prior_mean", "prior_info", "pseudo", "xs", "ys", "zs",
+                 "weights", "times", "next_fit", "last", "fits", "last_pseudo", "cal")
+
+    def __init__(self, s: np.ndarray, position_cov: np.ndarray, sensor: tuple[float, float], rho: float,
+                 sigma: float, time: float, clock: ClockSettings) -> None:
+        n = clock.dim
+        self.clock = clock
+        self.anchor = (float(sensor[0]), float(sensor[1]))
+        self.rho0, self.t0 = float(rho), float(time)
+        self.prior_mean = self._centre(s)
+        info = np.zeros((n, n))
+        info[:2, :2] = np.linalg.inv(position_cov)
+        info[BETA, BETA] = 1.0 / clock.drift_sigma ** 2
+        if n == 5:
+            info[Q, Q] = 1.0 / clock.q_sigma ** 2
+        self.prior_info = info
+        self.pseudo: list[bool] = []
+        self.xs: list[float] = []
+        self.ys: list[float] = []
+        self.zs: list[float] = []
+        self.weights: list[float] = []
+        self.times: list[float] = []
+        self.next_fit = 1 + MIN_FIT_INTERVAL
+        self.last: np.ndarray | None = None
+        self.fits = 0
+        self.last_pseudo = -1
+        self.cal: int | None = None
+        self.add(True, sensor, rho, sigma, time)
+
+    def add_calibration(self) -> None:
+        """Append the range calibration ``(scale, offset)`` to the state, with its prior."""
+        n = len(self.prior_mean)
+        self.cal = n
+        self.prior_mean = np.append(self.prior_mean, (1.0, 0.0))
+        info = np.zeros((n + 2, n + 2))
+        info[:n, :n] = self.prior_info
+        info[n, n], info[n + 1, n + 1] = 1.0 / RANGE_SCALE_SIGMA ** 2, 1.0 / RANGE_OFFSET_SIGMA ** 2
+        self.prior_info = info
+        if self.last is not None:
+            self.last = np.append(self.last, (1.0, 0.0))
+
+    def _centre(self, s: np.ndarray) -> np.ndarray:
+        c = np.array(s, dtype=float)
+        c[0] -= self.anchor[0]
+        c[1] -= self.anchor[1]
+        c[B] -= self.rho0
+        return c
+
+    def _uncentre(self, c: np.ndarray) -> np.ndarray:
+        s = np.array(c, dtype=float)
+        s[0] += self.anchor[0]
+        s[1] += self.anchor[1]
+        s[B] += self.rho0
+        return s
+
+    def __len__(self) -> int:
+        return len(self.zs)
+
+    def add(self, pseudo: bool, sensor: tuple[float, float], z: float, sigma: float, time: float) -> None:
+        """Buffer one fused measurement (a pseudo-range if ``pseudo``, else a range)."""
+        if pseudo:
+            self.last_pseudo = len(self.zs)
+        self.pseudo.append(pseudo)
+        self.xs.append(sensor[0] - self.anchor[0])
+        self.ys.append(sensor[1] - self.anchor[1])
+        self.zs.append(z - self.rho0 if pseudo else z)
+        self.weights.append(1.0 / sigma)
+        self.times.append(time - self.t0)
+
+    def due(self) -> bool:
+        """True when enough measurements arrived since the last fit."""
+        return len(self.zs) >= self.next_fit
+
+    def _arrays(self) -> tuple[np.ndarray, ...]:
+        return (np.array(self.pseudo), np.array(self.xs), np.array(self.ys), np.array(self.zs),
+                np.array(self.weights), np.array(self.times))
+
+    def _residuals(self, c: np.ndarray, data: tuple[np.ndarray, ...],
+                   jacobian: bool) -> tuple[np.ndarray, np.ndarray | None]:
+        pseudo, xs, ys, zs, w, ts = data
+        dx, dy = c[0] - xs, c[1] - ys
+        d2 = dx * dx + dy * dy
+        estimate_q, cal = self.clock.q_fixed is None, self.cal
+        q = c[Q] if estimate_q else self.clock.q_fixed
+        r = np.sqrt(np.maximum(np.where(pseudo, d2 + q, d2), 1e-18))
+        if cal is None:
+            gain, predicted = w, r + np.where(pseudo, c[B] + c[BETA] * ts, 0.0)
+        else:  # ranges: scale d + offset
+            gain = np.where(pseudo, 1.0, c[cal]) * w
+            predicted = np.where(pseudo, r + c[B] + c[BETA] * ts, c[cal] * r + c[cal + 1])
+        e = (zs - predicted) * w
+        if not jacobian:
+            return e, None
+        J = np.zeros((len(zs), len(c)))
+        J[:, 0] = dx / r * gain
+        J[:, 1] = dy / r * gain
+        J[:, B] = np.where(pseudo, w, 0.0)
+        J[:, BETA] = J[:, B] * ts
+        if estimate_q:
+            J[:, Q] = 0.5 / r * J[:, B]
+        if cal is not None:
+            J[:, cal + 1] = w - J[:, B]
+            J[:, cal] = r * J[:, cal + 1]
+        return e, J
+
+    def _evaluate(self, c: np.ndarray, data: tuple[np.ndarray, ...]) -> tuple[float, np.ndarray, np.ndarray]:
+        """``(cost, whitened residuals, whitened Jacobian)`` at ``c``; the cost includes the prior."""
+        e, J = self._residuals(c, data, jacobian=True)
+        d = c - self.prior_mean
+        return float(e @ e + d @ self.prior_info @ d), e, J
+
+    def _minimise(self, c: np.ndarray, data: tuple[np.ndarray, ...],
+                  iterations: int = FIT_ITERATIONS) -> tuple[float, np.ndarray]:
+        """Levenberg-Marquardt from ``c`` (centred), keeping ``q >= 0``: ``(cost, optimum)``.
+
+        Each iteration first tries the Gauss-Newton step (no damping) while the damping is negligible; the
+        predicted decrease of that step, ``gᵀ H⁻¹ g``, is the convergence test (:data:`FIT_TOLERANCE`).
+        """
+        estimate_q = self.clock.q_fixed is None
+        if estimate_q and c[Q] < 0.0:
+            c = c.copy()
+            c[Q] = 0.0
+        others = [i for i in range(len(c)) if i != Q]  # the entries re-solved when q is held at its bound
+        cost, e, J = self._evaluate(c, data)
+        damping = 1e-3
+        for _ in range(iterations):
+            H = J.T @ J + self.prior_info
+            g = J.T @ e - self.prior_info @ (c - self.prior_mean)
+            if estimate_q and c[Q] == 0.0 and g[Q] < 0.0:
+                newton = np.zeros(len(c))
+                newton[others] = np.linalg.solve(H[np.ix_(others, others)], g[others])
+            else:
+                newton = np.linalg.solve(H, g)
+            if float(g @ newton) < FIT_TOLERANCE:
+                break
+            while True:
+                if damping < 1e-6:
+                    step = newton.copy()
+                else:
+                    damped = H + damping * np.diag(np.diag(H))
+                    step = np.linalg.solve(damped, g)
+                if estimate_q and c[Q] + step[Q] < 0.0:  # onto the bound q = 0, the others re-solved
+                    step[Q] = -c[Q]
+                    damped = H[np.ix_(others, others)] * (1.0 + damping * np.eye(len(others)))
+                    step[others] = np.linalg.solve(damped, g[others] - H[others, Q] * step[Q])
+                trial = c + step
+                trial_cost, trial_e, trial_J = self._evaluate(trial, data)
+                if trial_cost <= cost:
+                    c, cost, e, J = trial, trial_cost, trial_e, trial_J
+                    damping *= 0.1
+                    break
+                damping = max(damping * 10.0, 1e-4)
+                if damping > 1e12:
+                    return cost, c
+            if not math.isfinite(cost):
+                break
+        return cost, c
+
+    def _laplace(self, c: np.ndarray, data: tuple[np.ndarray, ...]) -> tuple[np.ndarray, bool]:
+        """The covariance ``(JᵀJ + Π)⁻¹`` at ``c`` (plus the random walks over the buffer's span) and
+        whether it settles the clock."""
+        _, J = self._residuals(c, data, jacobian=True)
+        cov = np.linalg.inv(J.T @ J + self.prior_info)
+        cov = 0.5 * (cov + cov.T)
+        np.linalg.cholesky(cov)  # LinAlgError unless positive definite
+        span = self.times[-1] - self.times[0]
+        if span > 0.0:
+            cov[0, 0] += self.clock.process_noise * span
+            cov[1, 1] += self.clock.process_noise * span
+            cov[B, B] += self.clock.clock_noise * span
+        k = self.last_pseudo
+        dx, dy = float(c[0]) - self.xs[k], float(c[1]) - self.ys[k]
+        estimate_q = self.clock.q_fixed is None
+        q = float(c[Q]) if estimate_q else self.clock.q_fixed
+        nonlinearity = second_order_variance(cov.tolist(), dx, dy, q, pseudorange_distance(dx * dx + dy * dy, q),
+                                             estimate_q)
+        settled = (nonlinearity < SETTLE_NONLINEARITY / (self.weights[k] * self.weights[k])
+                   or len(self.zs) >= MAX_FIT_MEASUREMENTS)
+        return cov, settled
+
+    def fit(self, start: np.ndarray) -> tuple[np.ndarray, np.ndarray, bool] | None:
+        """Refit; ``(mean, covariance, settled)`` in absolute coordinates, or None if the fit failed.
+
+        A fit runs :data:`FIT_ITERATIONS` from ``start`` (the filter's mean) and from the prior's mean, and
+        if the cheaper cost is still implausible for a chi-square with as many degrees of freedom as rows
+        (beyond 10 standard deviations) also from the previous fit; it keeps the cheapest. Both first
+        starts are needed: early on, when the posterior is a long curved valley, the filter's mean can be
+        many iterations from the optimum that the prior's mean reaches at once (from the filter's mean alone,
+        the UKF with a known height once settled 1.9 m from the source), while later the filter's mean is
+        the one next to it. A fit that would settle the clock is first run to convergence
+        (:data:`SETTLE_FIT_ITERATIONS`).
+        """
+        data = self._arrays()
+        try:
+            cost, c = min(self._minimise(self._centre(start), data), self._minimise(self.prior_mean, data),
+                          key=lambda pair: pair[0])
+            rows = len(self.zs) + len(c) - 1
+            if self.last is not None and not cost < rows + 10.0 * math.sqrt(2.0 * rows):
+                cost, c = min((cost, c), self._minimise(self.last, data), key=lambda pair: pair[0])
+            cov, settled = self._laplace(c, data)
+            if settled:
+                cost, c = self._minimise(c, data, SETTLE_FIT_ITERATIONS)
+                cov, settled = self._laplace(c, data)
+        except np.linalg.LinAlgError:
+            return None
+        if not (math.isfinite(cost) and np.all(np.isfinite(c)) and np.all(np.isfinite(cov))):
+            return None
+        self.fits += 1
+        self.last = c
+        n_buffered = len(self.zs)
+        self.next_fit = n_buffered + max(MIN_FIT_INTERVAL, n_buffered // 4)
+        return self._uncentre(c), cov, settled
+
+
+def clock_read_out(s: Sequence[float], P: Sequence[Sequence[float]], clock: ClockSettings, t0: float, ranges: int,
+                   pseudoranges: int, spread: SensorSpread, prior_covariance: Any, settled: bool,
+                   cal: int | None) -> tuple[Any, Any, dict[str, Any]]:
+    """Position (2,), the covariance (2, 2) to report and the clock entries of ``Estimate.info``.
+
+    The covariance is the position block of ``P``, except for a landmark with pseudo-ranges only whose
+    sensor path is stationary or collinear (:data:`MIN_SPREAD`): there it is
+    :meth:`~backends.clock.SensorSpread.honest_covariance`, because the path leaves the position (or its
+    mirror image across the line) undetermined whatever the filter's linearised covariance says.
+    """
+    position = (s[0], s[1])
+    cov: Any = ((P[0][0], P[0][1]), (P[1][0], P[1][1]))
+    geometry = spread_geometry(spread, MIN_SPREAD)
+    if ranges == 0 and geometry != GEOMETRY_OK:
+        cov, _ = spread.honest_covariance(np.array(position), np.array(cov), MIN_SPREAD, prior_covariance)
+    q_fixed = clock.q_fixed
+    info = {"clock": clock_info(s[B], math.sqrt(max(P[B][B], 0.0)), s[BETA], math.sqrt(max(P[BETA][BETA], 0.0)),
+                                s[Q] if q_fixed is None else q_fixed,
+                                math.sqrt(max(P[Q][Q], 0.0)) if q_fixed is None else None, t0,
+                                clock.speed_of_sound),
+            "measurements_by_kind": {RANGE: ranges, PSEUDORANGE: pseudoranges},
+            "geometry": geometry, "observable": geometry == GEOMETRY_OK, "clock_settled": settled}
+    if cal is not None:
+        info["range_calibration"] = {"scale": float(s[cal]), "scale_sigma": math.sqrt(max(P[cal][cal], 0.0)),
+                                     "offset_m": float(s[cal + 1]),
+                                     "offset_sigma_m": math.sqrt(max(P[cal + 1][cal + 1], 0.0))}
+    return position, cov, info
+
+
 class _LandmarkState:
     """One landmark's EKF state: position (m), covariance entries (m²), last time (s) and counters."""
 
@@ -80,6 +525,35 @@ class _LandmarkState:
         self.measurements = 0
         self.gated = 0
         self.zero_jacobian = 0
+
+
+class _ClockState:
+    """One landmark's EKF state once it has a clock: mean ``s`` (x, y, b, β[, q]), covariance ``P``, the time
+    ``t0`` of its first pseudo-range, its sensor-path spread, the clock fit (None once settled) and counters."""
+
+    __slots__ = ("s", "P", "t0", "time", "measurements", "ranges", "pseudoranges", "gated", "zero_jacobian",
+                 "spread", "fit", "fits", "cal")
+
+    def __init__(self, s: list[float], P: list[list[float]], t0: float, base: _LandmarkState, fit: ClockFit) -> None:
+        self.s, self.P, self.t0, self.time = s, P, t0, t0
+        self.measurements = base.measurements + 1
+        self.ranges = base.measurements
+        self.pseudoranges = 1
+        self.gated = base.gated
+        self.zero_jacobian = base.zero_jacobian
+        self.spread = SensorSpread()
+        self.fit: ClockFit | None = fit
+        self.fits = 0
+        self.cal: int | None = None  # index of the range scale (then offset) once the landmark has a calibration
+
+
+def with_calibration(s: list[float], P: list[list[float]]) -> tuple[list[float], list[list[float]]]:
+    """``s`` and ``P`` with the range calibration ``(scale, offset)`` appended: prior ``N((1, 0 m),
+    diag(RANGE_SCALE_SIGMA², RANGE_OFFSET_SIGMA²))``, independent of the rest."""
+    n = len(s)
+    P = [row + [0.0, 0.0] for row in P] + [[0.0] * (n + 2), [0.0] * (n + 2)]
+    P[n][n], P[n + 1][n + 1] = RANGE_SCALE_SIGMA ** 2, RANGE_OFFSET_SIGMA ** 2
+    return s + [1.0, 0.0], P
 
 
 class ExtendedKalmanBackend(Backend):
@@ -95,21 +569,41 @@ class ExtendedKalmanBackend(Backend):
     After each update the last innovation ``y`` (m), its variance ``S`` (m²), the gain ``K`` (2,; zero when
     the correction was gated or skipped) and the normalised innovation squared ``nis`` are plain
     attributes (filterpy style), as are the updated landmark's ``x`` (2,) and ``P`` (2, 2).
+
+    Pseudo-ranges need no configuration (:data:`~backends.clock.CLOCK_PARAMS` set the clock's priors): a
+    landmark's first one augments its state (module docstring), later ones and ranges update it (the
+    Joseph form, expanded for the scalar update as ``P − K aᵀ − a Kᵀ + S K Kᵀ`` with ``a = P Hᵀ``, and ``W``
+    the noise variance plus, for pseudo-ranges, :func:`second_order_variance`), and a :class:`ClockFit`
+    re-solves it until the clock settles. Such a landmark's ``Estimate`` keeps the position block as
+    ``position``/``covariance`` (see :func:`clock_read_out`) and adds to ``info``: ``clock``
+    (:func:`backends.clock.clock_info`), ``measurements_by_kind`` (received, gated ones included),
+    ``geometry``, ``observable`` (geometry ``ok``), ``clock_settled``, ``clock_fits`` and, once it has one,
+    ``range_calibration``. ``x``, ``P`` and ``K`` stay the position parts; :meth:`state` has the whole state.
+    A landmark that never received a pseudo-range is the paper's filter, number for number.
     """
 
     type_name = "ekf"
-    params = FILTER_PARAMS
+    params = {**FILTER_PARAMS, **CLOCK_PARAMS}
 
     def __init__(self, initial_position: tuple[float, float] = (1.0, 1.0),
                  initial_covariance: tuple[tuple[float, float], tuple[float, float]] = ((1.0, 0.0), (0.0, 1.0)),
-                 process_noise: float = 0.0, gate: float | None = None) -> None:
+                 process_noise: float = 0.0, gate: float | None = None, clock_drift_sigma_ppm: float = 200.0,
+                 clock_noise: float = 0.0, height_difference: float | None = None,
+                 height_prior_sigma: float = 4.0, speed_of_sound: float = SPEED_OF_SOUND) -> None:
         super().__init__()
         self.initial_position = (float(initial_position[0]), float(initial_position[1]))
         self.initial_covariance = tuple(tuple(float(v) for v in row) for row in initial_covariance)
         self.process_noise = float(process_noise)
         self.gate = gate
         self._gate_threshold = gate_threshold(gate)
-        self._states: dict[LandmarkId, _LandmarkState] = {}
+        self.clock_drift_sigma_ppm = float(clock_drift_sigma_ppm)
+        self.clock_noise = float(clock_noise)
+        self.height_difference = None if height_difference is None else float(height_difference)
+        self.height_prior_sigma = float(height_prior_sigma)
+        self.speed_of_sound = float(speed_of_sound)
+        self.clock = ClockSettings(clock_drift_sigma_ppm, clock_noise, height_difference, height_prior_sigma,
+                                   speed_of_sound, process_noise)
+        self._states: dict[LandmarkId, _LandmarkState | _ClockState] = {}
         self._last: _LandmarkState | None = None
         self.y = 0.0
         self.S = 0.0
@@ -126,6 +620,8 @@ class ExtendedKalmanBackend(Backend):
     def x(self) -> np.ndarray:
         """Position (2,) of the landmark updated last (the prior mean before any update), m."""
         st = self._last
+        if type(st) is _ClockState:
+            return np.array(st.s[:2])
         return np.array(self.initial_position if st is None else (st.x, st.y))
 
     @property
@@ -134,12 +630,25 @@ class ExtendedKalmanBackend(Backend):
         st = self._last
         if st is None:
             return np.array(self.initial_covariance)
+        if type(st) is _ClockState:
+            return np.array(st.P)[:2, :2]
         return np.array(((st.p00, st.p01), (st.p01, st.p11)))
+
+    def state(self, landmark: LandmarkId = 0) -> tuple[np.ndarray, np.ndarray]:
+        """The full mean and covariance of ``landmark``: (x, y) or (x, y, b, β[, q]) in m, m/s and m²."""
+        st = self._states.get(landmark)
+        if st is None:
+            raise unknown_landmark(landmark, self.landmarks())
+        if type(st) is _ClockState:
+            return np.array(st.s), np.array(st.P)
+        return np.array((st.x, st.y)), np.array(((st.p00, st.p01), (st.p01, st.p11)))
 
     # -- Backend interface ----------------------------------------------------------------------
     def _update(self, measurement: RangeMeasurement) -> Estimate:
         m = measurement
         st = self._states.get(m.landmark)
+        if m.kind != RANGE or type(st) is _ClockState:
+            return self._update_clock(m, st)
         if st is None:
             st = _LandmarkState(self.initial_position, self.initial_covariance, m.time)
             self._states[m.landmark] = st
@@ -200,7 +709,133 @@ class ExtendedKalmanBackend(Backend):
         self._last = st
         return self._estimate(m.landmark, st)
 
-    def _estimate(self, landmark: LandmarkId, st: _LandmarkState) -> Estimate:
+    # -- pseudo-ranges ---------------------------------------------------------------------------
+    def _augment(self, m: RangeMeasurement, st: _LandmarkState | None) -> Estimate:
+        """A landmark's first pseudo-range: condition on it (:func:`augment_with_clock`)."""
+        base = st if st is not None else _LandmarkState(self.initial_position, self.initial_covariance, m.time)
+        cov = np.array(self.initial_covariance)  # earlier ranges only move the mean (class docstring)
+        sensor = m.sensor_xy
+        s, P = augment_with_clock((base.x, base.y), cov, sensor, m.range, m.sigma, self.clock)
+        if not (np.all(np.isfinite(s)) and np.all(np.isfinite(P))):
+            raise MeasurementError(f"pseudo-range {m.range!r} m from pose {m.robot_pose!r} made the EKF state "
+                                   f"non-finite; the measurement was not fused and the state is unchanged")
+        fit = ClockFit(s, cov, sensor, m.range, m.sigma, m.time, self.clock)
+        cs = _ClockState(s.tolist(), P.tolist(), m.time, base, fit)
+        cs.spread.add(*sensor)
+        self._states[m.landmark] = cs
+        self.y, self.S, self.nis, self._gain = 0.0, float(P[B, B]), 0.0, (0.0, 0.0)
+        self._last = cs
+        return self._estimate(m.landmark, cs)
+
+    def _update_clock(self, m: RangeMeasurement, st: _LandmarkState | _ClockState | None) -> Estimate:
+        """Fuse a pseudo-range, or any measurement of a landmark with a clock (the n-D EKF, plain floats)."""
+        if type(st) is not _ClockState:
+            return self._augment(m, st)
+        pseudo = m.kind == PSEUDORANGE
+        new_cal = not pseudo and st.cal is None  # the first range since the clock: append its calibration
+        s, P = with_calibration(st.s, st.P) if new_cal else (st.s, st.P)
+        cal = len(st.s) if new_cal else st.cal
+        n = len(s)
+        dt = m.time - st.time
+        if dt > 0.0 and (self.process_noise > 0.0 or self.clock.clock_noise > 0.0):  # prediction (eq. 6)
+            P = [row[:] for row in P]
+            P[0][0] += self.process_noise * dt
+            P[1][1] += self.process_noise * dt
+            P[B][B] += self.clock.clock_noise * dt
+        sensor = m.sensor_xy
+        dx, dy = s[0] - sensor[0], s[1] - sensor[1]
+        r = m.sigma * m.sigma
+        H = [0.0] * n
+        if pseudo:
+            tau = m.time - st.t0
+            estimate_q = self.clock.q_fixed is None
+            q = s[Q] if estimate_q else self.clock.q_fixed
+            dist = pseudorange_distance(dx * dx + dy * dy, q)
+            H[0], H[1], H[B], H[BETA] = dx / dist, dy / dist, 1.0, tau
+            if estimate_q:
+                H[Q] = 0.5 / dist
+            r += second_order_variance(P, dx, dy, q, dist, estimate_q)
+            innov = m.range - (dist + s[B] + s[BETA] * tau)
+        else:
+            dist = math.hypot(dx, dy)
+            if dist < MIN_JACOBIAN_DISTANCE:
+                self._commit(st, s, P, m, new_cal)
+                st.zero_jacobian += 1
+                st.spread.add(*sensor)
+                self._buffer(st, m, pseudo)
+                self._gain = (0.0, 0.0)
+                self._last = st
+                return self._estimate(m.landmark, st)
+            scale = s[cal]
+            H[0], H[1], H[cal], H[cal + 1] = scale * dx / dist, scale * dy / dist, dist, 1.0
+            innov = m.range - (scale * dist + s[cal + 1])
+        a = [sum(map(mul, row, H)) for row in P]  # P Hᵀ
+        innov_var = sum(map(mul, H, a)) + r
+        nis = innov * innov / innov_var
+        if nis > self._gate_threshold and st.fit is None:  # gate only a settled clock (class docstring)
+            self._commit(st, s, P, m, new_cal)
+            st.gated += 1
+            self.y, self.S, self.nis, self._gain = innov, innov_var, nis, (0.0, 0.0)
+            self._last = st
+            return self._estimate(m.landmark, st)
+        k = [v / innov_var for v in a]
+        s_new = [v + g * innov for v, g in zip(s, k)]
+        # Joseph form (I - k H) P (I - k H)ᵀ + W k kᵀ, expanded: P - k aᵀ - a kᵀ + innov_var k kᵀ.
+        P_new = [[0.0] * n for _ in range(n)]
+        for i in range(n):
+            ki, ai, row, new_row = k[i], a[i], P[i], P_new[i]
+            for j in range(i, n):
+                v = row[j] - ki * a[j] - ai * k[j] + innov_var * ki * k[j]
+                new_row[j] = v
+                P_new[j][i] = v
+        if not math.isfinite(sum(s_new) + sum(map(sum, P_new))):  # inf or nan anywhere (or beyond 1e308 in all)
+            raise MeasurementError(f"{m.kind} {m.range!r} m from pose {m.robot_pose!r} made the EKF state "
+                                   f"non-finite; the measurement was not fused and the state is unchanged")
+        self._commit(st, s_new, P_new, m, new_cal)
+        st.spread.add(*sensor)
+        self.y, self.S, self.nis, self._gain = innov, innov_var, nis, (k[0], k[1])
+        self._buffer(st, m, pseudo)
+        self._last = st
+        return self._estimate(m.landmark, st)
+
+    @staticmethod
+    def _commit(st: _ClockState, s: list[float], P: list[list[float]], m: RangeMeasurement, new_cal: bool) -> None:
+        """Store the state after ``m`` (fused, gated or skipped) and count it."""
+        if new_cal:
+            st.cal = len(st.s)
+            if st.fit is not None:
+                st.fit.add_calibration()
+        st.s, st.P, st.time = s, P, m.time
+        st.measurements += 1
+        if m.kind == PSEUDORANGE:
+            st.pseudoranges += 1
+        else:
+            st.ranges += 1
+
+    def _buffer(self, st: _ClockState, m: RangeMeasurement, pseudo: bool) -> None:
+        """Add a fused measurement to the clock fit and refit when due (module docstring)."""
+        fit = st.fit
+        if fit is None:
+            return
+        fit.add(pseudo, m.sensor_xy, m.range, m.sigma, m.time)
+        if not fit.due():
+            return
+        result = fit.fit(np.array(st.s))
+        if result is None:  # the fit failed: keep the filter's state and try again later
+            fit.next_fit = len(fit) + MIN_FIT_INTERVAL
+            return
+        s, P, settled = result
+        st.s, st.P, st.fits = s.tolist(), P.tolist(), fit.fits
+        if settled:
+            st.fit = None
+
+    def _estimate(self, landmark: LandmarkId, st: _LandmarkState | _ClockState) -> Estimate:
+        if type(st) is _ClockState:
+            position, cov, info = clock_read_out(st.s, st.P, self.clock, st.t0, st.ranges, st.pseudoranges,
+                                                 st.spread, self.initial_covariance, st.fit is None, st.cal)
+            return Estimate(position=position, covariance=cov, time=st.time, landmark=landmark,
+                            info={"measurements": st.measurements, "gated": st.gated,
+                                  "zero_jacobian": st.zero_jacobian, **info, "clock_fits": st.fits})
         return Estimate(position=(st.x, st.y), covariance=((st.p00, st.p01), (st.p01, st.p11)), time=st.time,
                         landmark=landmark,
                         info={"measurements": st.measurements, "gated": st.gated,

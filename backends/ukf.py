@@ -24,6 +24,22 @@ under-corrects radially while its covariance shrinks, and on one lap of the pape
 ranges it ends 65 mm off (central: 1.9 mm). Measured over 50 seeds of 300 ranges with sigma 0.1 m:
 central 0.021 m mean final error, average NEES 2.03 (consistent); weighted 0.068 m, NEES 16.7. With
 ``central``, ``beta`` has no effect (the central point deviates by zero from itself).
+
+Pseudo-ranges (model in :mod:`backends.clock`) follow :mod:`backends.ekf`: a landmark's first one augments
+its state to ``(x, y, b, β, q)`` (``(x, y, b, β)`` with a fixed ``height_difference``) by the same linearised
+conditioning (:func:`backends.ekf.augment_with_clock`; earlier ranges keep only their mean), its first range
+after that appends the range calibration ``(scale, offset)``, a :class:`backends.ekf.ClockFit` re-solves the
+state until the clock settles, and the gate applies to such a landmark only once it has settled. Each
+landmark's ``UnscentedKalmanFilter`` is then ``dim_x = n = 4..7`` with ``2 n + 1`` Merwe points of the same
+``alpha``, ``beta`` and ``kappa``: with ``kappa > 0`` every weight stays positive for any ``n``
+(``Wm = Wc = kappa / (n + kappa)`` and ``1 / (2 (n + kappa))``), and the predicted measurement is
+still the central point's image ``h(x̂)``, so the choices above hold unchanged; the points sit
+``sqrt(n + kappa)`` standard deviations out, farther than in 2-D, which only widens the region whose
+curvature they see. A pseudo-range is ``r + b + β τ`` with ``r = sqrt(d² + q)`` evaluated per point, so no
+second-order term is added: the points' spread of ``r`` is the curvature term. The clock fit is what makes
+the filter converge from the paper's prior; on its own the 5-D UKF ends 1.1-2.6 m off on one lap of exact
+pseudo-ranges to sources A-D (what it accumulates from its sigma points while the position is still
+undetermined is not undone by later ones, as for the EKF in :mod:`backends.ekf`).
 """
 
 from __future__ import annotations
@@ -35,10 +51,25 @@ from filterpy.kalman import MerweScaledSigmaPoints, UnscentedKalmanFilter, unsce
 
 from mono_ssl.config import Param, non_negative
 from mono_ssl.errors import MeasurementError
-from mono_ssl.types import Estimate, LandmarkId, RangeMeasurement
+from mono_ssl.types import PSEUDORANGE, RANGE, Estimate, LandmarkId, RangeMeasurement
 
 from .base import Backend
-from .ekf import FILTER_PARAMS, gate_threshold, unknown_landmark
+from .clock import CLOCK_PARAMS, SPEED_OF_SOUND, SensorSpread, pseudorange_distance
+from .ekf import (
+    BETA,
+    FILTER_PARAMS,
+    MIN_FIT_INTERVAL,
+    RANGE_OFFSET_SIGMA,
+    RANGE_SCALE_SIGMA,
+    B,
+    ClockFit,
+    ClockSettings,
+    Q,
+    augment_with_clock,
+    clock_read_out,
+    gate_threshold,
+    unknown_landmark,
+)
 
 #: Eigenvalue floor (relative to the largest) when a covariance has to be repaired, and the absolute floor (m²).
 _EIG_FLOOR_REL = 1e-9
@@ -104,6 +135,26 @@ def repair_covariance(P: np.ndarray) -> tuple[np.ndarray, bool]:
     return 0.5 * (fixed + fixed.T), True
 
 
+def repair_covariance_nd(P: np.ndarray) -> tuple[np.ndarray, bool]:
+    """:func:`repair_covariance` for any size: symmetrise, and clip the eigenvalues if Cholesky fails."""
+    sym = 0.5 * (P + P.T)
+    if not np.all(np.isfinite(sym)):
+        return sym, False
+    try:
+        np.linalg.cholesky(sym)
+        return sym, False
+    except np.linalg.LinAlgError:
+        w, v = np.linalg.eigh(sym)
+        w = np.maximum(w, max(_EIG_FLOOR_REL * float(np.max(np.abs(w))), _EIG_FLOOR_ABS))
+        fixed = (v * w) @ v.T
+        return 0.5 * (fixed + fixed.T), True
+
+
+def cholesky_upper(a: np.ndarray) -> np.ndarray:
+    """Upper Cholesky factor ``U`` (``Uᵀ U = a``) of any size; LinAlgError unless positive definite."""
+    return np.linalg.cholesky(a).T
+
+
 def _identity(x: np.ndarray, dt: float) -> np.ndarray:
     """State transition of a static source (eq. 6)."""
     return x
@@ -114,10 +165,38 @@ def _range(s: np.ndarray, sensor: tuple[float, float]) -> tuple[float]:
     return (math.hypot(s[0] - sensor[0], s[1] - sensor[1]),)
 
 
-class _LandmarkFilter:
-    """One landmark's filterpy UKF with its last time (s) and counters."""
+def _calibrated_range(s: np.ndarray, sensor: tuple[float, float], cal: int) -> tuple[float]:
+    """A clock landmark's range ``scale d + offset`` (m), the calibration at ``s[cal]``, ``s[cal + 1]``."""
+    return (s[cal] * math.hypot(s[0] - sensor[0], s[1] - sensor[1]) + s[cal + 1],)
 
-    __slots__ = ("ukf", "time", "measurements", "gated", "repairs")
+
+def _pseudorange(s: np.ndarray, sensor: tuple[float, float], tau: float, q_fixed: float | None) -> tuple[float]:
+    """A pseudo-range ``sqrt(d² + q) + b + β τ`` (m) of the augmented state ``s``."""
+    dx, dy = s[0] - sensor[0], s[1] - sensor[1]
+    q = s[Q] if q_fixed is None else q_fixed
+    return (pseudorange_distance(dx * dx + dy * dy, q) + s[B] + s[BETA] * tau,)
+
+
+class _Clock:
+    """A UKF landmark's clock bookkeeping: first pseudo-range time, counts per kind, sensor-path spread,
+    the clock fit (None once settled), the number of fits and the calibration index."""
+
+    __slots__ = ("t0", "ranges", "pseudoranges", "spread", "fit", "fits", "cal")
+
+    def __init__(self, t0: float, ranges: int, fit: ClockFit) -> None:
+        self.t0 = t0
+        self.ranges = ranges
+        self.pseudoranges = 1
+        self.spread = SensorSpread()
+        self.fit: ClockFit | None = fit
+        self.fits = 0
+        self.cal: int | None = None
+
+
+class _LandmarkFilter:
+    """One landmark's filterpy UKF with its last time (s), counters and (once it has one) its clock."""
+
+    __slots__ = ("ukf", "time", "measurements", "gated", "repairs", "clock")
 
     def __init__(self, ukf: UnscentedKalmanFilter, time: float) -> None:
         self.ukf = ukf
@@ -125,6 +204,7 @@ class _LandmarkFilter:
         self.measurements = 0
         self.gated = 0
         self.repairs = 0
+        self.clock: _Clock | None = None
 
 
 def _sigma_ok(alpha: float) -> bool:
@@ -143,6 +223,12 @@ class UnscentedKalmanBackend(Backend):
 
     The last updated landmark's filterpy attributes are mirrored here: ``x``, ``P``, ``y``, ``S``, ``K``;
     :meth:`filter` returns a landmark's ``UnscentedKalmanFilter`` itself.
+
+    Pseudo-ranges need no configuration (module docstring; :data:`~backends.clock.CLOCK_PARAMS` set the
+    clock's priors). A landmark with a clock reports its position block as ``position``/``covariance``
+    (:func:`backends.ekf.clock_read_out`) and adds ``clock``, ``measurements_by_kind``, ``geometry``,
+    ``observable``, ``clock_settled`` and ``clock_fits`` (and ``range_calibration`` once it has one) to
+    ``info``; ``x``, ``P`` and ``K`` stay the position parts, :meth:`filter` holds the whole state.
     """
 
     type_name = "ukf"
@@ -157,13 +243,24 @@ class UnscentedKalmanBackend(Backend):
         "predicted_range": Param("central", "str", "predicted range: 'central' = h(x̂), the central sigma point's "
                                  "image; 'weighted' = the textbook weighted sigma-point mean",
                                  choices=PREDICTED_RANGE_MODES),
+        **CLOCK_PARAMS,
     }
 
     def __init__(self, initial_position: tuple[float, float] = (1.0, 1.0),
                  initial_covariance: tuple[tuple[float, float], tuple[float, float]] = ((1.0, 0.0), (0.0, 1.0)),
                  process_noise: float = 0.0, gate: float | None = None, alpha: float = 1.0, beta: float = 0.0,
-                 kappa: float = 1.0, predicted_range: str = "central") -> None:
+                 kappa: float = 1.0, predicted_range: str = "central", clock_drift_sigma_ppm: float = 200.0,
+                 clock_noise: float = 0.0, height_difference: float | None = None,
+                 height_prior_sigma: float = 4.0, speed_of_sound: float = SPEED_OF_SOUND) -> None:
         super().__init__()
+        self.clock_drift_sigma_ppm = float(clock_drift_sigma_ppm)
+        self.clock_noise = float(clock_noise)
+        self.height_difference = None if height_difference is None else float(height_difference)
+        self.height_prior_sigma = float(height_prior_sigma)
+        self.speed_of_sound = float(speed_of_sound)
+        self.clock = ClockSettings(clock_drift_sigma_ppm, clock_noise, height_difference, height_prior_sigma,
+                                   speed_of_sound, process_noise)
+        self._points_nd: dict[int, MerweScaledSigmaPoints] = {}
         self.initial_position = np.array(initial_position, dtype=float)
         self.initial_covariance = np.array(initial_covariance, dtype=float)
         self.process_noise = float(process_noise)
@@ -187,12 +284,12 @@ class UnscentedKalmanBackend(Backend):
     @property
     def x(self) -> np.ndarray:
         """Position (2,) of the landmark updated last (the prior mean before any update), m."""
-        return self.initial_position.copy() if self._last is None else self._last.ukf.x.copy()
+        return self.initial_position.copy() if self._last is None else self._last.ukf.x[:2].copy()
 
     @property
     def P(self) -> np.ndarray:
         """Covariance (2, 2) of the landmark updated last (the prior before any update), m²."""
-        return self.initial_covariance.copy() if self._last is None else self._last.ukf.P.copy()
+        return self.initial_covariance.copy() if self._last is None else self._last.ukf.P[:2, :2].copy()
 
     @property
     def y(self) -> float:
@@ -207,7 +304,7 @@ class UnscentedKalmanBackend(Backend):
     @property
     def K(self) -> np.ndarray:
         """Last Kalman gain, shape (2,)."""
-        return np.zeros(2) if self._last is None else self._last.ukf.K[:, 0].copy()
+        return np.zeros(2) if self._last is None else self._last.ukf.K[:2, 0].copy()
 
     # -- Backend interface ----------------------------------------------------------------------
     def _new_filter(self, time: float) -> _LandmarkFilter:
@@ -220,16 +317,19 @@ class UnscentedKalmanBackend(Backend):
     def _draw_sigmas(self, lf: _LandmarkFilter) -> None:
         """The end of filterpy's predict(): sigma points of (x, P), repairing P if Cholesky fails."""
         ukf = lf.ukf
+        points = self.points if lf.clock is None else ukf.points_fn
         try:
-            ukf.sigmas_f = self.points.sigma_points(ukf.x, ukf.P)
+            ukf.sigmas_f = points.sigma_points(ukf.x, ukf.P)
         except np.linalg.LinAlgError:
-            ukf.P, _ = repair_covariance(ukf.P)
+            ukf.P, _ = repair_covariance(ukf.P) if lf.clock is None else repair_covariance_nd(ukf.P)
             lf.repairs += 1
-            ukf.sigmas_f = self.points.sigma_points(ukf.x, ukf.P)
+            ukf.sigmas_f = points.sigma_points(ukf.x, ukf.P)
 
     def _update(self, measurement: RangeMeasurement) -> Estimate:
         m = measurement
         lf = self._filters.get(m.landmark)
+        if m.kind != RANGE or (lf is not None and lf.clock is not None):
+            return self._update_clock(m, lf)
         new = lf is None
         if lf is None:
             lf = self._new_filter(m.time)
@@ -268,7 +368,146 @@ class UnscentedKalmanBackend(Backend):
         self._last = lf
         return self._estimate(m.landmark, lf)
 
+    # -- pseudo-ranges ---------------------------------------------------------------------------
+    def _points_for(self, n: int) -> MerweScaledSigmaPoints:
+        points = self._points_nd.get(n)
+        if points is None:
+            points = MerweScaledSigmaPoints(n, alpha=self.alpha, beta=self.beta, kappa=self.kappa,
+                                            sqrt_method=cholesky_upper)
+            self._points_nd[n] = points
+        return points
+
+    def _clock_ukf(self, s: np.ndarray, P: np.ndarray) -> UnscentedKalmanFilter:
+        n = len(s)
+        ukf = UnscentedKalmanFilter(dim_x=n, dim_z=1, dt=0.0, hx=_pseudorange, fx=_identity, points=self._points_for(n))
+        ukf.x = np.array(s, dtype=float)
+        ukf.P = np.array(P, dtype=float)
+        ukf.Q = np.zeros((n, n))
+        return ukf
+
+    def _augment(self, m: RangeMeasurement, lf: _LandmarkFilter | None) -> Estimate:
+        """A landmark's first pseudo-range: condition on it (:func:`backends.ekf.augment_with_clock`); earlier
+        ranges only move the mean, the covariance restarts from the prior (as in :mod:`backends.ekf`)."""
+        position = self.initial_position if lf is None else lf.ukf.x
+        cov = self.initial_covariance
+        sensor = m.sensor_xy
+        s, P = augment_with_clock((float(position[0]), float(position[1])), cov, sensor, m.range, m.sigma, self.clock)
+        if not (np.all(np.isfinite(s)) and np.all(np.isfinite(P))):
+            raise MeasurementError(f"pseudo-range {m.range!r} m from pose {m.robot_pose!r} made the UKF state "
+                                   f"non-finite; the measurement was not fused and the state is unchanged")
+        fit = ClockFit(s, cov, sensor, m.range, m.sigma, m.time, self.clock)
+        ranges = 0 if lf is None else lf.measurements
+        new = lf is None
+        if new:
+            lf = _LandmarkFilter(self._clock_ukf(s, P), m.time)
+        else:
+            lf.ukf = self._clock_ukf(s, P)
+        lf.clock = _Clock(m.time, ranges, fit)
+        lf.clock.spread.add(*sensor)
+        lf.time = m.time
+        lf.measurements += 1
+        if new:
+            self._filters[m.landmark] = lf
+        self._last = lf
+        return self._estimate(m.landmark, lf)
+
+    def _add_calibration(self, lf: _LandmarkFilter) -> None:
+        """Append the range calibration ``(scale, offset)`` (prior as in :mod:`backends.ekf`) to the state."""
+        clock = lf.clock
+        n = len(lf.ukf.x)
+        s = np.append(lf.ukf.x, (1.0, 0.0))
+        P = np.zeros((n + 2, n + 2))
+        P[:n, :n] = lf.ukf.P
+        P[n, n], P[n + 1, n + 1] = RANGE_SCALE_SIGMA ** 2, RANGE_OFFSET_SIGMA ** 2
+        lf.ukf = self._clock_ukf(s, P)
+        clock.cal = n  # the clock fit gets its calibration once the range is fused
+
+    def _update_clock(self, m: RangeMeasurement, lf: _LandmarkFilter | None) -> Estimate:
+        """Fuse a pseudo-range, or any measurement of a landmark with a clock (the n-D UKF)."""
+        if lf is None or lf.clock is None:
+            return self._augment(m, lf)
+        clock = lf.clock
+        pseudo = m.kind == PSEUDORANGE
+        ukf_before, cal_before = lf.ukf, clock.cal
+        if not pseudo and clock.cal is None:
+            self._add_calibration(lf)
+        ukf = lf.ukf
+        x_before, P_before, repairs_before = ukf.x.copy(), ukf.P.copy(), lf.repairs
+        dt = m.time - lf.time
+        if dt > 0.0 and (self.process_noise > 0.0 or self.clock.clock_noise > 0.0):  # prediction (eq. 6)
+            ukf.P = ukf.P.copy()
+            ukf.P[0, 0] += self.process_noise * dt
+            ukf.P[1, 1] += self.process_noise * dt
+            ukf.P[B, B] += self.clock.clock_noise * dt
+        sensor = m.sensor_xy
+        try:
+            self._draw_sigmas(lf)
+            x_prior, P_prior = ukf.x, ukf.P
+            if pseudo:
+                ukf.update(m.range, R=m.sigma * m.sigma, UT=self._transform, hx=_pseudorange, sensor=sensor,
+                           tau=m.time - clock.t0, q_fixed=self.clock.q_fixed)
+            else:
+                ukf.update(m.range, R=m.sigma * m.sigma, UT=self._transform, hx=_calibrated_range, sensor=sensor,
+                           cal=clock.cal)
+            innov, innov_var = float(ukf.y[0]), float(ukf.S[0, 0])
+            gated = clock.fit is None and innov * innov > self._gate_threshold * innov_var  # a settled clock only
+            if gated:  # causal gate: undo this correction
+                ukf.x, ukf.P = x_prior, P_prior
+                lf.gated += 1
+            else:
+                ukf.P, repaired = repair_covariance_nd(ukf.P)
+                lf.repairs += repaired
+            if not (np.all(np.isfinite(ukf.x)) and np.all(np.isfinite(ukf.P))):
+                raise MeasurementError(f"{m.kind} {m.range!r} m from pose {m.robot_pose!r} made the UKF state "
+                                       f"non-finite; the measurement was not fused and the state is unchanged")
+        except (MeasurementError, np.linalg.LinAlgError) as exc:
+            ukf.x, ukf.P, lf.repairs = x_before, P_before, repairs_before
+            lf.ukf, clock.cal = ukf_before, cal_before  # a calibration appended for this range goes too
+            if isinstance(exc, MeasurementError):
+                raise
+            raise MeasurementError(f"the UKF could not fuse {m.kind} {m.range!r} m from pose {m.robot_pose!r}: "
+                                   f"{exc}; the state is unchanged") from exc
+        if clock.cal is not None and cal_before is None and clock.fit is not None:
+            clock.fit.add_calibration()
+        lf.time = m.time
+        lf.measurements += 1
+        if pseudo:
+            clock.pseudoranges += 1
+        else:
+            clock.ranges += 1
+        if not gated:
+            clock.spread.add(*sensor)
+            self._refit(lf, m, pseudo)
+        self._last = lf
+        return self._estimate(m.landmark, lf)
+
+    def _refit(self, lf: _LandmarkFilter, m: RangeMeasurement, pseudo: bool) -> None:
+        """Add a fused measurement to the clock fit and refit when due (:mod:`backends.ekf`)."""
+        clock = lf.clock
+        fit = clock.fit
+        if fit is None:
+            return
+        fit.add(pseudo, m.sensor_xy, m.range, m.sigma, m.time)
+        if not fit.due():
+            return
+        result = fit.fit(lf.ukf.x)
+        if result is None:  # the fit failed: keep the filter's state and try again later
+            fit.next_fit = len(fit) + MIN_FIT_INTERVAL
+            return
+        lf.ukf.x, lf.ukf.P, settled = result
+        clock.fits = fit.fits
+        if settled:
+            clock.fit = None
+
     def _estimate(self, landmark: LandmarkId, lf: _LandmarkFilter) -> Estimate:
+        clock = lf.clock
+        if clock is not None:
+            position, cov, info = clock_read_out(lf.ukf.x, lf.ukf.P, self.clock, clock.t0, clock.ranges,
+                                                 clock.pseudoranges, clock.spread, self.initial_covariance,
+                                                 clock.fit is None, clock.cal)
+            return Estimate(position=position, covariance=cov, time=lf.time, landmark=landmark,
+                            info={"measurements": lf.measurements, "gated": lf.gated, "repairs": lf.repairs,
+                                  **info, "clock_fits": clock.fits})
         return Estimate(position=lf.ukf.x, covariance=lf.ukf.P, time=lf.time, landmark=landmark,
                         info={"measurements": lf.measurements, "gated": lf.gated, "repairs": lf.repairs})
 

@@ -263,7 +263,7 @@ def test_shipped_config_has_every_key_and_the_defaults(name):
             continue
         np.testing.assert_array_equal(np.asarray(getattr(shipped, key), dtype=float),
                                       np.asarray(getattr(default, key), dtype=float))
-        assert getattr(shipped, key) is not None or key == "gate"
+        assert getattr(shipped, key) is not None or key in ("gate", "height_difference")
 
 
 # -- ekf specifics --------------------------------------------------------------------------------------------

@@ -15,3 +15,9 @@ kappa: 1.0
 # innovation and cross covariances from the sigma points; weighted = the textbook weighted sigma-point mean,
 # which from the paper's wide prior over-predicts the range and stalls the filter (see backends/ukf.py).
 predicted_range: central
+# pseudo-ranges (the toa front-end): each landmark's clock offset and drift and height difference are estimated
+clock_drift_sigma_ppm: 200.0          # prior sigma of the clock drift, ppm of the speed of sound
+clock_noise: 0.0                      # random walk of the clock offset, m²/s
+height_difference: null               # landmark-sensor height difference, m, when known; null: estimated
+height_prior_sigma: 4.0               # prior sigma of the squared height difference around 0, m²
+speed_of_sound: 343.0                 # m/s, to report the drift in ppm
