@@ -14,7 +14,9 @@ segment's correlation is on one time axis whatever its start. The correlation's 
 
 **Acquisition** takes the earliest local maximum of the envelope that is ``threshold_db`` above the
 envelope's median (the folded tail and the noise) and at most ``peak_ratio_db`` below the main peak,
-within ``search_ms`` before it: the direct path is the first arrival, not always the strongest. The
+within ``search_ms`` before it (further back, out to ``far_search_ms``, only one within 6 dB of the main
+peak: the previous period's tail folds in before the direct path, and a strong late reflection there
+is no arrival): the direct path is the first arrival, not always the strongest. The
 candidates are read off the envelope of the correlation tapered by a Hann window over the chirp's band,
 whose sidelobes (about −31 dB) do not pass for arrivals. **Tracking** then predicts the next arrival from
 the last one and its rate of change (``v``, samples per second: the robot's radial speed and the
@@ -74,6 +76,10 @@ from .base import RangeFrontend
 #: Gain of the arrival-rate tracker: each new rate measurement moves the rate this fraction of the way.
 RATE_GAIN = 0.3
 
+#: Acquisition: beyond ``search_ms`` (out to ``far_search_ms``) an earlier arrival must be within this
+#: amplitude ratio of the main peak (6 dB).
+FAR_PEAK_RATIO = 10.0 ** (6.0 / 20.0)
+
 #: Acquisition: a first arrival is a local maximum at least this many samples before the main peak (any
 #: local maximum of the tapered envelope is a separate arrival: its sidelobes sit below the peak ratio).
 MAIN_LOBE = 1
@@ -125,14 +131,17 @@ class ToaFrontend(RangeFrontend):
         "speed_of_sound": Param(343.0, "float", "m/s", check=positive, check_doc="> 0"),
         "periods": Param(4, "int", "coherent averaging span, chirp periods (the segment's own included)",
                          check=_at_least_one, check_doc=">= 1"),
-        "threshold_db": Param(20.0, "float", "acquisition: an arrival must stand this far above the envelope's "
+        "threshold_db": Param(15.0, "float", "acquisition: an arrival must stand this far above the envelope's "
                               "median, dB", check=positive, check_doc="> 0"),
         "track_threshold_db": Param(10.0, "float", "tracking: the tracked arrival must stand this far above "
                                     "the envelope's median, dB", check=positive, check_doc="> 0"),
         "peak_ratio_db": Param(20.0, "float", "acquisition: a first arrival may be this much weaker than the "
                                "strongest, dB", check=positive, check_doc="> 0"),
-        "search_ms": Param(50.0, "float", "acquisition: how far before the main peak to look for the first "
+        "search_ms": Param(30.0, "float", "acquisition: how far before the main peak to look for the first "
                            "arrival, ms", check=lambda x: x >= 0, check_doc=">= 0"),
+        "far_search_ms": Param(50.0, "float", "acquisition: further back, out to this many ms before the main "
+                               "peak, only an arrival within 6 dB of it counts", check=lambda x: x >= 0,
+                               check_doc=">= 0"),
         "track_window": Param(2.0, "float", "tracking: half-width of the search around the predicted "
                               "arrival, samples", check=positive, check_doc="> 0"),
         "max_misses": Param(3, "int", "tracking: misses in a row before re-acquiring", check=_at_least_one,
@@ -151,8 +160,9 @@ class ToaFrontend(RangeFrontend):
     }
 
     def __init__(self, period: float = 0.1, f0: float = 0.0, f1: float = 8000.0, speed_of_sound: float = 343.0,
-                 periods: int = 4, threshold_db: float = 20.0, track_threshold_db: float = 10.0,
-                 peak_ratio_db: float = 20.0, search_ms: float = 50.0, track_window: float = 2.0,
+                 periods: int = 4, threshold_db: float = 15.0, track_threshold_db: float = 10.0,
+                 peak_ratio_db: float = 20.0, search_ms: float = 30.0, far_search_ms: float = 50.0,
+                 track_window: float = 2.0,
                  max_misses: int = 3, reacquire_after: float = 1.0, sigma_floor: float = 0.002,
                  doppler_correction: bool = True, silence_level: float = 1e-5, clip_fraction: float = 0.05) -> None:
         n = period * MODEL_FS
@@ -170,6 +180,7 @@ class ToaFrontend(RangeFrontend):
         self.track_threshold = 10.0 ** (float(track_threshold_db) / 20.0)
         self.peak_ratio = 10.0 ** (float(peak_ratio_db) / 20.0)
         self.search = int(round(float(search_ms) * 1e-3 * MODEL_FS))
+        self.far_search = int(round(float(far_search_ms) * 1e-3 * MODEL_FS))
         self.track_window = float(track_window)
         self.max_misses = int(max_misses)
         self.reacquire_after = float(reacquire_after)
@@ -411,11 +422,15 @@ class ToaFrontend(RangeFrontend):
         level = max(self.threshold * float(np.median(env)), env[main] / self.peak_ratio)
         n = self.n
         first = main
-        # local maxima above the level within `search` samples before the main peak, earliest first
-        for back in range(self.search, MAIN_LOBE, -1):
+        # local maxima before the main peak, earliest first: within `search` samples above the level, and
+        # out to `far_search` samples only if nearly as strong as the main peak (the tail of the previous
+        # period folds in before the direct path, and a strong late reflection there is no arrival)
+        far_level = env[main] / FAR_PEAK_RATIO
+        for back in range(max(self.search, self.far_search), MAIN_LOBE, -1):
             k = (main - back) % n
             value = env[k]
-            if value > level and value >= env[(k - 1) % n] and value >= env[(k + 1) % n]:
+            if (value > (level if back <= self.search else far_level) and value >= env[(k - 1) % n]
+                    and value >= env[(k + 1) % n]):
                 first = k
                 break
         refined = self._refined(spectrum, first, noise)
