@@ -262,10 +262,13 @@ class RangeStream:
                 if seg.centre < times[0]:
                     ready.append((seg, None, None))  # no earlier pose will ever arrive: it cannot be posed
                     continue
-                pose = self._pose_at(seg.centre)
+                pose, velocity = self._pose_at(seg.centre)
                 x, y, theta = pose
                 c, s = math.cos(theta), math.sin(theta)
-                ready.append((seg, pose, SegmentContext(seg.centre, (x + c * ox - s * oy, y + s * ox + c * oy))))
+                rx, ry = c * ox - s * oy, s * ox + c * oy  # the sensor offset in the global frame
+                vx, vy, omega = velocity
+                ready.append((seg, (pose, (vx - omega * ry, vy + omega * rx)),
+                              SegmentContext(seg.centre, (x + rx, y + ry))))
             if not ready:
                 break
             posed = [(seg, pose, ctx) for seg, pose, ctx in ready if pose is not None]
@@ -298,29 +301,35 @@ class RangeStream:
                 if not (hasattr(result, "range") and hasattr(result, "sigma")):
                     raise MeasurementError(f"the front-end returned {type(result).__name__}; expected a "
                                            f"RangeEstimate or None")
-                out.append(RangeMeasurement(seg.centre, pose, result.range, result.sigma,
+                out.append(RangeMeasurement(seg.centre, pose[0], result.range, result.sigma,
                                             sensor_offset=self.sensor_offset, landmark=self.landmark,
-                                            kind=getattr(result, "kind", RANGE)))
+                                            kind=getattr(result, "kind", RANGE), sensor_velocity=pose[1]))
                 self.stats.measured += 1
         self._trim_poses()
         return out
 
-    def _pose_at(self, t: float) -> tuple[float, float, float]:
-        """The pose at ``t`` (within the stamped span), linear in position and in heading on the circle.
+    def _pose_at(self, t: float) -> tuple[tuple[float, float, float], tuple[float, float, float]]:
+        """The pose at ``t`` (within the stamped span), linear in position and in heading on the circle,
+        and its rate ``(vx, vy, omega)`` there (m/s, rad/s: that of the interval ``(t0, t1]`` holding ``t``,
+        of the first interval at the first pose, zero with a single pose).
 
         The same interpolation as :func:`mono_ssl.geometry.interpolate_poses` on the two bracketing poses,
         written out in floats: called once per hop, numpy's per-call overhead would dominate.
         """
         times = self._pose_times
-        i = bisect.bisect_right(times, t)
-        if i >= len(times):
-            return self._poses[-1]
+        if len(times) < 2:
+            return self._poses[-1], (0.0, 0.0, 0.0)
+        # the interval ending at or after t (t0 < t <= t1): at a pose's own time the rate is that of the
+        # interval before it, known as soon as the pose is, whatever arrives later
+        i = min(max(bisect.bisect_left(times, t), 1), len(times) - 1)
         t0, t1 = times[i - 1], times[i]
         (x0, y0, th0), (x1, y1, th1) = self._poses[i - 1], self._poses[i]
-        f = (t - t0) / (t1 - t0)
+        span = t1 - t0
+        f = (t - t0) / span
         dth = (th1 - th0 + math.pi) % (2.0 * math.pi) - math.pi
         theta = (th0 + f * dth + math.pi) % (2.0 * math.pi) - math.pi
-        return (x0 + f * (x1 - x0), y0 + f * (y1 - y0), theta)
+        return ((x0 + f * (x1 - x0), y0 + f * (y1 - y0), theta),
+                ((x1 - x0) / span, (y1 - y0) / span, dth / span))
 
     def _trim_poses(self) -> None:
         # Keep the pose just before the next centre time still to come; older ones are never needed.

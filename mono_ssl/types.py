@@ -81,7 +81,9 @@ class RangeMeasurement:
     ``sensor_offset`` is the sensor's ``(x, y)`` in the robot frame (the paper's p_M, eq. 2);
     ``range`` and ``sigma`` (its standard deviation) are in metres; ``kind`` says which measurement model
     ``range`` follows (:data:`RANGE` or :data:`PSEUDORANGE`, see :data:`MEASUREMENT_KINDS`). A pseudo-range
-    may be negative (the clock offset is arbitrary); a range may not.
+    may be negative (the clock offset is arbitrary); a range may not. ``sensor_velocity`` is the sensor's
+    global ``(vx, vy)`` at ``time`` (m/s) where known (the pipeline fills it in from the poses), else None;
+    a backend that estimates the latency of the measurement times against the poses needs it.
     """
 
     time: float
@@ -91,9 +93,12 @@ class RangeMeasurement:
     sensor_offset: tuple[float, float] = (0.0, 0.0)
     landmark: LandmarkId = 0
     kind: str = RANGE
+    sensor_velocity: tuple[float, float] | None = None
 
     def __post_init__(self) -> None:
         set_ = object.__setattr__
+        if self.sensor_velocity is not None:
+            set_(self, "sensor_velocity", _finite_tuple("sensor_velocity", self.sensor_velocity, 2))
         set_(self, "time", finite_float("time", self.time))
         set_(self, "robot_pose", _finite_tuple("robot_pose", self.robot_pose, 3))
         set_(self, "sensor_offset", _finite_tuple("sensor_offset", self.sensor_offset, 2))

@@ -9,7 +9,16 @@ import pytest
 
 from frontends.base import SegmentContext
 from frontends.oracle import OracleFrontend
-from mono_ssl import ConfigError, Estimate, MeasurementError, OnlineLocalizer, UserError, build_backend, build_frontend
+from mono_ssl import (
+    ConfigError,
+    Estimate,
+    MeasurementError,
+    OnlineLocalizer,
+    RangeMeasurement,
+    UserError,
+    build_backend,
+    build_frontend,
+)
 from mono_ssl.io import read_poses, read_wav, write_poses_csv, yaw_from_quaternion
 from mono_ssl.pipeline import RangeStream, localize_recording, replay
 from mono_ssl.scoring import convergence_time, score_run, time_average
@@ -84,6 +93,21 @@ def test_several_frontends_run_side_by_side_and_each_backend_takes_the_ones_it_n
     with pytest.raises(MeasurementError, match=r"route of backend 'near-only': \['nope'\] must name one or more"):
         localize_recording(frontends, backends, noise_audio(1.0), FS, traj.times, traj.poses,
                            routes={"near-only": ["nope"]})
+
+
+def test_measurements_carry_the_sensor_velocity_from_the_poses():
+    # the paper's circle at 0.4 m/s with the microphone 0.1 m ahead of the robot: the sensor moves on a
+    # circle of radius sqrt(1 + 0.1²) at angular rate 0.4 rad/s, tangentially
+    traj = circle(speed=0.4, laps=0.25)
+    stream = RangeStream(oracle(), sensor_offset=(0.1, 0.0))
+    out = list(replay(stream, noise_audio(traj.duration), traj.times, traj.poses))
+    v = np.array([m.sensor_velocity for m in out])
+    rel = np.array([m.sensor_xy for m in out]) - (0.0, 1.0)  # from the circle's centre
+    np.testing.assert_allclose(np.hypot(*v.T), 0.4 * np.hypot(1.0, 0.1), rtol=1e-3)
+    np.testing.assert_allclose(np.sum(v * rel, axis=1), 0.0, atol=2e-3)  # tangential
+    assert RangeMeasurement(0.0, (0, 0, 0), 1.0, 0.1).sensor_velocity is None
+    with pytest.raises(MeasurementError, match="sensor_velocity must be finite"):
+        RangeMeasurement(0.0, (0, 0, 0), 1.0, 0.1, sensor_velocity=(np.nan, 0.0))
 
 
 def test_a_pseudorange_frontend_makes_pseudorange_measurements():
