@@ -103,7 +103,7 @@ def test_measurements_carry_the_sensor_velocity_from_the_poses():
     out = list(replay(stream, noise_audio(traj.duration), traj.times, traj.poses))
     v = np.array([m.sensor_velocity for m in out])
     rel = np.array([m.sensor_xy for m in out]) - (0.0, 1.0)  # from the circle's centre
-    np.testing.assert_allclose(np.hypot(*v.T), 0.4 * np.hypot(1.0, 0.1), rtol=1e-3)
+    np.testing.assert_allclose(np.hypot(*v.T), 0.4 * np.hypot(1.0, 0.1), rtol=5e-3)  # finite differences at 10 Hz
     np.testing.assert_allclose(np.sum(v * rel, axis=1), 0.0, atol=2e-3)  # tangential
     assert RangeMeasurement(0.0, (0, 0, 0), 1.0, 0.1).sensor_velocity is None
     with pytest.raises(MeasurementError, match="sensor_velocity must be finite"):
