@@ -104,7 +104,7 @@ def test_measurements_carry_the_sensor_velocity_from_the_poses():
     v = np.array([m.sensor_velocity for m in out])
     rel = np.array([m.sensor_xy for m in out]) - (0.0, 1.0)  # from the circle's centre
     np.testing.assert_allclose(np.hypot(*v.T), 0.4 * np.hypot(1.0, 0.1), rtol=5e-3)  # finite differences at 10 Hz
-    np.testing.assert_allclose(np.sum(v * rel, axis=1), 0.0, atol=2e-3)  # tangential
+    np.testing.assert_allclose(np.sum(v * rel, axis=1), 0.0, atol=0.01)  # tangential, to half an interval
     assert RangeMeasurement(0.0, (0, 0, 0), 1.0, 0.1).sensor_velocity is None
     with pytest.raises(MeasurementError, match="sensor_velocity must be finite"):
         RangeMeasurement(0.0, (0, 0, 0), 1.0, 0.1, sensor_velocity=(np.nan, 0.0))
