@@ -15,9 +15,9 @@ segment's correlation is on one time axis whatever its start. The correlation's 
 **Acquisition** takes the earliest local maximum of the envelope that is ``threshold_db`` above the
 envelope's median (the folded tail and the noise) and at most ``peak_ratio_db`` below the main peak,
 within ``search_ms`` before it (further back, out to ``far_search_ms``, only one within 6 dB of the main
-peak: the previous period's tail folds in before the direct path, and a strong late reflection there
-is no arrival): the direct path is the first arrival, not always the strongest. The
-candidates are read off the envelope of the correlation tapered by a Hann window over the chirp's band,
+peak and ``far_threshold_db`` over the median: the previous period's tail folds in before the direct
+path, and a strong late reflection there is no arrival): the direct path is the first arrival, not
+always the strongest. The candidates are read off the envelope of the correlation tapered by a Hann window over the chirp's band,
 whose sidelobes (about −31 dB) do not pass for arrivals. **Tracking** then predicts the next arrival from
 the last one and its rate of change (``v``, samples per second: the robot's radial speed and the
 clock drift; at acquisition from the segment's first and last periods, then smoothed from segment to
@@ -137,11 +137,13 @@ class ToaFrontend(RangeFrontend):
                                     "the envelope's median, dB", check=positive, check_doc="> 0"),
         "peak_ratio_db": Param(20.0, "float", "acquisition: a first arrival may be this much weaker than the "
                                "strongest, dB", check=positive, check_doc="> 0"),
-        "search_ms": Param(30.0, "float", "acquisition: how far before the main peak to look for the first "
+        "search_ms": Param(20.0, "float", "acquisition: how far before the main peak to look for the first "
                            "arrival, ms", check=lambda x: x >= 0, check_doc=">= 0"),
         "far_search_ms": Param(50.0, "float", "acquisition: further back, out to this many ms before the main "
-                               "peak, only an arrival within 6 dB of it counts", check=lambda x: x >= 0,
-                               check_doc=">= 0"),
+                               "peak, only an arrival within 6 dB of it and far_threshold_db over the median "
+                               "counts", check=lambda x: x >= 0, check_doc=">= 0"),
+        "far_threshold_db": Param(20.0, "float", "acquisition: the level over the envelope's median of an "
+                                  "arrival beyond search_ms, dB", check=positive, check_doc="> 0"),
         "track_window": Param(2.0, "float", "tracking: half-width of the search around the predicted "
                               "arrival, samples", check=positive, check_doc="> 0"),
         "max_misses": Param(3, "int", "tracking: misses in a row before re-acquiring", check=_at_least_one,
@@ -161,7 +163,8 @@ class ToaFrontend(RangeFrontend):
 
     def __init__(self, period: float = 0.1, f0: float = 0.0, f1: float = 8000.0, speed_of_sound: float = 343.0,
                  periods: int = 4, threshold_db: float = 15.0, track_threshold_db: float = 10.0,
-                 peak_ratio_db: float = 20.0, search_ms: float = 30.0, far_search_ms: float = 50.0,
+                 peak_ratio_db: float = 20.0, search_ms: float = 20.0, far_search_ms: float = 50.0,
+                 far_threshold_db: float = 20.0,
                  track_window: float = 2.0,
                  max_misses: int = 3, reacquire_after: float = 1.0, sigma_floor: float = 0.002,
                  doppler_correction: bool = True, silence_level: float = 1e-5, clip_fraction: float = 0.05) -> None:
@@ -181,6 +184,7 @@ class ToaFrontend(RangeFrontend):
         self.peak_ratio = 10.0 ** (float(peak_ratio_db) / 20.0)
         self.search = int(round(float(search_ms) * 1e-3 * MODEL_FS))
         self.far_search = int(round(float(far_search_ms) * 1e-3 * MODEL_FS))
+        self.far_threshold = 10.0 ** (float(far_threshold_db) / 20.0)
         self.track_window = float(track_window)
         self.max_misses = int(max_misses)
         self.reacquire_after = float(reacquire_after)
@@ -425,7 +429,7 @@ class ToaFrontend(RangeFrontend):
         # local maxima before the main peak, earliest first: within `search` samples above the level, and
         # out to `far_search` samples only if nearly as strong as the main peak (the tail of the previous
         # period folds in before the direct path, and a strong late reflection there is no arrival)
-        far_level = env[main] / FAR_PEAK_RATIO
+        far_level = max(env[main] / FAR_PEAK_RATIO, self.far_threshold * float(np.median(env)))
         for back in range(max(self.search, self.far_search), MAIN_LOBE, -1):
             k = (main - back) % n
             value = env[k]
