@@ -17,15 +17,17 @@ envelope's median (the folded tail and the noise) and at most ``peak_ratio_db`` 
 within ``search_ms`` before it (further back, out to ``far_search_ms``, only one within 6 dB of the main
 peak and ``far_threshold_db`` over the median: the previous period's tail folds in before the direct
 path, and a strong late reflection there is no arrival): the direct path is the first arrival, not
-always the strongest. The candidates are read off the envelope of the correlation tapered by a Hann window over the chirp's band,
-whose sidelobes (about −31 dB) do not pass for arrivals. **Tracking** then predicts the next arrival from
-the last one and its rate of change (``v``, samples per second: the robot's radial speed and the
-clock drift; at acquisition from the segment's first and last periods, then smoothed from segment to
-segment) and takes the envelope's maximum within ``track_window`` samples of the prediction;
-one that falls below ``track_threshold_db`` or outside the window is a miss, and ``max_misses`` misses in a row,
-or a pause in the segments longer than ``reacquire_after`` s, re-acquire. **Unwrapping**: the arrival lag
-``λ ∈ [0, N)`` is continued across the period boundary by the multiple of ``N`` nearest the prediction,
-so the tracked lag ``L`` is continuous, across re-acquisitions too; a fresh front-end (or one after
+always the strongest. The candidates are read off the envelope of the correlation tapered by a Hann
+window over the chirp's band, whose sidelobes (about −31 dB) do not pass for arrivals.
+
+**Tracking** then predicts the next arrival from the last one and its rate of change (``v``, samples
+per second: the robot's radial speed and the clock drift; at acquisition from the segment's first and
+last periods, then smoothed from segment to segment) and takes the local maximum of the envelope
+nearest the prediction within ``track_window`` samples; one that falls below ``track_threshold_db`` or
+outside the window is a miss, and ``max_misses`` misses in a row, or a pause in the segments longer than
+``reacquire_after`` s, re-acquire. **Unwrapping**: the arrival lag ``λ ∈ [0, N)`` is continued across the
+period boundary by the multiple of ``N`` nearest the prediction, so the tracked lag ``L`` is continuous,
+across re-acquisitions too; a fresh front-end (or one after
 :meth:`reset`) reports its first segment's ``λ`` itself.
 
 **Coherent averaging**: the correlation is averaged over the segments that together cover the last
