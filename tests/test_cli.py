@@ -336,3 +336,33 @@ def test_compare_bad_arguments(capsys, tmp_path):
     assert_one_line_error(code, err, "compare", "--workers must be >= 1, got 0")
     code, _, err = run_cli(capsys, "compare", "--config", str(tmp_path / "nope.yaml"))
     assert_one_line_error(code, err, "compare", "nope.yaml")
+
+
+@pytest.mark.slow
+def test_localize_a_simulated_recording_with_the_toa_frontend(capsys, tmp_path):
+    # A lap of the paper's circle at 0.1 m/s (63 s) in the demo's room, loudspeaker clock 50 ppm fast.
+    import soundfile as sf
+
+    from mono_ssl.sim import simulate_recording
+    from mono_ssl.sim.recording import global_to_room
+
+    traj = circle(speed=0.1, laps=1.0)
+    x, y = global_to_room((2.9, 2.0, 0.0), SOURCE)
+    rec = simulate_recording((5.9, 6.9, 2.9), 0.6, (float(x), float(y), 1.2), traj, frame_origin=(2.9, 2.0, 0.0),
+                             snr_db=20.0, seed=4, source_clock_ppm=50.0)
+    sf.write(tmp_path / "rec.wav", rec.audio, 16000, subtype="FLOAT")
+    write_poses_csv(tmp_path / "poses.csv", traj.times, traj.poses)
+    cfg = write_config(tmp_path, "loc.yaml", LOCALIZE_CONFIG.replace("TRUTH", "[2.0, 2.5]").replace(
+        "audio: {channel: 1, start_time: 100.0}", "audio: {channel: 0, start_time: 0.0}").replace(
+        "frontend: {type: oracle, source: [2.0, 2.5], noise_std: 0.05, seed: 0}", "frontend: {type: toa}").replace(
+        "backends: {ekf: ekf, isam2: isam2}", "backends: {toa-ekf: ekf, toa-isam2: isam2}"))
+    out = tmp_path / "out"
+    code, stdout, _ = run_cli(capsys, "localize", "--audio", str(tmp_path / "rec.wav"), "--poses",
+                              str(tmp_path / "poses.csv"), "--config", str(cfg), "--out", str(out))
+    assert code == 0
+    results = json.loads((out / "results.json").read_text())
+    assert results["frontend"]["type"] == "toa" and set(results["backends"]) == {"toa-ekf", "toa-isam2"}
+    for row in results["backends"].values():
+        assert row["final_error_m"] < 0.03 and row["initialised"]
+        assert row["clock"]["source_clock_ppm"] == pytest.approx(50.0, abs=1.0)
+    assert "front-end 'toa'" in stdout
