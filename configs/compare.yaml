@@ -23,16 +23,22 @@ audio:
   fs: 16000
   snr_db: 30.0
   update_interval: 0.1
+  source_clock_ppm: 40.0        # the loudspeaker's clock against the microphone's, ppm
+  source_phase: null            # drawn from each recording's seed
 pipeline:
   hop: 0.1
   chunk: null
-frontend:
-  type: neural
-backends:
-  ekf: ekf
-  ukf: ukf
-  isam2: isam2
-  batch: batch
-  isam2-scale: {type: isam2, calibration: scale}   # + a shared range scale (see configs/demo.yaml)
+frontends:
+  neural: {type: neural}
+  toa: {type: toa}              # pseudo-ranges from the chirp's arrival time
+backends:                       # `frontends:` names the front-ends a backend takes (see configs/demo.yaml)
+  ekf: {type: ekf, frontends: [neural]}
+  ukf: {type: ukf, frontends: [neural]}
+  isam2: {type: isam2, frontends: [neural]}
+  batch: {type: batch, frontends: [neural]}
+  isam2-scale: {type: isam2, calibration: scale, frontends: [neural]}   # + a shared range scale
+  toa-ekf: {type: ekf, frontends: [toa]}
+  toa-isam2: {type: isam2, frontends: [toa]}
+  fused-isam2: {type: isam2, calibration: scale, frontends: [neural, toa]}
 scoring:
   radius: 0.5

@@ -168,6 +168,8 @@ def test_shipped_configs_parse_and_every_key_is_declared():
     assert "frontends" not in demo["backends"]["fused-isam2"]
     assert demo["trajectory"].duration == pytest.approx(2 * np.pi / 0.04, abs=0.1)
     plan = parse_plan(load_config(configs_dir() / "compare.yaml"), "compare.yaml")
+    assert set(plan["frontends"]) == {"neural", "toa"} and plan["routes"]["fused-isam2"] == ["neural", "toa"]
+    assert {"toa-ekf", "toa-isam2", "fused-isam2"} <= set(plan["backends"])
     assert plan["sources"] == {"A": (2.0, 2.5), "B": (2.5, 2.5), "C": (1.5, 2.5), "D": (2.0, 2.0)}
     assert plan["windows"] == [0.2, 0.4, 0.6, 0.8]
 
@@ -310,6 +312,25 @@ def test_compare_runs_in_parallel_workers(capsys, tmp_path):
     assert "| backend | A (2, 2.5) | B (2.5, 2.5) |" in summary and "0.2 s: 0.786 m, 0.4 s: 0.585 m" in summary
     assert (out / "boxes.png").read_bytes()[:4] == b"\x89PNG"
     assert "| backend | window (s) |" in stdout
+
+
+def test_compare_routes_backends_to_their_frontends(capsys, tmp_path):
+    text = COMPARE_CONFIG.replace("frontend: {type: oracle, noise_std: 0.1}",
+                                  "frontends: {oracle: {type: oracle, noise_std: 0.1}, toa: {type: toa}}").replace(
+        "backends: {ekf: ekf, isam2: isam2}",
+        "backends: {ekf: {type: ekf, frontends: [oracle]}, toa-ekf: {type: ekf, frontends: [toa]}}").replace(
+        "windows: [0.2, 0.4]", "windows: [0.2]").replace("sources: {A: [2.0, 2.5], B: [2.5, 2.5]}",
+                                                         "sources: {A: [2.0, 2.5]}").replace(
+        "half: {type: circle, radius: 1.0, speed: 0.4, laps: 0.5}", "lap: {type: circle, radius: 1.0, speed: 0.1}")
+    cfg = write_config(tmp_path, "cmp.yaml", text)
+    out = tmp_path / "out"
+    code, _, _ = run_cli(capsys, "compare", "--config", str(cfg), "--out", str(out))
+    assert code == 0
+    with open(out / "runs.csv") as fh:
+        rows = {r["backend"]: r for r in csv.DictReader(fh)}
+    assert set(rows) == {"ekf", "toa-ekf"}
+    assert float(rows["toa-ekf"]["final_error_m"]) < 0.03 and int(rows["toa-ekf"]["updates"]) >= 620
+    assert float(rows["ekf"]["final_error_m"]) < 0.25
 
 
 @pytest.mark.parametrize(
