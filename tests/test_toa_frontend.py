@@ -149,3 +149,29 @@ def test_config_errors():
         build_frontend({"type": "toa", "period": 0.10003})
     with pytest.raises(Exception, match="f1 > f0"):
         build_frontend({"type": "toa", "f0": 4000.0, "f1": 2000.0})
+
+
+@pytest.mark.parametrize(("calibrate_t60", "ppm", "snr_db", "periods"),
+                         [(False, 200.0, 10.0, 4), (True, -200.0, 10.0, 4), (False, 60.0, 0.0, 8),
+                          (True, -60.0, 0.0, 8)])
+def test_on_the_project_simulator_in_both_rir_modes(calibrate_t60, ppm, snr_db, periods):
+    # 20 s of the paper's room and circle (0.1 m/s), source at Location A 0.3 m below the microphone: the
+    # pseudo-range is the 3-D distance plus an offset and a drift of -c * ppm
+    from mono_ssl.sim import simulate_recording
+    from mono_ssl.sim.recording import global_to_room
+    from mono_ssl.trajectories import circle
+
+    traj = circle(speed=0.1, laps=20 * 0.1 / (2 * np.pi))
+    x, y = global_to_room((2.9, 2.0, 0.0), (2.0, 2.5))
+    rec = simulate_recording((5.9, 6.9, 2.9), 0.6, (float(x), float(y), 1.2), traj, frame_origin=(2.9, 2.0, 0.0),
+                             snr_db=snr_db, seed=11, source_clock_ppm=ppm, calibrate_t60=calibrate_t60)
+    frontend = build_frontend({"type": "toa", "periods": periods})
+    stream = RangeStream(frontend)
+    out = list(replay(stream, rec.audio, traj.times, traj.poses))
+    assert len(out) >= 0.95 * stream.stats.segments and frontend.acquisitions == 1
+    t = np.array([m.time for m in out])
+    excess = np.array([m.range for m in out]) - np.sqrt(rec.distance(t) ** 2 + 0.3**2)
+    slope, offset = np.polyfit(t, excess, 1)
+    assert slope == pytest.approx(-C * ppm * 1e-6, abs=C * 1e-6)  # within 1 ppm
+    residual = excess - (slope * t + offset)
+    assert np.std(residual) < 0.004 and np.max(np.abs(residual)) < 0.015
