@@ -159,18 +159,27 @@ def build_trajectory(config: Mapping[str, Any], owner: str = "the trajectory") -
         raise ConfigError(f"{where(config)}: {owner}: {exc}") from None
 
 
+def named_section(config: Mapping[str, Any], key: str, owner: str, what: str) -> Mapping[str, Any]:
+    """Section ``key`` of ``config`` (label: component); ConfigError if it is missing or names no ``what``."""
+    from mono_ssl.config import section, where
+    from mono_ssl.errors import ConfigError
+
+    sec = section(config, key, owner)
+    assert sec is not None
+    if not sec:
+        raise ConfigError(f"{where(config, key)}: section {key!r} of {owner} names no {what}")
+    return sec
+
+
 def backend_configs(config: Mapping[str, Any], owner: str) -> dict[str, Mapping[str, Any]]:
     """The ``backends:`` section: label -> backend config. A value is a mapping with ``type:``, or a string:
     a YAML file, a shipped ``configs/backends/<name>.yaml``, or a backend type."""
-    from mono_ssl.config import section, where
+    from mono_ssl.config import where
     from mono_ssl.errors import ConfigError
     from mono_ssl.paths import resolve_backend_config
     from mono_ssl.registry import names
 
-    sec = section(config, "backends", owner)
-    assert sec is not None
-    if not sec:
-        raise ConfigError(f"{where(config, 'backends')}: section 'backends' of {owner} names no backend")
+    sec = named_section(config, "backends", owner, "backend")
     out: dict[str, Mapping[str, Any]] = {}
     for label, value in sec.items():
         if isinstance(value, Mapping):
@@ -230,7 +239,7 @@ def frontend_configs(config: Mapping[str, Any], owner: str, truth: Sequence[floa
                      seed: int | None = None) -> dict[str, dict[str, Any]]:
     """label -> front-end config, from ``frontend:`` (one, labelled by its type) or ``frontends:`` (label:
     config, several side by side on the same segments); exactly one of the two."""
-    from mono_ssl.config import section, where
+    from mono_ssl.config import where
     from mono_ssl.errors import ConfigError
 
     if ("frontend" in config) == ("frontends" in config):
@@ -239,10 +248,7 @@ def frontend_configs(config: Mapping[str, Any], owner: str, truth: Sequence[floa
     if "frontend" in config:
         single = frontend_config(config, owner, truth, seed)
         return {str(single.get("type", "frontend")): single}
-    sec = section(config, "frontends", owner)
-    assert sec is not None
-    if not sec:
-        raise ConfigError(f"{where(config, 'frontends')}: section 'frontends' of {owner} names no front-end")
+    sec = named_section(config, "frontends", owner, "front-end")
     out: dict[str, dict[str, Any]] = {}
     for label, value in sec.items():
         if not isinstance(value, Mapping):
