@@ -17,6 +17,22 @@ information cannot be recalibrated afterwards. Every later pseudo-range ``ρ = s
 (``τ = t − t₀``) updates the whole state with the Jacobian ``H = (dx/r, dy/r, 1, τ, 1/(2r))``,
 ``r = sqrt(d² + q)``.
 
+Latency (``latency_sigma > 0``, the default): the clock state ends with a latency ``δ`` (s) of the
+pseudo-ranges' time stamps against the poses, ``δ ~ N(0, latency_sigma²)`` independent of the rest at the
+first pseudo-range, and a pseudo-range sees the sensor where it was ``δ`` earlier, ``m − δ ṁ`` with ``ṁ``
+the measurement's ``sensor_velocity`` (0 where it has none):
+
+    ρ = sqrt(|e|² + q) + b + β τ,   e = l − m + δ ṁ,   ∂ρ/∂(x, y) = e/r,   ∂ρ/∂δ = e·ṁ / r
+
+(:func:`pseudorange_offset`; ``l = (x, y)``, ``r = sqrt(|e|² + q)``). To first order ``δ`` shifts a
+pseudo-range by ``−δ`` times the radial velocity ``d|l − m|/dt``, so it absorbs any error of that shape (a
+chirp's range-Doppler coupling, a moving microphone's rendering, a time-stamp latency), which neither
+``b`` nor ``β`` nor averaging removes. Where the path does not separate ``δ`` from the position (on a
+circle it is confounded with the source's bearing about the centre) the prior holds it, and the position
+covariance keeps the share of its variance along the confounded direction instead of collapsing onto a
+biased estimate. Ranges have no latency. With ``latency_sigma = 0`` the state has no ``δ`` and the model
+is the one above.
+
 Ranges of a landmark with a clock are ``scale d + offset``: its first range after the first pseudo-range
 appends ``(scale, offset) ~ N((1, 0 m), diag(RANGE_SCALE_SIGMA², RANGE_OFFSET_SIGMA²))`` to the state, and a
 range updates it with ``H = (scale dx/d, scale dy/d, 0, ..., d, 1)`` (the clock follows through its
@@ -148,7 +164,8 @@ SETTLE_FIT_ITERATIONS = 100
 #: A clock fit has converged when Gauss-Newton predicts a smaller decrease of its cost (a chi-square).
 FIT_TOLERANCE = 1e-6
 
-#: Index of each clock quantity in the augmented state ``(x, y, b, β, q)``.
+#: Index of each clock quantity in the augmented state ``(x, y, b, β, q)``; the latency ``δ``, when
+#: estimated, follows at :attr:`ClockSettings.latency` (5, or 4 with ``q`` fixed).
 B, BETA, Q = 2, 3, 4
 #: Prior sigmas of a clock landmark's range calibration: the scale around 1 and the offset around 0 m.
 RANGE_SCALE_SIGMA = 0.2
@@ -158,14 +175,17 @@ RANGE_OFFSET_SIGMA = 1.0
 class ClockSettings:
     """The parsed :data:`~backends.clock.CLOCK_PARAMS` of a backend, plus its position random walk.
 
-    ``q_fixed`` is ``height_difference²`` (m²) or None (then ``q`` is estimated and the state has 5
-    entries, else 4); ``drift_sigma`` is in m/s, ``q_sigma`` in m².
+    ``q_fixed`` is ``height_difference²`` (m²) or None (then ``q`` is estimated); ``drift_sigma`` is in
+    m/s, ``q_sigma`` in m², ``latency_sigma`` in s. ``latency`` is the index of the latency ``δ`` in the
+    augmented state, the last clock entry (None with ``latency_sigma = 0``: no latency estimated).
     """
 
-    __slots__ = ("drift_sigma", "clock_noise", "q_fixed", "q_sigma", "speed_of_sound", "process_noise")
+    __slots__ = ("drift_sigma", "clock_noise", "q_fixed", "q_sigma", "speed_of_sound", "process_noise",
+                 "latency_sigma", "latency", "dim")
 
     def __init__(self, clock_drift_sigma_ppm: float, clock_noise: float, height_difference: float | None,
-                 height_prior_sigma: float, speed_of_sound: float, process_noise: float) -> None:
+                 height_prior_sigma: float, speed_of_sound: float, process_noise: float,
+                 latency_sigma: float = 0.0) -> None:
         self.drift_sigma = drift_sigma({"clock_drift_sigma_ppm": clock_drift_sigma_ppm,
                                         "speed_of_sound": speed_of_sound})
         self.clock_noise = float(clock_noise)
@@ -173,27 +193,33 @@ class ClockSettings:
         self.q_sigma = float(height_prior_sigma)
         self.speed_of_sound = float(speed_of_sound)
         self.process_noise = float(process_noise)
+        self.latency_sigma = float(latency_sigma)
+        n = 5 if self.q_fixed is None else 4
+        self.latency: int | None = n if self.latency_sigma > 0.0 else None
+        #: Length of the augmented state: ``(x, y, b, β)``, plus ``q`` when estimated, plus ``δ`` when estimated.
+        self.dim = n + (self.latency is not None)
 
-    @property
-    def dim(self) -> int:
-        """Length of the augmented state: 5 with ``q`` estimated, 4 with it fixed."""
-        return 5 if self.q_fixed is None else 4
+
+#: The sensor velocity (m/s) of a measurement that has none.
+NO_VELOCITY = (0.0, 0.0)
 
 
 def augment_with_clock(position: tuple[float, float], cov: np.ndarray, sensor: tuple[float, float], rho: float,
-                       sigma: float, clock: ClockSettings) -> tuple[np.ndarray, np.ndarray]:
+                       sigma: float, clock: ClockSettings,
+                       velocity: tuple[float, float] = NO_VELOCITY) -> tuple[np.ndarray, np.ndarray]:
     """The augmented mean and covariance after conditioning on a landmark's first pseudo-range ``rho``.
 
-    Before it, ``β ~ N(0, drift_sigma²)`` and ``q ~ N(0, height_prior_sigma²)`` are independent of the
-    position ``N(position, cov)`` and the offset ``b`` is unknown. Linearising
-    ``ρ = r(x, y, q) + b + ε`` at the mean, ``b = ρ − r̂ − G (g − ĝ) − ε`` with ``g = (x, y, q)`` and
-    ``G = ∂r/∂g = (dx/r̂, dy/r̂, 1/(2 r̂))``, so ``b̂ = ρ − r̂``, ``var(b) = G P_g Gᵀ + σ²`` and
+    Before it, ``β ~ N(0, drift_sigma²)``, ``q ~ N(0, height_prior_sigma²)`` and (when estimated) the
+    latency ``δ ~ N(0, latency_sigma²)`` are independent of the position ``N(position, cov)`` and the
+    offset ``b`` is unknown. Linearising ``ρ = r(x, y, q, δ) + b + ε`` at the mean, ``b = ρ − r̂ − G (g − ĝ)
+    − ε`` with ``g = (x, y, q, δ)`` and ``G = ∂r/∂g = (dx/r̂, dy/r̂, 1/(2 r̂), (dx, dy)·ṁ/r̂)`` (``ṁ`` the sensor
+    ``velocity``, :func:`pseudorange_offset`), so ``b̂ = ρ − r̂``, ``var(b) = G P_g Gᵀ + σ²`` and
     ``cov(b, g) = −G P_g`` (``cov(b, β) = 0``): the exact joint Gaussian of the linearised model, and the
     measurement's whole information (it says nothing about ``g`` while ``b`` is free).
     """
     n = clock.dim
     q = 0.0 if clock.q_fixed is None else clock.q_fixed
-    dx, dy = position[0] - sensor[0], position[1] - sensor[1]
+    dx, dy = position[0] - sensor[0], position[1] - sensor[1]  # δ = 0 at the prior
     r = pseudorange_distance(dx * dx + dy * dy, q)
     s = np.zeros(n)
     s[0], s[1], s[B] = position[0], position[1], rho - r
@@ -202,9 +228,13 @@ def augment_with_clock(position: tuple[float, float], cov: np.ndarray, sensor: t
     P[BETA, BETA] = clock.drift_sigma ** 2
     G = np.zeros(n)
     G[0], G[1] = dx / r, dy / r
-    if n == 5:
+    if clock.q_fixed is None:
         P[Q, Q] = clock.q_sigma ** 2
         G[Q] = 0.5 / r
+    lat = clock.latency
+    if lat is not None:
+        P[lat, lat] = clock.latency_sigma ** 2
+        G[lat] = (dx * velocity[0] + dy * velocity[1]) / r
     PG = P @ G
     P[B, :] = -PG
     P[:, B] = -PG
@@ -212,8 +242,26 @@ def augment_with_clock(position: tuple[float, float], cov: np.ndarray, sensor: t
     return s, P
 
 
+def pseudorange_offset(s: Sequence[float], sensor: tuple[float, float], velocity: tuple[float, float],
+                       latency: int | None) -> tuple[float, float]:
+    """``l − (m − δ ṁ)`` (m): the landmark ``l = (s[0], s[1])`` from the sensor where it was the latency
+    ``δ = s[latency]`` (s) before the measurement's time stamp, ``m`` the sensor and ``ṁ`` its ``velocity``
+    (m/s) at the stamp; ``l − m`` when no latency is estimated (``latency`` None).
+
+    The pseudo-range of a state with latency is ``ρ = sqrt(|l − m + δ ṁ|² + q) + b + β τ``, so with
+    ``e = l − m + δ ṁ`` and ``r = sqrt(|e|² + q)``: ``∂ρ/∂(x, y) = e/r`` and ``∂ρ/∂δ = e·ṁ / r``.
+    """
+    dx, dy = s[0] - sensor[0], s[1] - sensor[1]
+    if latency is not None:
+        delta = s[latency]
+        dx += delta * velocity[0]
+        dy += delta * velocity[1]
+    return dx, dy
+
+
 def second_order_variance(P: Sequence[Sequence[float]], dx: float, dy: float, q: float, r: float,
-                          estimate_q: bool) -> float:
+                          estimate_q: bool, latency: int | None = None,
+                          velocity: tuple[float, float] = NO_VELOCITY) -> float:
     """``½ tr((∇²r P_g)²)`` (m²): the variance the second-order term of ``r = sqrt(dx² + dy² + q)`` adds to
     a pseudo-range.
 
@@ -224,6 +272,11 @@ def second_order_variance(P: Sequence[Sequence[float]], dx: float, dy: float, q:
     upper-left 2x2 blocks are used; for ``q = 0`` that is ``½ (p⊥/d)²``, ``p⊥ = u⊥ᵀ P u⊥``. ``P`` is the
     full state covariance (rows and columns in the order of the state, ``q`` at index 4).
 
+    With a latency ``δ`` at index ``latency`` of the state, ``(dx, dy)`` is the lagged offset
+    ``e = l − m + δ ṁ`` (:func:`pseudorange_offset`) and ``r`` depends on the state only through
+    ``(e, q)``, linear in ``(x, y, δ, q)``: ``P_g`` is then the covariance of ``(e, q)``,
+    ``T P Tᵀ`` with ``e = (x, y) + δ ṁ``, which makes the term exact in ``δ`` too (``ṁ = velocity``).
+
     Iterating the update on top (Gauss-Newton relinearisation at the updated mean, the iterated EKF) was
     measured too: between clock fits it leaves the filter more often overconfident (median position NEES
     5.3 against 2.5 with this term alone, 72 iterated without it, 49 with neither; sources A-D, 2 mm
@@ -233,12 +286,24 @@ def second_order_variance(P: Sequence[Sequence[float]], dx: float, dy: float, q:
     m00, m01, m11 = (dy * dy + q) / r3, -dx * dy / r3, (dx * dx + q) / r3
     p0, p1 = P[0], P[1]
     p00, p01, p11 = p0[0], p0[1], p1[1]
+    vx, vy = velocity
+    lagged = latency is not None and (vx != 0.0 or vy != 0.0)
+    if lagged:  # the covariance of e = (x, y) + δ ṁ
+        pl = P[latency]
+        p0l, p1l, pll = pl[0], pl[1], pl[latency]
+        p00 = p00 + 2.0 * vx * p0l + vx * vx * pll
+        p01 = p01 + vy * p0l + vx * p1l + vx * vy * pll
+        p11 = p11 + 2.0 * vy * p1l + vy * vy * pll
     if not estimate_q:
         a00, a01 = m00 * p00 + m01 * p01, m00 * p01 + m01 * p11  # A = M P_g
         a10, a11 = m01 * p00 + m11 * p01, m01 * p01 + m11 * p11
         return 0.5 * (a00 * a00 + 2.0 * a01 * a10 + a11 * a11)
     m02, m12, m22 = -0.5 * dx / r3, -0.5 * dy / r3, -0.25 / r3
     p02, p12, p22 = p0[Q], p1[Q], P[Q][Q]
+    if lagged:
+        plq = P[latency][Q]
+        p02 = p02 + vx * plq
+        p12 = p12 + vy * plq
     a00 = m00 * p00 + m01 * p01 + m02 * p02
     a01 = m00 * p01 + m01 * p11 + m02 * p12
     a02 = m00 * p02 + m01 * p12 + m02 * p22
@@ -257,12 +322,13 @@ class ClockFit:
     The fit maximises ``p(s) Π p(z_k | s)`` over the augmented state ``s`` subject to ``q >= 0`` (``q`` is a
     squared height; below ``−d²`` the model has no real range and the optimiser would stall there): ``p(s)``
     is the filter's prior at the first pseudo-range with ``b`` left free (``N(position, initial_covariance)``,
-    ``β ~ N(0, drift²)``, ``q ~ N(0, q_sigma²)``), ``z_k`` every buffered pseudo-range (``r + b + β τ``) and
-    range (``d``), each with its ``sigma``. Levenberg-Marquardt (:meth:`fit`) starts from the filter's mean
-    and from the prior's mean and keeps the cheaper; the result is the Laplace approximation
-    ``N(ŝ, (JᵀJ + Π)⁻¹)`` at the optimum (whitened Jacobian ``J``, prior information ``Π``). Positions are
-    taken relative to the first pseudo-range's sensor and ``b`` relative to its value, so the normal
-    equations stay well scaled far from the origin or with a large offset.
+    ``β ~ N(0, drift²)``, ``q ~ N(0, q_sigma²)``, ``δ ~ N(0, latency_sigma²)``), ``z_k`` every buffered
+    pseudo-range (``r + b + β τ``, ``r = sqrt(|l − m + δ ṁ|² + q)`` with the sensor velocity ``ṁ`` it was
+    buffered with, :func:`pseudorange_offset`) and range (``d``, without latency), each with its ``sigma``.
+    Levenberg-Marquardt (:meth:`fit`) starts from the filter's mean and from the prior's mean and keeps the
+    cheaper; the result is the Laplace approximation ``N(ŝ, (JᵀJ + Π)⁻¹)`` at the optimum (whitened Jacobian
+    ``J``, prior information ``Π``). Positions are taken relative to the first pseudo-range's sensor and ``b``
+    relative to its value, so the normal equations stay well scaled far from the origin or with a large offset.
 
     Once the landmark has a range calibration (:meth:`add_calibration`) its ranges are ``scale d + offset``
     and the state ends with ``(scale, offset)``. The model has a static source and a constant drift. With
@@ -271,10 +337,11 @@ class ClockFit:
     """
 
     __slots__ = ("clock", "anchor", "rho0", "t0", "prior_mean", "prior_info", "pseudo", "xs", "ys", "zs",
-                 "weights", "times", "next_fit", "last", "fits", "last_pseudo", "cal")
+                 "weights", "times", "vxs", "vys", "next_fit", "last", "fits", "last_pseudo", "cal")
 
     def __init__(self, s: np.ndarray, position_cov: np.ndarray, sensor: tuple[float, float], rho: float,
-                 sigma: float, time: float, clock: ClockSettings) -> None:
+                 sigma: float, time: float, clock: ClockSettings,
+                 velocity: tuple[float, float] = NO_VELOCITY) -> None:
         n = clock.dim
         self.clock = clock
         self.anchor = (float(sensor[0]), float(sensor[1]))
@@ -283,8 +350,10 @@ class ClockFit:
         info = np.zeros((n, n))
         info[:2, :2] = np.linalg.inv(position_cov)
         info[BETA, BETA] = 1.0 / clock.drift_sigma ** 2
-        if n == 5:
+        if clock.q_fixed is None:
             info[Q, Q] = 1.0 / clock.q_sigma ** 2
+        if clock.latency is not None:
+            info[clock.latency, clock.latency] = 1.0 / clock.latency_sigma ** 2
         self.prior_info = info
         self.pseudo: list[bool] = []
         self.xs: list[float] = []
@@ -292,12 +361,14 @@ class ClockFit:
         self.zs: list[float] = []
         self.weights: list[float] = []
         self.times: list[float] = []
+        self.vxs: list[float] = []  # the sensor velocity of each pseudo-range (m/s), 0 for a range
+        self.vys: list[float] = []
         self.next_fit = 1 + MIN_FIT_INTERVAL
         self.last: np.ndarray | None = None
         self.fits = 0
         self.last_pseudo = -1
         self.cal: int | None = None
-        self.add(True, sensor, rho, sigma, time)
+        self.add(True, sensor, rho, sigma, time, velocity)
 
     def add_calibration(self) -> None:
         """Append the range calibration ``(scale, offset)`` to the state, with its prior."""
@@ -328,8 +399,10 @@ class ClockFit:
     def __len__(self) -> int:
         return len(self.zs)
 
-    def add(self, pseudo: bool, sensor: tuple[float, float], z: float, sigma: float, time: float) -> None:
-        """Buffer one fused measurement (a pseudo-range if ``pseudo``, else a range)."""
+    def add(self, pseudo: bool, sensor: tuple[float, float], z: float, sigma: float, time: float,
+            velocity: tuple[float, float] | None = None) -> None:
+        """Buffer one fused measurement (a pseudo-range if ``pseudo``, else a range), with the sensor's
+        velocity (m/s; None: unknown, taken as 0; unused for a range, which has no latency)."""
         if pseudo:
             self.last_pseudo = len(self.zs)
         self.pseudo.append(pseudo)
@@ -338,6 +411,9 @@ class ClockFit:
         self.zs.append(z - self.rho0 if pseudo else z)
         self.weights.append(1.0 / sigma)
         self.times.append(time - self.t0)
+        vx, vy = velocity if pseudo and velocity is not None else NO_VELOCITY
+        self.vxs.append(vx)
+        self.vys.append(vy)
 
     def due(self) -> bool:
         """True when enough measurements arrived since the last fit."""
@@ -345,12 +421,16 @@ class ClockFit:
 
     def _arrays(self) -> tuple[np.ndarray, ...]:
         return (np.array(self.pseudo), np.array(self.xs), np.array(self.ys), np.array(self.zs),
-                np.array(self.weights), np.array(self.times))
+                np.array(self.weights), np.array(self.times), np.array(self.vxs), np.array(self.vys))
 
     def _residuals(self, c: np.ndarray, data: tuple[np.ndarray, ...],
                    jacobian: bool) -> tuple[np.ndarray, np.ndarray | None]:
-        pseudo, xs, ys, zs, w, ts = data
+        pseudo, xs, ys, zs, w, ts, vxs, vys = data
+        lat = self.clock.latency
         dx, dy = c[0] - xs, c[1] - ys
+        if lat is not None:  # the lagged offset l − m + δ ṁ (ṁ = 0 for ranges)
+            dx = dx + c[lat] * vxs
+            dy = dy + c[lat] * vys
         d2 = dx * dx + dy * dy
         estimate_q, cal = self.clock.q_fixed is None, self.cal
         q = c[Q] if estimate_q else self.clock.q_fixed
@@ -370,6 +450,8 @@ class ClockFit:
         J[:, BETA] = J[:, B] * ts
         if estimate_q:
             J[:, Q] = 0.5 / r * J[:, B]
+        if lat is not None:
+            J[:, lat] = (dx * vxs + dy * vys) / r * J[:, B]
         if cal is not None:
             J[:, cal + 1] = w - J[:, B]
             J[:, cal] = r * J[:, cal + 1]
@@ -440,12 +522,13 @@ class ClockFit:
             cov[0, 0] += self.clock.process_noise * span
             cov[1, 1] += self.clock.process_noise * span
             cov[B, B] += self.clock.clock_noise * span
-        k = self.last_pseudo
-        dx, dy = float(c[0]) - self.xs[k], float(c[1]) - self.ys[k]
+        k, lat = self.last_pseudo, self.clock.latency
+        velocity = (self.vxs[k], self.vys[k])
+        dx, dy = pseudorange_offset(c.tolist(), (self.xs[k], self.ys[k]), velocity, lat)
         estimate_q = self.clock.q_fixed is None
         q = float(c[Q]) if estimate_q else self.clock.q_fixed
         nonlinearity = second_order_variance(cov.tolist(), dx, dy, q, pseudorange_distance(dx * dx + dy * dy, q),
-                                             estimate_q)
+                                             estimate_q, lat, velocity)
         settled = (nonlinearity < SETTLE_NONLINEARITY / (self.weights[k] * self.weights[k])
                    or len(self.zs) >= MAX_FIT_MEASUREMENTS)
         return cov, settled
@@ -499,11 +582,12 @@ def clock_read_out(s: Sequence[float], P: Sequence[Sequence[float]], clock: Cloc
     geometry = spread_geometry(spread, MIN_SPREAD)
     if ranges == 0 and geometry != GEOMETRY_OK:
         cov, _ = spread.honest_covariance(np.array(position), np.array(cov), MIN_SPREAD, prior_covariance)
-    q_fixed = clock.q_fixed
+    q_fixed, lat = clock.q_fixed, clock.latency
     info = {"clock": clock_info(s[B], math.sqrt(max(P[B][B], 0.0)), s[BETA], math.sqrt(max(P[BETA][BETA], 0.0)),
                                 s[Q] if q_fixed is None else q_fixed,
                                 math.sqrt(max(P[Q][Q], 0.0)) if q_fixed is None else None, t0,
-                                clock.speed_of_sound),
+                                clock.speed_of_sound, latency_s=None if lat is None else float(s[lat]),
+                                latency_sigma_s=None if lat is None else math.sqrt(max(P[lat][lat], 0.0))),
             "measurements_by_kind": {RANGE: ranges, PSEUDORANGE: pseudoranges},
             "geometry": geometry, "observable": geometry == GEOMETRY_OK, "clock_settled": settled}
     if cal is not None:
@@ -576,10 +660,11 @@ class ExtendedKalmanBackend(Backend):
     the noise variance plus, for pseudo-ranges, :func:`second_order_variance`), and a :class:`ClockFit`
     re-solves it until the clock settles. Such a landmark's ``Estimate`` keeps the position block as
     ``position``/``covariance`` (see :func:`clock_read_out`) and adds to ``info``: ``clock``
-    (:func:`backends.clock.clock_info`), ``measurements_by_kind`` (received, gated ones included),
-    ``geometry``, ``observable`` (geometry ``ok``), ``clock_settled``, ``clock_fits`` and, once it has one,
-    ``range_calibration``. ``x``, ``P`` and ``K`` stay the position parts; :meth:`state` has the whole state.
-    A landmark that never received a pseudo-range is the paper's filter, number for number.
+    (:func:`backends.clock.clock_info`; ``latency_s`` and ``latency_sigma_s`` None with ``latency_sigma = 0``),
+    ``measurements_by_kind`` (received, gated ones included), ``geometry``, ``observable`` (geometry ``ok``),
+    ``clock_settled``, ``clock_fits`` and, once it has one, ``range_calibration``. ``x``, ``P`` and ``K`` stay
+    the position parts; :meth:`state` has the whole state. A landmark that never received a pseudo-range is
+    the paper's filter, number for number.
     """
 
     type_name = "ekf"
@@ -589,7 +674,8 @@ class ExtendedKalmanBackend(Backend):
                  initial_covariance: tuple[tuple[float, float], tuple[float, float]] = ((1.0, 0.0), (0.0, 1.0)),
                  process_noise: float = 0.0, gate: float | None = None, clock_drift_sigma_ppm: float = 200.0,
                  clock_noise: float = 0.0, height_difference: float | None = None,
-                 height_prior_sigma: float = 4.0, speed_of_sound: float = SPEED_OF_SOUND) -> None:
+                 height_prior_sigma: float = 4.0, speed_of_sound: float = SPEED_OF_SOUND,
+                 latency_sigma: float = 0.1) -> None:
         super().__init__()
         self.initial_position = (float(initial_position[0]), float(initial_position[1]))
         self.initial_covariance = tuple(tuple(float(v) for v in row) for row in initial_covariance)
@@ -601,8 +687,9 @@ class ExtendedKalmanBackend(Backend):
         self.height_difference = None if height_difference is None else float(height_difference)
         self.height_prior_sigma = float(height_prior_sigma)
         self.speed_of_sound = float(speed_of_sound)
+        self.latency_sigma = float(latency_sigma)
         self.clock = ClockSettings(clock_drift_sigma_ppm, clock_noise, height_difference, height_prior_sigma,
-                                   speed_of_sound, process_noise)
+                                   speed_of_sound, process_noise, latency_sigma)
         self._states: dict[LandmarkId, _LandmarkState | _ClockState] = {}
         self._last: _LandmarkState | None = None
         self.y = 0.0
@@ -635,7 +722,8 @@ class ExtendedKalmanBackend(Backend):
         return np.array(((st.p00, st.p01), (st.p01, st.p11)))
 
     def state(self, landmark: LandmarkId = 0) -> tuple[np.ndarray, np.ndarray]:
-        """The full mean and covariance of ``landmark``: (x, y) or (x, y, b, β[, q]) in m, m/s and m²."""
+        """The full mean and covariance of ``landmark``: (x, y) or (x, y, b, β[, q][, δ]) in m, m/s, m² and s
+        (then the range calibration once it has one)."""
         st = self._states.get(landmark)
         if st is None:
             raise unknown_landmark(landmark, self.landmarks())
@@ -714,12 +802,12 @@ class ExtendedKalmanBackend(Backend):
         """A landmark's first pseudo-range: condition on it (:func:`augment_with_clock`)."""
         base = st if st is not None else _LandmarkState(self.initial_position, self.initial_covariance, m.time)
         cov = np.array(self.initial_covariance)  # earlier ranges only move the mean (class docstring)
-        sensor = m.sensor_xy
-        s, P = augment_with_clock((base.x, base.y), cov, sensor, m.range, m.sigma, self.clock)
+        sensor, velocity = m.sensor_xy, m.sensor_velocity or NO_VELOCITY
+        s, P = augment_with_clock((base.x, base.y), cov, sensor, m.range, m.sigma, self.clock, velocity)
         if not (np.all(np.isfinite(s)) and np.all(np.isfinite(P))):
             raise MeasurementError(f"pseudo-range {m.range!r} m from pose {m.robot_pose!r} made the EKF state "
                                    f"non-finite; the measurement was not fused and the state is unchanged")
-        fit = ClockFit(s, cov, sensor, m.range, m.sigma, m.time, self.clock)
+        fit = ClockFit(s, cov, sensor, m.range, m.sigma, m.time, self.clock, velocity)
         cs = _ClockState(s.tolist(), P.tolist(), m.time, base, fit)
         cs.spread.add(*sensor)
         self._states[m.landmark] = cs
@@ -750,11 +838,18 @@ class ExtendedKalmanBackend(Backend):
             tau = m.time - st.t0
             estimate_q = self.clock.q_fixed is None
             q = s[Q] if estimate_q else self.clock.q_fixed
+            lat = self.clock.latency
+            velocity = m.sensor_velocity or NO_VELOCITY
+            if lat is not None:  # the lagged offset l − m + δ ṁ (pseudorange_offset)
+                dx += s[lat] * velocity[0]
+                dy += s[lat] * velocity[1]
             dist = pseudorange_distance(dx * dx + dy * dy, q)
             H[0], H[1], H[B], H[BETA] = dx / dist, dy / dist, 1.0, tau
             if estimate_q:
                 H[Q] = 0.5 / dist
-            r += second_order_variance(P, dx, dy, q, dist, estimate_q)
+            if lat is not None:
+                H[lat] = (dx * velocity[0] + dy * velocity[1]) / dist
+            r += second_order_variance(P, dx, dy, q, dist, estimate_q, lat, velocity)
             innov = m.range - (dist + s[B] + s[BETA] * tau)
         else:
             dist = math.hypot(dx, dy)
@@ -817,7 +912,7 @@ class ExtendedKalmanBackend(Backend):
         fit = st.fit
         if fit is None:
             return
-        fit.add(pseudo, m.sensor_xy, m.range, m.sigma, m.time)
+        fit.add(pseudo, m.sensor_xy, m.range, m.sigma, m.time, m.sensor_velocity)
         if not fit.due():
             return
         result = fit.fit(np.array(st.s))

@@ -26,19 +26,21 @@ central 0.021 m mean final error, average NEES 2.03 (consistent); weighted 0.068
 ``central``, ``beta`` has no effect (the central point deviates by zero from itself).
 
 Pseudo-ranges (model in :mod:`backends.clock`) follow :mod:`backends.ekf`: a landmark's first one augments
-its state to ``(x, y, b, β, q)`` (``(x, y, b, β)`` with a fixed ``height_difference``) by the same linearised
-conditioning (:func:`backends.ekf.augment_with_clock`; earlier ranges keep only their mean), its first range
-after that appends the range calibration ``(scale, offset)``, a :class:`backends.ekf.ClockFit` re-solves the
-state until the clock settles, and the gate applies to such a landmark only once it has settled. Each
-landmark's ``UnscentedKalmanFilter`` is then ``dim_x = n = 4..7`` with ``2 n + 1`` Merwe points of the same
-``alpha``, ``beta`` and ``kappa``: with ``kappa > 0`` every weight stays positive for any ``n``
-(``Wm = Wc = kappa / (n + kappa)`` and ``1 / (2 (n + kappa))``), and the predicted measurement is
-still the central point's image ``h(x̂)``, so the choices above hold unchanged; the points sit
-``sqrt(n + kappa)`` standard deviations out, farther than in 2-D, which only widens the region whose
-curvature they see. A pseudo-range is ``r + b + β τ`` with ``r = sqrt(d² + q)`` evaluated per point, so no
-second-order term is added: the points' spread of ``r`` is the curvature term. The clock fit is what makes
-the filter converge from the paper's prior; on its own the 5-D UKF ends 1.1-2.6 m off on one lap of exact
-pseudo-ranges to sources A-D (what it accumulates from its sigma points while the position is still
+its state to ``(x, y, b, β, q)`` (``(x, y, b, β)`` with a fixed ``height_difference``; then the latency ``δ``
+with ``latency_sigma > 0``) by the same linearised conditioning (:func:`backends.ekf.augment_with_clock`;
+earlier ranges keep only their mean), its first range after that appends the range calibration
+``(scale, offset)``, a :class:`backends.ekf.ClockFit` re-solves the state until the clock settles, and the
+gate applies to such a landmark only once it has settled. Each landmark's ``UnscentedKalmanFilter`` is then
+``dim_x = n = 4..8`` with ``2 n + 1`` Merwe points of the same ``alpha``, ``beta`` and ``kappa``: with
+``kappa > 0`` every weight stays positive for any ``n`` (``Wm = Wc = kappa / (n + kappa)`` and
+``1 / (2 (n + kappa))``), and the predicted measurement is still the central point's image ``h(x̂)``, so the
+choices above hold unchanged; the points sit ``sqrt(n + kappa)`` standard deviations out, farther than in
+2-D, which only widens the region whose curvature they see. A pseudo-range is ``r + b + β τ`` with
+``r = sqrt(|l − m + δ ṁ|² + q)`` (the sensor ``δ`` before the time stamp, ``ṁ`` the measurement's
+``sensor_velocity`` or 0, :func:`backends.ekf.pseudorange_offset`) evaluated per point, so no second-order
+term is added: the points' spread of ``r`` is the curvature term, in ``δ`` as in the position. The clock fit
+is what makes the filter converge from the paper's prior; on its own the 5-D UKF ends 1.1-2.6 m off on one
+lap of exact pseudo-ranges to sources A-D (what it accumulates from its sigma points while the position is still
 undetermined is not undone by later ones, as for the EKF in :mod:`backends.ekf`).
 """
 
@@ -59,6 +61,7 @@ from .ekf import (
     BETA,
     FILTER_PARAMS,
     MIN_FIT_INTERVAL,
+    NO_VELOCITY,
     RANGE_OFFSET_SIGMA,
     RANGE_SCALE_SIGMA,
     B,
@@ -68,6 +71,7 @@ from .ekf import (
     augment_with_clock,
     clock_read_out,
     gate_threshold,
+    pseudorange_offset,
     unknown_landmark,
 )
 
@@ -170,9 +174,11 @@ def _calibrated_range(s: np.ndarray, sensor: tuple[float, float], cal: int) -> t
     return (s[cal] * math.hypot(s[0] - sensor[0], s[1] - sensor[1]) + s[cal + 1],)
 
 
-def _pseudorange(s: np.ndarray, sensor: tuple[float, float], tau: float, q_fixed: float | None) -> tuple[float]:
-    """A pseudo-range ``sqrt(d² + q) + b + β τ`` (m) of the augmented state ``s``."""
-    dx, dy = s[0] - sensor[0], s[1] - sensor[1]
+def _pseudorange(s: np.ndarray, sensor: tuple[float, float], tau: float, q_fixed: float | None,
+                 latency: int | None = None, velocity: tuple[float, float] = NO_VELOCITY) -> tuple[float]:
+    """A pseudo-range ``sqrt(|l − m + δ ṁ|² + q) + b + β τ`` (m) of the augmented state ``s``
+    (:func:`backends.ekf.pseudorange_offset`; ``δ = s[latency]``, none when ``latency`` is None)."""
+    dx, dy = pseudorange_offset(s, sensor, velocity, latency)
     q = s[Q] if q_fixed is None else q_fixed
     return (pseudorange_distance(dx * dx + dy * dy, q) + s[B] + s[BETA] * tau,)
 
@@ -251,15 +257,17 @@ class UnscentedKalmanBackend(Backend):
                  process_noise: float = 0.0, gate: float | None = None, alpha: float = 1.0, beta: float = 0.0,
                  kappa: float = 1.0, predicted_range: str = "central", clock_drift_sigma_ppm: float = 200.0,
                  clock_noise: float = 0.0, height_difference: float | None = None,
-                 height_prior_sigma: float = 4.0, speed_of_sound: float = SPEED_OF_SOUND) -> None:
+                 height_prior_sigma: float = 4.0, speed_of_sound: float = SPEED_OF_SOUND,
+                 latency_sigma: float = 0.1) -> None:
         super().__init__()
         self.clock_drift_sigma_ppm = float(clock_drift_sigma_ppm)
         self.clock_noise = float(clock_noise)
         self.height_difference = None if height_difference is None else float(height_difference)
         self.height_prior_sigma = float(height_prior_sigma)
         self.speed_of_sound = float(speed_of_sound)
+        self.latency_sigma = float(latency_sigma)
         self.clock = ClockSettings(clock_drift_sigma_ppm, clock_noise, height_difference, height_prior_sigma,
-                                   speed_of_sound, process_noise)
+                                   speed_of_sound, process_noise, latency_sigma)
         self._points_nd: dict[int, MerweScaledSigmaPoints] = {}
         self.initial_position = np.array(initial_position, dtype=float)
         self.initial_covariance = np.array(initial_covariance, dtype=float)
@@ -390,12 +398,13 @@ class UnscentedKalmanBackend(Backend):
         ranges only move the mean, the covariance restarts from the prior (as in :mod:`backends.ekf`)."""
         position = self.initial_position if lf is None else lf.ukf.x
         cov = self.initial_covariance
-        sensor = m.sensor_xy
-        s, P = augment_with_clock((float(position[0]), float(position[1])), cov, sensor, m.range, m.sigma, self.clock)
+        sensor, velocity = m.sensor_xy, m.sensor_velocity or NO_VELOCITY
+        s, P = augment_with_clock((float(position[0]), float(position[1])), cov, sensor, m.range, m.sigma, self.clock,
+                                  velocity)
         if not (np.all(np.isfinite(s)) and np.all(np.isfinite(P))):
             raise MeasurementError(f"pseudo-range {m.range!r} m from pose {m.robot_pose!r} made the UKF state "
                                    f"non-finite; the measurement was not fused and the state is unchanged")
-        fit = ClockFit(s, cov, sensor, m.range, m.sigma, m.time, self.clock)
+        fit = ClockFit(s, cov, sensor, m.range, m.sigma, m.time, self.clock, velocity)
         ranges = 0 if lf is None else lf.measurements
         new = lf is None
         if new:
@@ -445,7 +454,8 @@ class UnscentedKalmanBackend(Backend):
             x_prior, P_prior = ukf.x, ukf.P
             if pseudo:
                 ukf.update(m.range, R=m.sigma * m.sigma, UT=self._transform, hx=_pseudorange, sensor=sensor,
-                           tau=m.time - clock.t0, q_fixed=self.clock.q_fixed)
+                           tau=m.time - clock.t0, q_fixed=self.clock.q_fixed, latency=self.clock.latency,
+                           velocity=m.sensor_velocity or NO_VELOCITY)
             else:
                 ukf.update(m.range, R=m.sigma * m.sigma, UT=self._transform, hx=_calibrated_range, sensor=sensor,
                            cal=clock.cal)
@@ -487,7 +497,7 @@ class UnscentedKalmanBackend(Backend):
         fit = clock.fit
         if fit is None:
             return
-        fit.add(pseudo, m.sensor_xy, m.range, m.sigma, m.time)
+        fit.add(pseudo, m.sensor_xy, m.range, m.sigma, m.time, m.sensor_velocity)
         if not fit.due():
             return
         result = fit.fit(lf.ukf.x)
