@@ -5,9 +5,10 @@ RTF = compute time / audio time, through :class:`mono_ssl.OnlineLocalizer` fed 0
 the demo's simulated recording (the paper's room, Location A; the front-end's cost does not depend on
 the content, the backends' does), by default one lap of the paper's circle (157 s, 1,570 hops); the
 simulation itself is not timed. A backend whose update re-solves every measurement so far (``batch``)
-costs more the longer the run: its figure is the mean over the run. Usage::
+costs more the longer the run: its figure is the mean over the run. ``--loop`` also times the default
+demo's whole loop (every front-end and backend of ``configs/demo.yaml`` on one stream). Usage::
 
-    python benchmarks/pipeline.py [--frontend neural oracle] [--seconds 157] [--window 0.2] [--threads 1]
+    python benchmarks/pipeline.py [--frontend neural toa oracle] [--loop] [--seconds 157] [--window 0.2] [--threads 1]
                                   [--checkpoint PATH] [--audio demo|chirp] [--runner auto|onnxruntime|torchscript]
 """
 
@@ -83,7 +84,11 @@ def run_once(frontend_cfg: dict, backend: str, window: float, data: tuple) -> di
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    parser.add_argument("--frontend", nargs="+", default=["neural", "oracle"], choices=["neural", "oracle"])
+    parser.add_argument("--frontend", nargs="+", default=["neural", "toa", "oracle"],
+                        choices=["neural", "toa", "oracle"])
+    parser.add_argument("--loop", action="store_true",
+                        help="also time the demo's whole loop: every front-end and backend of configs/demo.yaml "
+                             "on the same stream (the RTF of the default demo)")
     parser.add_argument("--backends", nargs="+", default=list(BACKENDS))
     parser.add_argument("--seconds", type=float, default=157.1, help="audio length, s (default: one lap)")
     parser.add_argument("--window", type=float, default=0.2, help="segment length, s")
@@ -108,7 +113,7 @@ def main() -> None:
     print(head)
     print("-" * len(head))
     for fe in args.frontend:
-        cfg = {"type": "oracle", "source": list(data[4]), "seed": 0} if fe == "oracle" else {"type": "neural"}
+        cfg = {"type": "oracle", "source": list(data[4]), "seed": 0} if fe == "oracle" else {"type": fe}
         if fe == "neural" and args.checkpoint:
             cfg["checkpoint"] = args.checkpoint
         if fe == "neural":
@@ -122,6 +127,34 @@ def main() -> None:
             verdict = "ok" if r["rtf"] <= 0.02 else "over"
             print(f"{fe:<10} {backend:<8} {r['hops']:>5} {r['frontend_ms']:>17.3f} {r['backend_us']:>15.1f} "
                   f"{r['overhead_us']:>12.1f} {r['rtf']:>8.4f} {verdict:>10}  {r['runner']}".rstrip())
+    if args.loop:
+        whole_loop(data)
+
+
+def whole_loop(data: tuple) -> None:
+    """The default demo's loop: its front-ends and routed backends on one stream, in 0.1 s chunks."""
+    from mono_ssl.cli import demo
+    from mono_ssl.config import load_config
+    from mono_ssl.paths import find_config
+    from mono_ssl.pipeline import localize_recording
+
+    audio, times, poses, t0, _ = data
+    plan = demo.parse_demo(load_config(find_config("demo")), "configs/demo.yaml")
+    frontends = demo.build_frontends(plan["frontends"])
+    backends = demo.build_backends(plan["backends"])
+    tic = time.perf_counter()
+    result = localize_recording(frontends, backends, audio, 16000, times, poses, start_time=t0,
+                                routes=plan["routes"])
+    wall = time.perf_counter() - tic
+    seconds = len(audio) / 16000
+    print(f"\nthe demo's whole loop ({len(frontends)} front-ends, {len(backends)} backends, {seconds:.0f} s): "
+          f"RTF {wall / seconds:.4f} (goal 0.02: {'ok' if wall / seconds <= 0.02 else 'over'})")
+    for label, report in result.reports.items():
+        s = report.stats
+        print(f"  front-end {label:<8} {1e3 * s.frontend_seconds / max(s.segments, 1):8.3f} ms/segment")
+    for name, trace in result.traces.items():
+        print(f"  backend {name:<12} {1e6 * float(np.mean(trace.update_seconds)):8.1f} us/update "
+              f"({len(trace.update_seconds)} updates)")
 
 
 if __name__ == "__main__":
