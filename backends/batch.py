@@ -30,7 +30,8 @@ Pseudo-ranges: ``exact_fit`` holds only while no pseudo-range is in the graph. W
 committed landmarks become LM's starting values and each landmark's committed ranges one block, the same
 graph the numpy path solved. A landmark's known-pose Gaussian pseudo-ranges form one
 :func:`pseudorange_block_arrays` factor on ``[L(j), K(j)]``, rebuilt whenever it gets new ones (no single
-factors); the clocks' marginals come from gtsam's with the rest.
+factors); the clocks' marginals come from gtsam's with the rest. With a latency (``latency_sigma`` > 0)
+the blocks carry the sensor velocities and ``K(j)`` its δ (:mod:`backends.factor_graph`).
 """
 
 from __future__ import annotations
@@ -43,6 +44,7 @@ import gtsam
 import numpy as np
 
 from mono_ssl.config import Param, positive
+from mono_ssl.errors import EstimationError
 
 from .factor_graph import (
     _MIN_DISTANCE,
@@ -346,7 +348,8 @@ class BatchBackend(FactorGraphBackend):
                 arrays = pseudoranges[key] = self._pseudorange_buffers.setdefault(key, PseudorangeBuffer()).view(group)
                 pseudorange_blocks[key] = pseudorange_block_arrays(key, group[0].clock_key, self.height_q,
                                                                    arrays.sensors, arrays.taus, arrays.ranges,
-                                                                   arrays.sigmas)
+                                                                   arrays.sigmas, arrays.velocities if self.latency
+                                                                   else None, self.latency)
         blocks = self._blocks
         if len(singles) >= BLOCK_SIZE:
             # A landmark's singles are its newest ranges: its new block covers all of them.
@@ -463,21 +466,31 @@ class BatchBackend(FactorGraphBackend):
     def _point(self, key: int) -> np.ndarray:
         if self.exact_fit:
             return self._points[key]
-        return np.asarray(self._result.atPoint2(key), dtype=float)
+        return np.asarray(_read(self._result.atPoint2, key), dtype=float)
 
     def _vector(self, key: int) -> np.ndarray:
-        return np.asarray(self._result.atVector(key), dtype=float)
+        return np.asarray(_read(self._result.atVector, key), dtype=float)
 
     def _pose(self, key: int) -> np.ndarray:
-        pose = self._result.atPose2(key)
+        pose = _read(self._result.atPose2, key)
         return np.array([pose.x(), pose.y(), pose.theta()])
 
     def _marginal_covariance(self, key: int) -> np.ndarray:
         cov = self._covariances.get(key)
         if cov is None:
             assert self._marginals is not None  # a committed variable implies a successful solve
-            cov = self._covariances[key] = np.asarray(self._marginals.marginalCovariance(key), dtype=float)
+            cov = self._covariances[key] = np.asarray(_read(self._marginals.marginalCovariance, key), dtype=float)
         return cov
+
+
+def _read(read: Any, key: int) -> Any:
+    """``read(key)`` of the last solution or its marginals, gtsam's IndexError or RuntimeError as an
+    EstimationError."""
+    try:
+        return read(key)
+    except (IndexError, RuntimeError) as exc:
+        raise EstimationError(f"batch: cannot read {gtsam.Symbol(key).string()} from the solution: "
+                              f"{str(exc).strip() or type(exc).__name__}") from exc
 
 
 def _well_posed(information: tuple[float, float, float] | None) -> bool:

@@ -16,6 +16,10 @@ A loudspeaker whose clock runs fast by ε (relative) starts each period ε of a 
 microphone's clock, so its arrivals drift by ``β = −ε c`` (m/s); :func:`clock_info` reports
 ``drift_ppm = β / c · 1e6`` (the apparent range rate in ppm of the speed of sound, −ε in ppm) and
 ``source_clock_ppm = −drift_ppm``.
+
+With ``latency_sigma`` > 0 the clock state also holds a latency δ (s) of the measurement times against
+the poses, prior N(0, latency_sigma²): the sensor is taken where it was δ before the time stamp,
+``m − δ ṁ`` (``ṁ`` the measurement's ``sensor_velocity``, 0 where unknown), so ``d = |l − m + δ ṁ|``.
 """
 
 from __future__ import annotations
@@ -49,6 +53,8 @@ CLOCK_PARAMS: dict[str, Param] = {
                                 "around 0, m² (4: |Δh| up to about 2 m)", check=positive, check_doc="> 0"),
     "speed_of_sound": Param(SPEED_OF_SOUND, "float", "m/s, to report the clock drift in ppm", check=positive,
                             check_doc="> 0"),
+    "latency_sigma": Param(0.1, "float", "pseudo-ranges: prior sigma of the latency of the measurement times "
+                           "against the poses, s; 0: no latency estimated", check=non_negative, check_doc=">= 0"),
 }
 
 
@@ -63,9 +69,12 @@ def pseudorange_distance(d2: float, q: float) -> float:
 
 
 def clock_info(offset: float, offset_sigma: float, drift: float, drift_sigma_: float, q: float,
-               q_sigma: float | None, t0: float, speed_of_sound: float) -> dict[str, float | None]:
+               q_sigma: float | None, t0: float, speed_of_sound: float, latency_s: float | None = None,
+               latency_sigma_s: float | None = None) -> dict[str, float | None]:
     """The clock estimate as ``Estimate.info["clock"]``: offset (m, at ``t0_s``), drift (m/s and ppm),
-    the height difference (m; its sigma by the delta method, None where it is fixed) and their sigmas."""
+    the height difference (m; its sigma by the delta method, None where it is fixed) and their sigmas.
+    ``latency_s`` and ``latency_sigma_s``: the latency δ of the measurement times against the poses and
+    its sigma (s), None where no latency is estimated."""
     dh = math.sqrt(max(q, 0.0))
     if q_sigma is None:
         dh_sigma = None
@@ -77,7 +86,9 @@ def clock_info(offset: float, offset_sigma: float, drift: float, drift_sigma_: f
     return {"offset_m": float(offset), "offset_sigma_m": float(offset_sigma), "drift_m_per_s": float(drift),
             "drift_ppm": float(drift) * ppm, "drift_sigma_ppm": float(drift_sigma_) * ppm,
             "source_clock_ppm": -float(drift) * ppm, "height_difference_m": dh,
-            "height_difference_sigma_m": None if dh_sigma is None else float(dh_sigma), "t0_s": float(t0)}
+            "height_difference_sigma_m": None if dh_sigma is None else float(dh_sigma), "t0_s": float(t0),
+            "latency_s": None if latency_s is None else float(latency_s),
+            "latency_sigma_s": None if latency_sigma_s is None else float(latency_sigma_s)}
 
 
 GEOMETRY_OK = "ok"

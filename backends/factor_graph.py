@@ -22,6 +22,13 @@ One graph, two solvers, two measurement kinds (``RangeMeasurement.kind``): range
   would have to fall below 2e-5 m²; ``[b, β, q]`` instead sets q's marginal sigma (its prior's, 4 m²,
   until the path curves) against β's given q, below 1e-3 m/s within seconds of mm-level pseudo-ranges:
   a well-posed system fails.
+  With ``latency_sigma`` > 0 the clock also holds the latency δ (s) of the measurement times against the
+  poses, ``[b, q, δ, β]`` (``[b, δ, β]`` with a fixed q): the last two diagonal entries then set β's
+  marginal sigma (at most 0.07 m/s) against δ's given β, which would have to fall below 2e-5 s (a
+  sensor displacement of a micrometre at the paper's 0.04 m/s) to trip the check; δ last instead would
+  set its marginal sigma, its prior's 0.1 s on the paper's circle (where δ is confounded with the
+  landmark's bearing about the centre), against β's given δ, below 2.4e-5 m/s (0.07 ppm) within a lap,
+  and a well-posed system would fail. b and q keep their indices 0 and 1, β stays at -1 and δ is at -2.
 
 Each range adds a range factor from the sensor (the robot pose composed with the sensor offset,
 paper eq. 2) to the landmark, with a Gaussian noise model of the measurement's sigma, optionally wrapped
@@ -48,6 +55,18 @@ block replaced at every update, ``batch`` one block per landmark rebuilt wheneve
 Robust ones stay single factors, which ``isam2`` re-folds in numpy all the same, each row weighted by
 its m-estimator weight (:func:`robust_weights`).
 
+Latency (``latency_sigma`` > 0): a pseudo-range's time stamp may lag the pose's by an unknown δ (s; the
+chirp's range-Doppler coupling, the audio-pose stamping latency), the same for every pseudo-range to a
+landmark. Its sensor is then taken where it was δ earlier, ``m - δ ṁ`` with ``ṁ`` the measurement's
+``sensor_velocity`` (m/s; a measurement without it has ``ṁ = 0`` and says nothing about δ):
+
+    ρ = sqrt(|l - m + δ ṁ|² + q) + b + β (t - t₀),   ∂ρ/∂δ = (l - m + δ ṁ)ᵀ ṁ / sqrt(|l - m + δ ṁ|² + q),
+
+with the prior δ ~ N(0, latency_sigma²) in ``K(j)``'s diagonal prior; every pseudo-range factor (singles,
+blocks, the numpy Gaussians, the SLAM one, whose ṁ is a constant) uses it, and the initialisers ignore δ
+(it starts at 0). Where δ is confounded with another direction of the state (on a circle, the bearing
+about its centre), the prior fixes it and the marginals carry the rest. Ranges have no latency.
+
 Initialisation: a landmark's measurements are held back until those of one kind fix it: its ranges by
 linear least-squares multilateration (:func:`mono_ssl.geometry.multilaterate`, ``result.ok``), its
 pseudo-ranges by :func:`initialise_pseudoranges` (linear least squares over a profile of the drift, then
@@ -64,7 +83,8 @@ and clock to the pseudo-range solution, once (:meth:`FactorGraphBackend._check_c
 
 Read-out: ``Estimate.info`` holds ``measurements`` and ``measurements_by_kind``, ``status``,
 ``initialised``, the ``calibration`` (when estimated) and, for a landmark with pseudo-ranges, ``clock``
-(:func:`backends.clock.clock_info`, sigmas from the marginals; the prior while ``K(j)`` is not solved).
+(:func:`backends.clock.clock_info`, sigmas from the marginals, ``latency_s`` and ``latency_sigma_s`` None
+without a latency; the prior while ``K(j)`` is not solved).
 
 Pose attachment (``poses: odometry``): the first event (measurement or :meth:`add_odometry`) creates
 ``X(0)`` at ``initial_pose`` (or, when that is null, the first measurement's ``robot_pose``), with a prior
@@ -73,8 +93,12 @@ measurement is attached to the LATEST pose variable at or before its time (no in
 odometry at the measurement rate; its ``robot_pose`` is then only used as the guess for initialisation.
 
 Failures: if a solver step raises (gtsam's ``IndeterminantLinearSystemException`` surfaces as
-``RuntimeError``), the solver state is restored, the new factors stay pending and are retried on the
-next update, a warning is issued, and the estimates report ``info["status"] == "indeterminate"``.
+``RuntimeError``, a key gtsam cannot find as ``IndexError``), the solver is as it was before the step (a
+subclass's :meth:`FactorGraphBackend._commit` is transactional), the new factors stay pending and are
+retried on the next update, a warning is issued, and the estimates, those of the last successful step,
+report ``info["status"] == "indeterminate"``. A read-out the solver cannot answer is an
+:class:`~mono_ssl.errors.EstimationError`, never gtsam's own exception; an estimate then is the last one
+the solver gave for that landmark (or the prior), with ``status`` ``indeterminate`` and the ``failure``.
 """
 
 from __future__ import annotations
@@ -91,7 +115,7 @@ import numpy as np
 from gtsam.symbol_shorthand import A, C, K, L, X
 
 from mono_ssl.config import Param, parse_params, positive, where
-from mono_ssl.errors import ConfigError, MeasurementError, UnknownLandmarkError
+from mono_ssl.errors import ConfigError, EstimationError, MeasurementError, UnknownLandmarkError
 from mono_ssl.geometry import multilaterate
 from mono_ssl.types import PSEUDORANGE, RANGE, Estimate, LandmarkId, RangeMeasurement, finite_float
 
@@ -472,33 +496,57 @@ RESEED_MARGIN = 25.0
 
 
 def _clock_q(clock: np.ndarray, height_q: float | None) -> float:
-    """q (m²) of a clock vector ``[b, q, β]``, or the fixed ``height_q`` of a ``[b, β]`` one."""
+    """q (m²) of a clock vector ``[b, q, (δ,) β]``, or the fixed ``height_q`` of a ``[b, (δ,) β]`` one."""
     return float(clock[1]) if height_q is None else height_q
 
 
+def clock_dimension(height_q: float | None, latency: bool) -> int:
+    """Length of a clock vector: ``[b, q, δ, β]`` (4), ``[b, q, β]`` or ``[b, δ, β]`` (3), ``[b, β]`` (2)."""
+    return 2 + (height_q is None) + bool(latency)
+
+
+def _clock_row(k: float, ux: float, uy: float, vx: float, vy: float, tau: float, fixed: bool,
+               latency: bool) -> np.ndarray:
+    """The clock's Jacobian row ``[1, (1 / (2 D),) (uᵀ ṁ,) τ]`` of one pseudo-range, ``k = 1 / D``."""
+    if not latency:
+        return np.array([[1.0, tau]]) if fixed else np.array([[1.0, 0.5 * k, tau]])
+    lag = ux * vx + uy * vy
+    return np.array([[1.0, lag, tau]]) if fixed else np.array([[1.0, 0.5 * k, lag, tau]])
+
+
 def pseudorange_factor(landmark_key: int, clock_key: int, sensor: Any, tau: float, measured: float,
-                       height_q: float | None, noise: gtsam.noiseModel.Base) -> gtsam.CustomFactor:
+                       height_q: float | None, noise: gtsam.noiseModel.Base, velocity: Any = None,
+                       latency: bool = False) -> gtsam.CustomFactor:
     """Known sensor position ``sensor`` (x, y): error ``sqrt(|l - sensor|² + q) + b + β τ - measured`` (m).
 
     ``clock_key`` holds ``[b, q, β]``, or ``[b, β]`` with ``height_q`` the fixed q (m²); ``tau = t - t₀``
     (s). With ``D = sqrt(d² + q)`` the Jacobians are ``(l - sensor)ᵀ / D`` for the landmark and
     ``[1, 1 / (2 D), τ]`` (or ``[1, τ]``) for the clock; below ``D = 1e-9`` m the landmark's and q's are 0.
+
+    With ``latency`` the clock holds ``[b, q, δ, β]`` (or ``[b, δ, β]``) and the sensor is taken where it was
+    δ (s) before the time stamp, ``m - δ ṁ`` with ``ṁ = velocity`` (m/s; None: 0): with
+    ``p = l - m + δ ṁ`` and ``D = sqrt(|p|² + q)``, the error is ``D + b + β τ - measured``, the landmark's
+    Jacobian ``pᵀ / D`` and δ's ``∂D/∂δ = pᵀ ṁ / D``.
     """
     mx, my = float(sensor[0]), float(sensor[1])
+    vx, vy = (0.0, 0.0) if velocity is None else (float(velocity[0]), float(velocity[1]))
     tau, measured = float(tau), float(measured)
     sqrt = math.sqrt
     fixed = height_q is not None
+    latency = bool(latency)
 
     def error(this: gtsam.CustomFactor, values: gtsam.Values, jacobians: list | None) -> np.ndarray:
         lx, ly = values.atPoint2(landmark_key)
         clock = values.atVector(clock_key)
         q = height_q if fixed else clock[1]
         dx, dy = lx - mx, ly - my
+        if latency:
+            dx, dy = dx + clock[-2] * vx, dy + clock[-2] * vy
         distance = sqrt(max(dx * dx + dy * dy + q, 1e-18))
         if jacobians is not None:
             k = 1.0 / distance if distance > _MIN_DISTANCE else 0.0
             jacobians[0] = np.array([[k * dx, k * dy]])
-            jacobians[1] = np.array([[1.0, tau]]) if fixed else np.array([[1.0, 0.5 * k, tau]])
+            jacobians[1] = _clock_row(k, k * dx, k * dy, vx, vy, tau, fixed, latency)
         return np.array([distance + clock[0] + clock[-1] * tau - measured])
 
     return gtsam.CustomFactor(noise, [landmark_key, clock_key], error)
@@ -506,16 +554,20 @@ def pseudorange_factor(landmark_key: int, clock_key: int, sensor: Any, tau: floa
 
 def pseudorange_pose_factor(pose_key: int, landmark_key: int, clock_key: int, sensor_offset: tuple[float, float],
                             tau: float, measured: float, height_q: float | None,
-                            noise: gtsam.noiseModel.Base) -> gtsam.CustomFactor:
+                            noise: gtsam.noiseModel.Base, velocity: Any = None,
+                            latency: bool = False) -> gtsam.CustomFactor:
     """:func:`pseudorange_factor` from the sensor on pose ``X`` (offset p in the robot frame, paper eq. 2).
 
     With ``u = (l - m) / D`` the pose's Jacobian is ``-uᵀ [R(θ), R(θ) J p]`` in Pose2's tangent (body dx,
-    dy, dθ; J = [[0, -1], [1, 0]]), as for :func:`calibrated_pose_range_factor`.
+    dy, dθ; J = [[0, -1], [1, 0]]), as for :func:`calibrated_pose_range_factor`. With ``latency`` the sensor
+    is ``m - δ ṁ`` (``ṁ = velocity``, a constant: the pose moves m alone) and ``u = (l - m + δ ṁ) / D``.
     """
     px, py = float(sensor_offset[0]), float(sensor_offset[1])
+    vx, vy = (0.0, 0.0) if velocity is None else (float(velocity[0]), float(velocity[1]))
     tau, measured = float(tau), float(measured)
     sqrt, cos, sin = math.sqrt, math.cos, math.sin
     fixed = height_q is not None
+    latency = bool(latency)
 
     def error(this: gtsam.CustomFactor, values: gtsam.Values, jacobians: list | None) -> np.ndarray:
         pose = values.atPose2(pose_key)
@@ -526,6 +578,8 @@ def pseudorange_pose_factor(pose_key: int, landmark_key: int, clock_key: int, se
         c, s = cos(theta), sin(theta)
         dx = lx - (x + c * px - s * py)
         dy = ly - (y + s * px + c * py)
+        if latency:
+            dx, dy = dx + clock[-2] * vx, dy + clock[-2] * vy
         distance = sqrt(max(dx * dx + dy * dy + q, 1e-18))
         if jacobians is not None:
             k = 1.0 / distance if distance > _MIN_DISTANCE else 0.0
@@ -533,10 +587,13 @@ def pseudorange_pose_factor(pose_key: int, landmark_key: int, clock_key: int, se
             bx, by = c * ux + s * uy, -s * ux + c * uy  # R^T u, in the robot frame
             jacobians[0] = np.array([[-bx, -by, bx * py - by * px]])
             jacobians[1] = np.array([[ux, uy]])
-            jacobians[2] = np.array([[1.0, tau]]) if fixed else np.array([[1.0, 0.5 * k, tau]])
+            jacobians[2] = _clock_row(k, ux, uy, vx, vy, tau, fixed, latency)
         return np.array([distance + clock[0] + clock[-1] * tau - measured])
 
     return gtsam.CustomFactor(noise, [pose_key, landmark_key, clock_key], error)
+
+
+NO_VELOCITY = (0.0, 0.0)
 
 
 class PseudorangeSpec(NamedTuple):
@@ -549,9 +606,11 @@ class PseudorangeSpec(NamedTuple):
     tau: float  # s since the landmark's first pseudo-range
     range: float  # m, the pseudo-range
     sigma: float  # m
+    velocity: tuple[float, float] = NO_VELOCITY  # m/s, the sensor's global velocity (0: unknown)
 
 
-def pseudorange_block(height_q: float | None, specs: list[PseudorangeSpec]) -> gtsam.CustomFactor:
+def pseudorange_block(height_q: float | None, specs: list[PseudorangeSpec], latency: bool = False
+                      ) -> gtsam.CustomFactor:
     """Many known-pose pseudo-ranges to one landmark as ONE factor on ``[L, K]`` (vectorised error and
     Jacobians), exactly the sum of the single :func:`pseudorange_factor` s with Gaussian noise."""
     landmark_key, clock_key = specs[0].landmark_key, specs[0].clock_key
@@ -559,13 +618,16 @@ def pseudorange_block(height_q: float | None, specs: list[PseudorangeSpec]) -> g
         raise ValueError("a pseudo-range block must hold pseudo-ranges to one landmark")
     return pseudorange_block_arrays(landmark_key, clock_key, height_q, np.array([sp.sensor for sp in specs]),
                                     np.array([sp.tau for sp in specs]), np.array([sp.range for sp in specs]),
-                                    np.array([sp.sigma for sp in specs]))
+                                    np.array([sp.sigma for sp in specs]),
+                                    np.array([sp.velocity for sp in specs]) if latency else None, latency)
 
 
 def pseudorange_block_arrays(landmark_key: int, clock_key: int, height_q: float | None, sensors: np.ndarray,
-                             taus: np.ndarray, measured: np.ndarray, sigmas: np.ndarray) -> gtsam.CustomFactor:
+                             taus: np.ndarray, measured: np.ndarray, sigmas: np.ndarray,
+                             velocities: np.ndarray | None = None, latency: bool = False) -> gtsam.CustomFactor:
     """:func:`pseudorange_block` from arrays: sensor positions (n, 2) in m, times since t₀ (n,) in s,
-    pseudo-ranges (n,) and sigmas (n,) in m; each row keeps its own sigma (a diagonal noise model)."""
+    pseudo-ranges (n,) and sigmas (n,) in m; each row keeps its own sigma (a diagonal noise model). With
+    ``latency``, ``velocities`` (n, 2) are the sensor velocities ṁ (m/s; None: 0) of the lagged model."""
     xy = np.array(sensors, dtype=float).reshape(-1, 2).T.copy()  # (2, n): contiguous x and y rows
     sx, sy = xy[0], xy[1]
     taus = np.array(taus, dtype=float).reshape(-1)
@@ -573,14 +635,24 @@ def pseudorange_block_arrays(landmark_key: int, clock_key: int, height_q: float 
     noise = gtsam.noiseModel.Diagonal.Sigmas(np.array(sigmas, dtype=float).reshape(-1))
     n = len(measured)
     fixed = height_q is not None
-    clock_jacobian = np.ones((n, 2 if fixed else 3))  # columns 1, (1 / (2 D)), τ; gtsam copies it
+    latency = bool(latency)
+    # columns 1, (1 / (2 D)), (uᵀ ṁ), τ; gtsam copies it
+    clock_jacobian = np.ones((n, clock_dimension(height_q, latency)))
     clock_jacobian[:, -1] = taus
+    if latency:
+        v = (np.zeros((2, n)) if velocities is None
+             else np.array(velocities, dtype=float).reshape(-1, 2).T.copy())
+        vx, vy = v[0], v[1]
 
     def error(this: gtsam.CustomFactor, values: gtsam.Values, jacobians: list | None) -> np.ndarray:
         clock = values.atVector(clock_key)
         q = height_q if fixed else float(clock[1])
         lx, ly = values.atPoint2(landmark_key)
-        dx, dy = lx - sx, ly - sy
+        if latency:
+            lag = float(clock[-2])
+            dx, dy = (lx - sx) + lag * vx, (ly - sy) + lag * vy
+        else:
+            dx, dy = lx - sx, ly - sy
         square = dx * dx + dy * dy + q
         distance = np.sqrt(square if q >= 1e-18 else np.maximum(square, 1e-18))
         if jacobians is not None:
@@ -594,6 +666,8 @@ def pseudorange_block_arrays(landmark_key: int, clock_key: int, height_q: float 
             jacobians[0] = landmark_jacobian
             if not fixed:
                 clock_jacobian[:, 1] = 0.5 * inverse
+            if latency:
+                clock_jacobian[:, -2] = landmark_jacobian[:, 0] * vx + landmark_jacobian[:, 1] * vy
             jacobians[1] = clock_jacobian
         return distance + (clock[0] - measured + clock[-1] * taus)
 
@@ -603,7 +677,8 @@ def pseudorange_block_arrays(landmark_key: int, clock_key: int, height_q: float 
 @dataclass(frozen=True)
 class PseudorangeArrays:
     """Known-pose pseudo-ranges to one landmark as columns, each (n,): sensor x and y (m), times since the
-    landmark's t₀ (s), pseudo-ranges and sigmas (m), weights 1 / sigma² (1/m²); ``xy`` the sensors (2, n)."""
+    landmark's t₀ (s), pseudo-ranges and sigmas (m), weights 1 / sigma² (1/m²); ``xy`` the sensors (2, n)
+    and ``velocity`` their velocities ṁ (2, n) in m/s (None: 0)."""
 
     x: np.ndarray
     y: np.ndarray
@@ -612,6 +687,7 @@ class PseudorangeArrays:
     sigmas: np.ndarray
     weights: np.ndarray
     xy: np.ndarray
+    velocity: np.ndarray | None = None
 
     def __len__(self) -> int:
         return len(self.ranges)
@@ -621,25 +697,34 @@ class PseudorangeArrays:
         """Sensor positions (n, 2), m."""
         return np.column_stack([self.x, self.y])
 
+    @property
+    def velocities(self) -> np.ndarray:
+        """Sensor velocities (n, 2), m/s."""
+        return np.zeros((len(self), 2)) if self.velocity is None else self.velocity.T.copy()
+
 
 class PseudorangeBuffer:
     """One landmark's committed pseudo-ranges in growable columns, as :class:`RangeBuffer` (``view`` writes
     uncommitted rows past the committed ones, ``commit`` keeps them, ``append`` does both)."""
 
+    _ROWS = 8  # x, y, τ, ρ, sigma, weight, vx, vy
+
     def __init__(self) -> None:
-        self._data = np.empty((6, 0))
+        self._data = np.empty((self._ROWS, 0))
         self.count = 0  # committed rows
 
     def view(self, specs: list[PseudorangeSpec]) -> PseudorangeArrays:
         n = self.count + len(specs)
         if n > self._data.shape[1]:
-            grown = np.empty((6, max(64, 2 * self._data.shape[1], n)))
+            grown = np.empty((self._ROWS, max(64, 2 * self._data.shape[1], n)))
             grown[:, :self.count] = self._data[:, :self.count]
             self._data = grown
         if specs:
-            rows = np.array([(sp.sensor[0], sp.sensor[1], sp.tau, sp.range, sp.sigma) for sp in specs], dtype=float).T
-            self._data[:5, self.count:n] = rows
+            rows = np.array([(sp.sensor[0], sp.sensor[1], sp.tau, sp.range, sp.sigma, sp.velocity[0], sp.velocity[1])
+                             for sp in specs], dtype=float).T
+            self._data[:5, self.count:n] = rows[:5]
             self._data[5, self.count:n] = 1.0 / (rows[4] * rows[4])
+            self._data[6:, self.count:n] = rows[5:]
         return self._arrays(0, n)
 
     def commit(self, count: int) -> None:
@@ -653,14 +738,17 @@ class PseudorangeBuffer:
 
     def _arrays(self, lo: int, hi: int) -> PseudorangeArrays:
         d = self._data[:, lo:hi]
-        return PseudorangeArrays(d[0], d[1], d[2], d[3], d[4], d[5], d[:2])
+        return PseudorangeArrays(d[0], d[1], d[2], d[3], d[4], d[5], d[:2], d[6:8])
 
 
-def _pseudorange_geometry(arrays: PseudorangeArrays, point: Any, clock: np.ndarray, height_q: float | None
-                          ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+def _pseudorange_geometry(arrays: PseudorangeArrays, point: Any, clock: np.ndarray, height_q: float | None,
+                          latency: bool = False) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """(``u = (l - s) / D`` (2, n), 1 / D (0 below 1e-9 m), residuals ``D + b + β τ - ρ``, weighted
-    residuals) of ``arrays`` at the landmark ``point`` and ``clock``."""
+    residuals) of ``arrays`` at the landmark ``point`` and ``clock``; with ``latency`` the sensors are
+    ``s - δ ṁ``."""
     delta = np.array([[float(point[0])], [float(point[1])]]) - arrays.xy
+    if latency and arrays.velocity is not None:
+        delta = delta + float(clock[-2]) * arrays.velocity
     square = delta * delta
     distance = np.sqrt(np.maximum(square[0] + square[1] + _clock_q(clock, height_q), 1e-18))
     if distance.min() > _MIN_DISTANCE:
@@ -672,19 +760,20 @@ def _pseudorange_geometry(arrays: PseudorangeArrays, point: Any, clock: np.ndarr
 
 
 def pseudorange_gaussian(arrays: PseudorangeArrays, point: Any, clock: np.ndarray, height_q: float | None,
-                         robust: str = "none", robust_param: float | None = None
+                         robust: str = "none", robust_param: float | None = None, latency: bool = False
                          ) -> tuple[np.ndarray, np.ndarray, float, np.ndarray]:
     """The Gauss-Newton Gaussian of known-pose pseudo-ranges to one landmark, in one numpy pass.
 
-    Over ``[l (2), clock]`` (clock ``[b, q, β]``, or ``[b, β]`` with ``height_q`` fixed): the Hessian
+    Over ``[l (2), clock]`` (clock ``[b, q, β]``, or ``[b, β]`` with ``height_q`` fixed; with ``latency``
+    ``[b, q, δ, β]`` or ``[b, δ, β]``, δ's Jacobian ``uᵀ ṁ``): the Hessian
     ``G = Jᵀ W J``, the information vector ``g = -Jᵀ W r``, the constant ``f = rᵀ W r`` (what gtsam makes by
     linearising :func:`pseudorange_block_arrays`) and the landmark's residual curvature
-    ``M = sum_i r_i / sigma_i² (I - u_i u_iᵀ) / D_i`` (2x2, ``u_i = (l - s_i) / D_i``; the model is linear
-    in b and β, so they have none). With a ``robust`` model each row's weight 1 / sigma² is multiplied by
-    its m-estimator weight at the current residual (:func:`robust_weights`), as gtsam linearises the
-    robust single factors.
+    ``M = sum_i r_i / sigma_i² (I - u_i u_iᵀ) / D_i`` (2x2, ``u_i = (l - s_i) / D_i``, with ``latency``
+    ``(l - s_i + δ ṁ_i) / D_i``; the model is linear in b and β, so they have none). With a ``robust`` model
+    each row's weight 1 / sigma² is multiplied by its m-estimator weight at the current residual
+    (:func:`robust_weights`), as gtsam linearises the robust single factors.
     """
-    u, inverse, residual, weighted = _pseudorange_geometry(arrays, point, clock, height_q)
+    u, inverse, residual, weighted = _pseudorange_geometry(arrays, point, clock, height_q, latency)
     weights = arrays.weights
     factors = robust_weights(robust, robust_param, residual / arrays.sigmas)
     if factors is not None:
@@ -694,6 +783,9 @@ def pseudorange_gaussian(arrays: PseudorangeArrays, point: Any, clock: np.ndarra
     columns = [u, np.ones((1, n))]
     if height_q is None:
         columns.append(0.5 * inverse[None, :])
+    if latency:
+        columns.append(np.zeros((1, n)) if arrays.velocity is None
+                       else np.sum(u * arrays.velocity, axis=0, keepdims=True))
     columns.append(arrays.taus[None, :])
     jacobian = np.vstack(columns)  # (dim, n)
     hessian = (jacobian * weights) @ jacobian.T
@@ -702,9 +794,10 @@ def pseudorange_gaussian(arrays: PseudorangeArrays, point: Any, clock: np.ndarra
 
 
 def pseudorange_curvature(arrays: PseudorangeArrays, point: Any, clock: np.ndarray, height_q: float | None,
-                          robust: str = "none", robust_param: float | None = None) -> np.ndarray:
+                          robust: str = "none", robust_param: float | None = None,
+                          latency: bool = False) -> np.ndarray:
     """The landmark's residual curvature M of :func:`pseudorange_gaussian` alone (2x2)."""
-    u, inverse, residual, weighted = _pseudorange_geometry(arrays, point, clock, height_q)
+    u, inverse, residual, weighted = _pseudorange_geometry(arrays, point, clock, height_q, latency)
     factors = robust_weights(robust, robust_param, residual / arrays.sigmas)
     if factors is not None:
         weighted = weighted * factors
@@ -1021,6 +1114,7 @@ class LandmarkState:
     # (x, y, t - t0, range, sigma), until they alone fix the landmark (see FactorGraphBackend._check_clock)
     probation: list[tuple[float, float, float, float, float]] | None = None
     guess: tuple[np.ndarray, np.ndarray] | None = None  # the last pseudo-range attempt's (position, clock)
+    last_estimate: Estimate | None = None  # the last estimate read from the solver (FactorGraphBackend._estimate)
 
     @property
     def key(self) -> int:
@@ -1079,7 +1173,10 @@ class FactorGraphBackend(Backend):
         self.drift_sigma = drift_sigma(config)  # m/s
         self.q_sigma = float(config["height_prior_sigma"])  # m²
         self.speed_of_sound = float(config["speed_of_sound"])  # m/s
-        sigmas = [CLOCK_OFFSET_PRIOR_SIGMA] + ([self.q_sigma] if self.height_q is None else []) + [self.drift_sigma]
+        self.latency_sigma = float(config["latency_sigma"])  # s; 0: no latency δ in the clocks
+        self.latency = self.latency_sigma > 0.0
+        sigmas = ([CLOCK_OFFSET_PRIOR_SIGMA] + ([self.q_sigma] if self.height_q is None else [])
+                  + ([self.latency_sigma] if self.latency else []) + [self.drift_sigma])
         self._clock_prior_noise = gtsam.noiseModel.Diagonal.Sigmas(np.array(sigmas))
         self.failure: str | None = None  # message of the last failed solver step, None after a success
         self.failures = 0
@@ -1090,7 +1187,8 @@ class FactorGraphBackend(Backend):
     def _commit(self, factors: gtsam.NonlinearFactorGraph, specs: list[RangeSpec | None],
                 values: gtsam.Values) -> None:
         """Add ``factors`` (``specs[i]`` is factor i's RangeSpec when it may be merged into a block, else
-        None) and new ``values`` to the solver; RuntimeError (state unchanged) on failure."""
+        None) and new ``values`` to the solver; RuntimeError or IndexError (gtsam's), with the solver state
+        unchanged, on failure."""
 
     @abstractmethod
     def _point(self, key: int) -> np.ndarray:
@@ -1239,11 +1337,13 @@ class FactorGraphBackend(Backend):
                 self._start_pose(m.time, m)
             pose_key = X(len(self._pose_times) - 1)  # the latest pose at or before m.time
             return pseudorange_pose_factor(pose_key, state.key, state.clock_key, m.sensor_offset, tau, m.range,
-                                           self.height_q, noise), None
+                                           self.height_q, noise, m.sensor_velocity, self.latency), None
         sensor = m.sensor_xy
+        velocity = NO_VELOCITY if m.sensor_velocity is None else m.sensor_velocity
         # with robust noise the spec serves isam2's numpy re-folds only (the factor is never merged)
-        spec = PseudorangeSpec(state.key, state.clock_key, sensor, tau, m.range, m.sigma)
-        return pseudorange_factor(state.key, state.clock_key, sensor, tau, m.range, self.height_q, noise), spec
+        spec = PseudorangeSpec(state.key, state.clock_key, sensor, tau, m.range, m.sigma, velocity)
+        return pseudorange_factor(state.key, state.clock_key, sensor, tau, m.range, self.height_q, noise, velocity,
+                                  self.latency), spec
 
     def _ensure_anchor(self) -> int:
         if self._anchor_key is None:
@@ -1387,16 +1487,19 @@ class FactorGraphBackend(Backend):
         result = self._pseudorange_attempt(state, sensors, taus, ranges, sigmas)
         if not result.ok:
             return
-        state.probation = None
         queued = self._new_values.exists(state.clock_key)  # the clock may still wait for a commit
-        clock = (np.asarray(self._new_values.atVector(state.clock_key), dtype=float) if queued
-                 else self._vector(state.clock_key))
+        try:
+            clock = (np.asarray(self._new_values.atVector(state.clock_key), dtype=float) if queued
+                     else self._vector(state.clock_key))
+        except EstimationError:  # the solver cannot answer now (a failed update): check again later
+            return
+        state.probation = None
         _, _, cost_here, _ = polish_pseudoranges(sensors, ranges, taus, sigmas, self._current_point(state), clock,
                                                  self.drift_sigma, self.height_q, self.q_sigma)
         if not cost_here > result.cost + RESEED_MARGIN:
             return
         self.reseeds += 1
-        moved = {state.key: np.asarray(result.position, dtype=float), state.clock_key: np.asarray(result.clock)}
+        moved = {state.key: np.asarray(result.position, dtype=float), state.clock_key: self._full_clock(result.clock)}
         for key in [key for key in moved if self._new_values.exists(key)]:  # queued: start there
             self._new_values.update(key, moved.pop(key))
         if moved:
@@ -1415,10 +1518,14 @@ class FactorGraphBackend(Backend):
         return rows[:, :2], rows[:, 2], rows[:, 3], rows[:, 4]
 
     def _current_point(self, state: LandmarkState) -> np.ndarray:
-        """The landmark's current estimate (m): queued, or the solver's."""
+        """The landmark's current estimate (m): queued, or the solver's (where it cannot answer, the last
+        estimate read from it, or the prior's mean)."""
         if self._new_values.exists(state.key):
             return np.asarray(self._new_values.atPoint2(state.key), dtype=float)
-        return self._point(state.key)
+        try:
+            return self._point(state.key)
+        except EstimationError:
+            return state.last_estimate.position if state.last_estimate is not None else self.initial_position
 
     def _queue_calibration(self) -> None:
         """Queue the calibration variable and the priors of its components."""
@@ -1429,10 +1536,19 @@ class FactorGraphBackend(Backend):
                 self._queue(_component_prior(self._calibration_key, len(priors), i, mean, sigma))
         self._calibration_in_graph = True
 
-    def _queue_clock(self, state: LandmarkState, clock: np.ndarray) -> None:
-        """Queue ``K(j)`` at ``clock`` and its prior: the offset's very weak one about its initial value,
-        β ~ N(0, drift_sigma²) and q ~ N(0, height_prior_sigma²) (one diagonal prior)."""
+    def _full_clock(self, clock: np.ndarray) -> np.ndarray:
+        """A clock vector of the initialisers (``[b, q, β]`` or ``[b, β]``, no latency) in the graph's layout:
+        with a latency, δ = 0 inserted before β."""
         clock = np.asarray(clock, dtype=float)
+        if self.latency and len(clock) < clock_dimension(self.height_q, True):
+            clock = np.concatenate([clock[:-1], [0.0], clock[-1:]])
+        return clock
+
+    def _queue_clock(self, state: LandmarkState, clock: np.ndarray) -> None:
+        """Queue ``K(j)`` at ``clock`` (an initialiser's, :meth:`_full_clock`) and its prior: the offset's very
+        weak one about its initial value, β ~ N(0, drift_sigma²), q ~ N(0, height_prior_sigma²) and
+        δ ~ N(0, latency_sigma²) (one diagonal prior)."""
+        clock = self._full_clock(clock)
         mean = np.zeros(len(clock))
         mean[0] = clock[0]
         self._new_values.insert(state.clock_key, clock)
@@ -1445,7 +1561,7 @@ class FactorGraphBackend(Backend):
             return
         try:
             self._commit(self._new_factors, self._new_specs, self._new_values)
-        except RuntimeError as exc:
+        except (RuntimeError, IndexError) as exc:
             self.failures += 1
             self.failure = f"{type(exc).__name__}: {str(exc).strip().splitlines()[0] if str(exc) else ''}"
             warnings.warn(f"{self.type_name}: solver step failed ({self.failure}); the new factors are kept "
@@ -1489,11 +1605,33 @@ class FactorGraphBackend(Backend):
             vec = self._vector(key)
             sig = np.sqrt(np.maximum(np.diag(self._marginal_covariance(key)), 0.0))
             q, q_sigma = (self.height_q, None) if fixed else (float(vec[1]), float(sig[1]))
-            return clock_info(vec[0], sig[0], vec[-1], sig[-1], q, q_sigma, state.t0, self.speed_of_sound)
+            lag, lag_sigma = (float(vec[-2]), float(sig[-2])) if self.latency else (None, None)
+            return clock_info(vec[0], sig[0], vec[-1], sig[-1], q, q_sigma, state.t0, self.speed_of_sound, lag,
+                              lag_sigma)
         q, q_sigma = (self.height_q, None) if fixed else (0.0, self.q_sigma)
-        return clock_info(0.0, math.inf, 0.0, self.drift_sigma, q, q_sigma, state.t0, self.speed_of_sound)
+        lag, lag_sigma = (0.0, self.latency_sigma) if self.latency else (None, None)
+        return clock_info(0.0, math.inf, 0.0, self.drift_sigma, q, q_sigma, state.t0, self.speed_of_sound, lag,
+                          lag_sigma)
 
     def _estimate(self, state: LandmarkState) -> Estimate:
+        """The landmark's estimate from the solver; if the solver cannot answer (EstimationError: it failed and
+        is not restored yet), the last one read from it (or the prior) with status ``indeterminate``."""
+        try:
+            estimate = self._read_estimate(state)
+        except EstimationError as exc:
+            message = self.failure or str(exc)  # why the solver cannot answer, rather than that it cannot
+            last = state.last_estimate
+            info = {**(last.info if last is not None else {}), "measurements": state.count,
+                    "measurements_by_kind": {RANGE: state.ranges, PSEUDORANGE: state.pseudoranges},
+                    "status": "indeterminate", "initialised": state.in_graph, "failure": message}
+            if last is None:
+                return Estimate(self.initial_position, self.initial_covariance, state.last_time, state.landmark, info)
+            return Estimate(last.position, last.covariance, state.last_time, state.landmark, info)
+        if state.in_graph:
+            state.last_estimate = estimate
+        return estimate
+
+    def _read_estimate(self, state: LandmarkState) -> Estimate:
         info: dict[str, Any] = {"measurements": state.count,
                                 "measurements_by_kind": {RANGE: state.ranges, PSEUDORANGE: state.pseudoranges}}
         if state.in_graph:

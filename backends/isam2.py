@@ -26,7 +26,9 @@ by at most), the summary's gradient is off by two terms, each read as a position
 
 The clock's offset b and drift β do not count: a pseudo-range is linear in them, so its Jacobian and the
 summary's linearisation do not depend on where they were linearised; its M (the same sum with
-``D = sqrt(d² + q)``) joins the landmark's.
+``D = sqrt(d² + q)``) joins the landmark's. A latency δ (``latency_sigma`` > 0) does count: the model
+sees the landmark through ``l - m + δ ṁ``, so a shift Δδ moves every line of sight as a landmark
+displacement of ``Δδ ṁ`` would, and ``|Δδ| max |ṁ|`` (the landmark's fastest pseudo-range) joins D.
 
 Once this estimate exceeds ``summarize_error`` the backend RE-FOLDS: it linearises all the original
 factors (kept in memory; the Gaussian known-pose ranges and pseudo-ranges as arrays, whose Hessian,
@@ -50,11 +52,20 @@ re-fold. The robust weights of summarised factors are frozen between re-folds. I
 
 A landmark moved to its pseudo-range solution (:meth:`FactorGraphBackend._check_clock`) is re-folded there
 (rebuilt from there in SLAM mode or with ``summarize_every: 0``).
+
+Failures: a failed iSAM2 update leaves that iSAM2 object half-eliminated (values whose Bayes-tree cliques
+are gone). A solver of at most ``COPY_LIMIT`` variables (known poses: the anchor, the calibration, the
+landmarks and their clocks) is therefore copied before every update and the copy restored on failure, so
+a failed step changes nothing. A larger one (range-only SLAM) is updated in place and, on failure,
+rebuilt from the committed graph where the failed update left the committed variables, else at their
+initial values; if gtsam refuses both, the solver is empty until the next commit rebuilds it, and the
+estimates meanwhile are the last ones read, marked ``indeterminate`` (:mod:`backends.factor_graph`).
 """
 
 from __future__ import annotations
 
 import math
+import warnings
 from typing import Any
 
 import gtsam
@@ -88,6 +99,11 @@ from .factor_graph import (
 #: Forced relinearisations after a landmark enters the graph: iSAM2 takes one Gauss-Newton step per
 #: update, and the multilateration guess can be decimetres off with noisy ranges.
 INIT_ITERATIONS = 3
+
+#: A solver of at most this many variables is copied before each update and restored from the copy if
+#: the update fails (a copy costs about 1.5 µs per variable); a larger one (range-only SLAM, whose poses
+#: accumulate) is updated in place and, on failure, rebuilt from the committed graph.
+COPY_LIMIT = 100
 
 
 def _non_negative_int(x: Any) -> bool:
@@ -151,12 +167,17 @@ class ISAM2Backend(FactorGraphBackend):
         self._unfolded_pseudoranges: list[PseudorangeSpec] = []
         self._clock_keys: dict[int, int] = {}  # landmark key -> its clock key, for landmarks with pseudo-ranges
         self._ranged: set[int] = set()  # landmark keys with ranges: the calibration moves only their factors
+        self._speeds: dict[int, float] = {}  # landmark key -> the largest sensor speed of its pseudo-ranges, m/s
         self._linearised_at: dict[int, _Ball] = {}  # key -> where the summary's factors were linearised (m)
+        self._lagged_at: dict[int, _Ball] = {}  # clock key -> the latencies δ they were linearised at (s)
         self._nearest: dict[int, _NearestSensor] = {}  # landmark key -> sensor positions of its ranges
         self._curvature: dict[int, np.ndarray] = {}  # landmark key -> residual curvature M of its folded ranges
         self._sensitivity: dict[int, float] = {}  # landmark key -> |Sigma M|, error per metre of displacement
+        # originals moved to the folded ones by folds that failed: their curvature joins at the next fold
+        self._uncurved: list[tuple[dict[int, RangeArrays], dict[int, PseudorangeArrays]]] = []
         self.summaries = 0  # folds into a summary, re-folds included
         self.refolds = 0  # re-folds of all the original factors at a new linearisation point
+        self._broken: str | None = None  # why the solver is empty after a failed update and rebuild (_restore)
 
     @property
     def active_factors(self) -> int:
@@ -166,16 +187,25 @@ class ISAM2Backend(FactorGraphBackend):
     # ------------------------------------------------------------------ solver
     def _commit(self, factors: gtsam.NonlinearFactorGraph, specs: list[RangeSpec | PseudorangeSpec | None],
                 values: gtsam.Values) -> None:
+        if self._broken is not None:  # first: a rebuild renumbers the factors
+            self._restore()  # EstimationError, a RuntimeError: still broken, the factors stay pending
         new_landmark = any(gtsam.Symbol(k).chr() in (ord("l"), ord("k")) for k in values.keys())
         pseudo = [spec for spec in specs if type(spec) is PseudorangeSpec]
         graph, removed, tails = (self._with_tails(factors, specs, pseudo) if pseudo and self.robust == "none"
                                  else (factors, [], {}))
+        # A failed iSAM2 update leaves that object half-eliminated (values without their cliques), so a copy
+        # taken before it replaces the solver on failure: the solver, and every variable it holds, is then
+        # exactly as before (the factor graph's contract). Too large to copy, it is rebuilt instead.
+        backup = gtsam.ISAM2(self._isam) if self._theta.size() <= COPY_LIMIT else None
         try:
             result = self._isam.update(graph, values, removed)
             for _ in range(INIT_ITERATIONS if new_landmark else 0):
                 self._isam.update(gtsam.NonlinearFactorGraph(), gtsam.Values(), [], None, None, None, True)
-        except RuntimeError:
-            self._rebuild()
+        except (RuntimeError, IndexError):
+            if backup is not None:
+                self._isam = backup
+            else:
+                self._restore(self._committed_point())
             raise
         for index in removed:
             del self._factors[index]
@@ -229,7 +259,7 @@ class ISAM2Backend(FactorGraphBackend):
                 removed.append(old[0])
                 group = old[1] + group
             tails[key] = group
-            graph.add(pseudorange_block(self.height_q, group))
+            graph.add(pseudorange_block(self.height_q, group, self.latency))
         return graph, removed, tails
 
     def _committed_graph(self) -> gtsam.NonlinearFactorGraph:
@@ -249,6 +279,10 @@ class ISAM2Backend(FactorGraphBackend):
         if self.poses_mode == "known":
             self._nearest.setdefault(state.key, _NearestSensor()).add(m.sensor_xy)
             self._clock_keys[state.key] = state.clock_key
+            if self.latency and m.sensor_velocity is not None:
+                speed = math.hypot(*m.sensor_velocity)
+                if speed > self._speeds.get(state.key, 0.0):
+                    self._speeds[state.key] = speed
         return super()._pseudorange_factor(m, state)
 
     def _merge_singles(self) -> None:
@@ -260,10 +294,17 @@ class ISAM2Backend(FactorGraphBackend):
         for group in by_landmark.values():
             blocks.add(range_block(self._calibration_key, self.calibration, group))
         removed = [index for index, _ in self._singles]
+        backup = gtsam.ISAM2(self._isam) if self._theta.size() <= COPY_LIMIT else None  # as in _commit
         try:
             result = self._isam.update(blocks, gtsam.Values(), removed)
-        except RuntimeError:  # the same information in fewer factors: not expected; keep the singles
-            self._rebuild()
+        except (RuntimeError, IndexError):  # the same information in fewer factors: not expected; keep the singles
+            if backup is not None:
+                self._isam = backup
+            else:
+                try:
+                    self._restore(self._committed_point())
+                except EstimationError:  # broken: the next commit retries, the estimates say so meanwhile
+                    pass
             return
         for index in removed:
             del self._factors[index]
@@ -276,19 +317,58 @@ class ISAM2Backend(FactorGraphBackend):
         mean_range = self._range_sum / max(self._range_count, 1)
         return np.array({"scale": [mean_range], "offset": [1.0], "scale_offset": [mean_range, 1.0]}[self.calibration])
 
-    def _rebuild(self) -> None:
-        """A fresh iSAM2 on the committed graph: a failed update may have left the old one inconsistent."""
+    def _committed_point(self) -> gtsam.Values:
+        """The linearisation point of the committed variables in the solver (after a failed update, where it
+        left them), or ``_theta`` where it cannot tell."""
+        try:
+            point = self._isam.getLinearizationPoint()
+            out = gtsam.Values()
+            for key in self._theta.keys():
+                kind = chr(gtsam.Symbol(key).chr())
+                out.insert(key, point.atPoint2(key) if kind == "l" else point.atPose2(key) if kind in "ax"
+                           else point.atVector(key))
+            return out
+        except (RuntimeError, IndexError):
+            return self._theta
+
+    def _restore(self, first: gtsam.Values | None = None) -> None:
+        """After a failed in-place update: rebuild the solver on the committed graph at ``first`` (the
+        committed variables where the failed update left them), else at ``_theta``. If neither works the
+        solver is BROKEN (``_broken``): it holds nothing, every read-out is an EstimationError (estimates are
+        the last ones read, :meth:`FactorGraphBackend._estimate`), and the next commit tries again; raises
+        that EstimationError."""
+        error: EstimationError | None = None
+        for theta in ([first] if first is not None else []) + [self._theta]:
+            try:
+                self._rebuild(theta)
+            except EstimationError as exc:
+                error = exc
+                continue
+            self._broken = None
+            return
+        assert error is not None
+        self._broken = str(error)
         self._isam = gtsam.ISAM2(self._isam_params)
+        raise error
+
+    def _rebuild(self, theta: gtsam.Values) -> None:
+        """Replace the solver by a fresh iSAM2 on the committed graph linearised at ``theta`` (a value for
+        every committed variable), or raise EstimationError and keep the old one (and ``_theta``) if gtsam
+        cannot solve it there."""
+        isam = gtsam.ISAM2(self._isam_params)
         if not self._factors:
+            self._isam, self._theta = isam, gtsam.Values()
             return
         old_indices = sorted(self._factors)
         try:
-            result = self._isam.update(self._committed_graph(), self._theta)
+            result = isam.update(self._committed_graph(), theta)
             for _ in range(INIT_ITERATIONS):
-                self._isam.update(gtsam.NonlinearFactorGraph(), gtsam.Values(), [], None, None, None, True)
-        except RuntimeError as exc:  # the committed graph solved before; this means a gtsam fault
-            raise EstimationError(f"isam2: cannot rebuild the committed factor graph: {exc}") from exc
+                isam.update(gtsam.NonlinearFactorGraph(), gtsam.Values(), [], None, None, None, True)
+        except (RuntimeError, IndexError) as exc:
+            first = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
+            raise EstimationError(f"isam2: cannot rebuild the committed factor graph there: {first}") from exc
         renumber = dict(zip(old_indices, result.getNewFactorsIndices()))
+        self._isam, self._theta = isam, theta
         self._factors = {renumber[i]: f for i, f in self._factors.items()}
         self._singles = [(renumber[i], spec) for i, spec in self._singles]
         self._tails = {key: (renumber[i], tail) for key, (i, tail) in self._tails.items()}
@@ -350,13 +430,22 @@ class ISAM2Backend(FactorGraphBackend):
                     state[clock_key] = np.asarray(estimate.atVector(clock_key))[1:2]
         return state
 
+    def _latency_state(self, estimate: gtsam.Values) -> dict[int, np.ndarray]:
+        """The clocks' latency δ (s) of ``estimate``, by clock key; empty without a latency."""
+        if not self.latency:
+            return {}
+        return {clock_key: np.asarray(estimate.atVector(clock_key))[-2:-1] for clock_key in self._clock_keys.values()
+                if estimate.exists(clock_key)}
+
     def _linearisation_error(self, estimate: gtsam.Values) -> float:
         """Estimated error (m) of the summary's fixed linearisation at ``estimate``, the worst landmark:
         ``S D + D² / (2 d)`` for a displacement D from the linearisation points (see the module docstring).
 
         D adds to the landmark's shift the calibration's (for a landmark with ranges) and its clock's q
-        shift in range units, ``|Δq| / (2 d)`` (a pseudo-range moves by ``Δq / (2 sqrt(d² + q))``)."""
+        shift in range units, ``|Δq| / (2 d)`` (a pseudo-range moves by ``Δq / (2 sqrt(d² + q))``), and its
+        latency's as the sensor displacement it stands for, ``|Δδ| max |ṁ|`` (the model sees ``l - m + δ ṁ``)."""
         state = self._tangent_state(estimate)
+        lags = self._latency_state(estimate)
         cal_key = self._calibration_key
         cal_shift = (self._linearised_at[cal_key].farthest(state[cal_key])
                      if cal_key in self._linearised_at and cal_key in state else 0.0)
@@ -375,45 +464,45 @@ class ISAM2Backend(FactorGraphBackend):
             clock_key = clocks.get(key)
             if clock_key is not None and clock_key in state and clock_key in self._linearised_at:
                 shift += self._linearised_at[clock_key].farthest(state[clock_key]) / (2.0 * distance)
+            if clock_key is not None and clock_key in lags and clock_key in self._lagged_at:
+                shift += self._lagged_at[clock_key].farthest(lags[clock_key]) * self._speeds.get(key, 0.0)
             worst = max(worst, self._sensitivity.get(key, 0.0) * shift + shift * shift / (2.0 * distance))
         return worst
 
     def _fold(self, estimate: gtsam.Values, refold: bool) -> bool:
         """Restart iSAM2 on one summary linearised at ``estimate``: of the committed graph (the previous
-        summary and the active factors), or with ``refold`` of all the original factors. False if gtsam fails."""
-        new_rows, new_pseudoranges = self._fold_originals()
+        summary and the active factors), or with ``refold`` of all the original factors. False if gtsam
+        fails, the solver then as it was."""
+        moved_rows, moved_pseudoranges = self._fold_originals()
+        self._uncurved.append((moved_rows, moved_pseudoranges))  # counted in the curvature once folded
         try:
             if refold:
                 linear, curvature = self._refold_linear(estimate)
             else:
                 linear = self._committed_graph().linearize(estimate)
+                curvature = dict(self._curvature)
+                for new_rows, new_pseudoranges in self._uncurved:
+                    self._add_curvature(curvature, estimate, new_rows, new_pseudoranges)
             summary = gtsam.LinearContainerFactor(gtsam.HessianFactor(linear), estimate)
             graph = gtsam.NonlinearFactorGraph()
             graph.add(summary)
             isam = gtsam.ISAM2(self._isam_params)
             result = isam.update(graph, estimate)
-        except RuntimeError:
+            sensitivity = {key: float(np.linalg.norm(isam.marginalCovariance(key) @ m))
+                           for key, m in curvature.items()}
+        except (RuntimeError, IndexError):  # IndexError: a variable missing from the new Bayes tree
             return False
+        self._uncurved = []
         if refold:
-            self._linearised_at = {}
-            self._curvature = curvature
-        else:
-            scale, offset = ((1.0, 0.0) if self._calibration_key is None or not estimate.exists(self._calibration_key)
-                             else _calibration_terms(self.calibration, estimate.atVector(self._calibration_key)))
-            for key, moved in new_rows.items():
-                self._curvature[key] = (self._curvature.get(key, 0.0)
-                                        + residual_curvature(moved, estimate.atPoint2(key), scale, offset))
-            for key, pseudo in new_pseudoranges.items():
-                self._curvature[key] = (self._curvature.get(key, 0.0) + pseudorange_curvature(
-                    pseudo, estimate.atPoint2(key), estimate.atVector(self._clock_keys[key]), self.height_q,
-                    self.robust, self.robust_param))
-        self._sensitivity = {key: float(np.linalg.norm(isam.marginalCovariance(key) @ m))
-                             for key, m in self._curvature.items()}
-        for key, point in self._tangent_state(estimate).items():
-            if key in self._linearised_at:
-                self._linearised_at[key].add(point)
-            else:
-                self._linearised_at[key] = _Ball(point)
+            self._linearised_at, self._lagged_at = {}, {}
+        self._curvature, self._sensitivity = curvature, sensitivity
+        for balls, points in ((self._linearised_at, self._tangent_state(estimate)),
+                              (self._lagged_at, self._latency_state(estimate))):
+            for key, point in points.items():
+                if key in balls:
+                    balls[key].add(point)
+                else:
+                    balls[key] = _Ball(point)
         self._isam, self._theta = isam, estimate
         self._factors = {result.getNewFactorsIndices()[0]: summary}
         self._singles = []
@@ -443,6 +532,20 @@ class ISAM2Backend(FactorGraphBackend):
         self._unfolded_ranges, self._unfolded_pseudoranges, self._unfolded_other = [], [], []
         return moved, moved_pseudo
 
+    def _add_curvature(self, curvature: dict[int, np.ndarray], estimate: gtsam.Values,
+                       rows: dict[int, RangeArrays], pseudoranges: dict[int, PseudorangeArrays]) -> None:
+        """Add the residual curvature M at ``estimate`` of newly folded ranges and pseudo-ranges (per landmark
+        key) to ``curvature``."""
+        scale, offset = ((1.0, 0.0) if self._calibration_key is None or not estimate.exists(self._calibration_key)
+                         else _calibration_terms(self.calibration, estimate.atVector(self._calibration_key)))
+        for key, moved in rows.items():
+            curvature[key] = curvature.get(key, 0.0) + residual_curvature(moved, estimate.atPoint2(key), scale,
+                                                                          offset)
+        for key, pseudo in pseudoranges.items():
+            curvature[key] = curvature.get(key, 0.0) + pseudorange_curvature(
+                pseudo, estimate.atPoint2(key), estimate.atVector(self._clock_keys[key]), self.height_q,
+                self.robust, self.robust_param, self.latency)
+
     def _refold_linear(self, estimate: gtsam.Values) -> tuple[gtsam.GaussianFactorGraph, dict[int, np.ndarray]]:
         """All the original factors linearised at ``estimate`` (the others by gtsam, each landmark's ranges
         as one :func:`range_gaussian` and its pseudo-ranges, robust ones with their m-estimator weights, as
@@ -464,7 +567,7 @@ class ISAM2Backend(FactorGraphBackend):
             clock_key = self._clock_keys[key]
             hessian, vector, constant, m = pseudorange_gaussian(pseudo.view([]), estimate.atPoint2(key),
                                                                 estimate.atVector(clock_key), self.height_q,
-                                                                self.robust, self.robust_param)
+                                                                self.robust, self.robust_param, self.latency)
             linear.add(gtsam.HessianFactor(key, clock_key, hessian[:2, :2], hessian[:2, 2:], vector[:2],
                                            hessian[2:, 2:], vector[2:], constant))
             curvature[key] = curvature[key] + m if key in curvature else m
@@ -473,28 +576,44 @@ class ISAM2Backend(FactorGraphBackend):
     def _reseed(self, values: dict[int, np.ndarray]) -> None:
         """Continue from the current estimate with ``values`` replaced: with known poses re-fold every
         original factor there into a new summary, else rebuild iSAM2 on the committed graph from there."""
+        if self._broken is not None:
+            warnings.warn(f"{self.type_name}: the solver is not restored ({self._broken}); the landmark is not "
+                          f"moved to its pseudo-range solution", RuntimeWarning, stacklevel=2)
+            return
         estimate = self._isam.calculateEstimate()
         for key, value in values.items():
             estimate.update(key, value)
         if self.poses_mode == "known" and self.summarize_every > 0 and self._fold(estimate, refold=True):
             self.refolds += 1
             return
-        self._theta = estimate
-        self._rebuild()
+        try:
+            self._rebuild(estimate)
+        except EstimationError as exc:  # the solver stands as it was: the landmark stays in its basin
+            warnings.warn(f"{self.type_name}: {exc}; the landmark is not moved to its pseudo-range solution",
+                          RuntimeWarning, stacklevel=2)
 
     # ------------------------------------------------------------------ read-outs
     def _point(self, key: int) -> np.ndarray:
-        return np.asarray(self._isam.calculateEstimatePoint2(key), dtype=float)
+        return np.asarray(self._read(self._isam.calculateEstimatePoint2, key), dtype=float)
 
     def _vector(self, key: int) -> np.ndarray:
-        return np.asarray(self._isam.calculateEstimateVector(key), dtype=float)
+        return np.asarray(self._read(self._isam.calculateEstimateVector, key), dtype=float)
 
     def _pose(self, key: int) -> np.ndarray:
-        pose = self._isam.calculateEstimatePose2(key)
+        pose = self._read(self._isam.calculateEstimatePose2, key)
         return np.array([pose.x(), pose.y(), pose.theta()])
 
     def _marginal_covariance(self, key: int) -> np.ndarray:
-        return np.asarray(self._isam.marginalCovariance(key), dtype=float)
+        return np.asarray(self._read(self._isam.marginalCovariance, key), dtype=float)
+
+    def _read(self, read: Any, key: int) -> Any:
+        """``read(key)`` of the solver, gtsam's IndexError (a key it does not hold) or RuntimeError as an
+        EstimationError: the solver is broken (:meth:`_restore`) or does not hold what the book-keeping says."""
+        try:
+            return read(key)
+        except (IndexError, RuntimeError) as exc:
+            raise EstimationError(f"isam2: cannot read {gtsam.Symbol(key).string()} from the solver: "
+                                  f"{str(exc).strip() or type(exc).__name__}") from exc
 
 
 class _Ball:

@@ -24,3 +24,5 @@ clock_noise: 0.0              # random walk of the clock offset, m²/s (the smoo
 height_difference: null       # landmark-sensor height difference, m, when known; null: estimated
 height_prior_sigma: 4.0       # prior sigma of the squared height difference around 0, m²
 speed_of_sound: 343.0         # m/s, to report the drift in ppm
+latency_sigma: 0.1            # prior sigma of the latency of the pseudo-ranges' time stamps against the poses, s
+                              # (needs the sensor velocity); 0: no latency estimated
