@@ -5,8 +5,8 @@ clock, in the project's simulator (both RIR modes) and in pyroomacoustics' image
 Per run and backend: the final error, the time from which the error stays within 0.1 m, the final NEES
 (2-D position, 95 % bound 5.99) and the estimated clock drift and height difference. Then per scenario
 the summary the acceptance asks for: the best toa-fed backend's and the worst toa-fed backend's final
-error over the locations, and the median over locations of the time to 0.1 m for ``toa-isam2`` against
-``fused-isam2``. Usage::
+error over the locations, the median over locations of the time to 0.1 m of toa alone against fused (for
+isam2 and for the EKF), and the final NEES. Usage::
 
     python benchmarks/toa.py [--scenario faithful calibrated ism zero_db] [--locations A B C D]
                              [--snr 10] [--laps 1] [--workers 2] [--csv out/toa.csv]
@@ -135,17 +135,19 @@ def main() -> None:
               f"{_fmt(r['final_nees'], '.2f')} | {_fmt(r['source_clock_ppm_estimated'], '+.2f')} | "
               f"{_fmt(r['height_difference_m'], '.3f')} |")
     print("\n| scenario | best toa-fed, worst location (m) | worst toa-fed backend, worst location (m) | "
-          "median time to 0.1 m: toa-isam2 / fused-isam2 (s) | max NEES of toa-fed |")
-    print("|---|---|---|---|---|")
+          "median time to 0.1 m (s): toa-isam2 / fused-isam2 | toa-ekf / fused-ekf | max NEES of toa-fed | "
+          "toa-fed runs with NEES <= 5.99 |")
+    print("|---|---|---|---|---|---|---|")
     for sc in args.scenario:
         sel = [r for r in rows if r["scenario"] == sc and r["backend"] in TOA_BACKENDS]
         best = max(min(_num(r["final_error_m"]) for r in sel if r["location"] == loc) for loc in args.locations)
         worst = max(_num(r["final_error_m"]) for r in sel)
         conv = {b: np.median([_num(r["convergence_0.1m_s"]) for r in sel if r["backend"] == b])
-                for b in ("toa-isam2", "fused-isam2")}
-        nees = max(_num(r["final_nees"]) for r in sel)
+                for b in ("toa-isam2", "fused-isam2", "toa-ekf", "fused-ekf")}
+        nees = [_num(r["final_nees"]) for r in sel]
         print(f"| {sc} | {best:.4f} | {worst:.4f} | {conv['toa-isam2']:.1f} / {conv['fused-isam2']:.1f} | "
-              f"{nees:.2f} |")
+              f"{conv['toa-ekf']:.1f} / {conv['fused-ekf']:.1f} | {max(nees):.2f} | "
+              f"{sum(n <= 5.99 for n in nees)}/{len(nees)} |")
     if args.csv:
         Path(args.csv).parent.mkdir(parents=True, exist_ok=True)
         with open(args.csv, "w", newline="") as fh:

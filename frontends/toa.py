@@ -44,7 +44,11 @@ gives ``τ̂``.
 ``σ_τ = σ_n / (A w)``, with ``A`` the peak, ``w² = -|a|²'' / (2 |a|²)`` its curvature (1/samples²) and
 ``σ_n`` the noise sigma of the correlation's real part, ``median |Re a| / 0.6745`` (the reverberant tail
 counts as noise, which makes it conservative), combined with ``sigma_floor``:
-``σ = sqrt((c σ_τ / fs)² + sigma_floor²)`` m.
+``σ = sqrt((c σ_τ / fs)² + sigma_floor²)`` m. The floor stands for model errors that the backends cannot
+see as such: nearby reflections and the transducers' responses bend the arrival by a millimetre or two,
+slowly along the path, so those errors do not average out over consecutive segments the way independent
+noise would; ``sigma_floor`` is their independent-equivalent (a few times their per-segment size), which keeps
+a backend's final covariance honest over a lap of 1,570 pseudo-ranges.
 
 **Range-Doppler coupling**: a microphone moving at radial speed ``v`` hears the sweep time-scaled by
 ``1 + v/c``: a frequency shift of about ``f_c v / c`` (``f_c = (f0 + f1) / 2``), which the matched filter of a
@@ -152,8 +156,9 @@ class ToaFrontend(RangeFrontend):
                             check_doc=">= 1"),
         "reacquire_after": Param(1.0, "float", "re-acquire after a pause in the segments longer than this, s",
                                  check=positive, check_doc="> 0"),
-        "sigma_floor": Param(0.002, "float", "added in quadrature to the stated sigma, m (model errors: "
-                             "nearby reflections, the microphone's and loudspeaker's own responses)",
+        "sigma_floor": Param(0.005, "float", "added in quadrature to the stated sigma, m: model errors (nearby "
+                             "reflections, the loudspeaker's and microphone's responses) that vary slowly "
+                             "along the path, as their independent-equivalent",
                              check=positive, check_doc="> 0"),
         "doppler_correction": Param(True, "bool", "remove the linear sweep's range-Doppler coupling (the peak of "
                                     "a time-compressed chirp moves by its Doppler shift over the sweep rate)"),
@@ -168,7 +173,7 @@ class ToaFrontend(RangeFrontend):
                  peak_ratio_db: float = 20.0, search_ms: float = 20.0, far_search_ms: float = 50.0,
                  far_threshold_db: float = 20.0,
                  track_window: float = 2.0,
-                 max_misses: int = 3, reacquire_after: float = 1.0, sigma_floor: float = 0.002,
+                 max_misses: int = 3, reacquire_after: float = 1.0, sigma_floor: float = 0.005,
                  doppler_correction: bool = True, silence_level: float = 1e-5, clip_fraction: float = 0.05) -> None:
         n = period * MODEL_FS
         if abs(n - round(n)) > 1e-6 or round(n) < 16:
