@@ -12,7 +12,8 @@ from typing import Any
 import numpy as np
 
 # One colour per backend, stable across figures.
-_COLOURS = ("tab:blue", "tab:orange", "tab:green", "tab:red", "tab:purple", "tab:brown", "tab:pink", "tab:olive")
+_COLOURS = ("tab:blue", "tab:orange", "tab:green", "tab:red", "tab:purple", "tab:brown", "tab:pink", "tab:olive",
+            "tab:cyan", "tab:gray", "black", "gold")
 # Line styles cycle too, so that backends with identical results (a smoother and its batch reference)
 # stay visible on top of each other.
 _STYLES = ("-", "--", "-.", (0, (1, 1)))
@@ -77,7 +78,9 @@ def plot_trajectory(path: str | Path, robot_xy: Any, estimates: Mapping[str, tup
 def plot_error_vs_time(path: str | Path, series: Mapping[str, tuple[Any, Any]], radius: float | None = 0.5,
                        title: str = "") -> Path:
     """Localisation error (m) against time (s), one line per backend: ``series[name] = (times, errors)``;
-    a dotted line at the convergence ``radius``. Writes a PNG and returns its path."""
+    a dotted line at the convergence ``radius``. The error axis is logarithmic (from 1 mm) when the final
+    errors span more than two decades, as with time-of-arrival and neural backends side by side. Writes a
+    PNG and returns its path."""
     fig = _figure(7.0, 4.0)
     ax = fig.add_subplot(1, 1, 1)
     for i, (name, (times, errors)) in enumerate(series.items()):
@@ -87,7 +90,12 @@ def plot_error_vs_time(path: str | Path, series: Mapping[str, tuple[Any, Any]], 
         ax.axhline(radius, color="0.3", ls=":", lw=1.0, label=f"{radius:g} m")
     ax.set_xlabel("time (s)")
     ax.set_ylabel("localisation error (m)")
-    ax.set_ylim(bottom=0.0)
+    finals = [float(np.asarray(e, dtype=float)[-1]) for _, e in series.values() if len(e)]
+    if finals and min(finals) > 0 and max(finals) / min(finals) > 100.0:
+        ax.set_yscale("log")
+        ax.set_ylim(bottom=1e-3)
+    else:
+        ax.set_ylim(bottom=0.0)
     ax.grid(True, alpha=0.3)
     ax.set_title(title or "Error versus time")
     ax.legend(loc="best", fontsize=8)
