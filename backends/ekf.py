@@ -183,6 +183,20 @@ class ClockSettings:
     __slots__ = ("drift_sigma", "clock_noise", "q_fixed", "q_sigma", "speed_of_sound", "process_noise",
                  "latency_sigma", "latency", "dim")
 
+    @classmethod
+    def configure(cls, backend: Any, clock_drift_sigma_ppm: float, clock_noise: float,
+                  height_difference: float | None, height_prior_sigma: float, speed_of_sound: float,
+                  process_noise: float, latency_sigma: float) -> ClockSettings:
+        """The settings of a filter ``backend``, whose clock parameters also become its attributes."""
+        backend.clock_drift_sigma_ppm = float(clock_drift_sigma_ppm)
+        backend.clock_noise = float(clock_noise)
+        backend.height_difference = None if height_difference is None else float(height_difference)
+        backend.height_prior_sigma = float(height_prior_sigma)
+        backend.speed_of_sound = float(speed_of_sound)
+        backend.latency_sigma = float(latency_sigma)
+        return cls(clock_drift_sigma_ppm, clock_noise, height_difference, height_prior_sigma, speed_of_sound,
+                   process_noise, latency_sigma)
+
     def __init__(self, clock_drift_sigma_ppm: float, clock_noise: float, height_difference: float | None,
                  height_prior_sigma: float, speed_of_sound: float, process_noise: float,
                  latency_sigma: float = 0.0) -> None:
@@ -682,14 +696,8 @@ class ExtendedKalmanBackend(Backend):
         self.process_noise = float(process_noise)
         self.gate = gate
         self._gate_threshold = gate_threshold(gate)
-        self.clock_drift_sigma_ppm = float(clock_drift_sigma_ppm)
-        self.clock_noise = float(clock_noise)
-        self.height_difference = None if height_difference is None else float(height_difference)
-        self.height_prior_sigma = float(height_prior_sigma)
-        self.speed_of_sound = float(speed_of_sound)
-        self.latency_sigma = float(latency_sigma)
-        self.clock = ClockSettings(clock_drift_sigma_ppm, clock_noise, height_difference, height_prior_sigma,
-                                   speed_of_sound, process_noise, latency_sigma)
+        self.clock = ClockSettings.configure(self, clock_drift_sigma_ppm, clock_noise, height_difference,
+                                             height_prior_sigma, speed_of_sound, process_noise, latency_sigma)
         self._states: dict[LandmarkId, _LandmarkState | _ClockState] = {}
         self._last: _LandmarkState | None = None
         self.y = 0.0

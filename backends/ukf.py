@@ -260,14 +260,8 @@ class UnscentedKalmanBackend(Backend):
                  height_prior_sigma: float = 4.0, speed_of_sound: float = SPEED_OF_SOUND,
                  latency_sigma: float = 0.1) -> None:
         super().__init__()
-        self.clock_drift_sigma_ppm = float(clock_drift_sigma_ppm)
-        self.clock_noise = float(clock_noise)
-        self.height_difference = None if height_difference is None else float(height_difference)
-        self.height_prior_sigma = float(height_prior_sigma)
-        self.speed_of_sound = float(speed_of_sound)
-        self.latency_sigma = float(latency_sigma)
-        self.clock = ClockSettings(clock_drift_sigma_ppm, clock_noise, height_difference, height_prior_sigma,
-                                   speed_of_sound, process_noise, latency_sigma)
+        self.clock = ClockSettings.configure(self, clock_drift_sigma_ppm, clock_noise, height_difference,
+                                             height_prior_sigma, speed_of_sound, process_noise, latency_sigma)
         self._points_nd: dict[int, MerweScaledSigmaPoints] = {}
         self.initial_position = np.array(initial_position, dtype=float)
         self.initial_covariance = np.array(initial_covariance, dtype=float)
