@@ -141,8 +141,8 @@ class ToaFrontend(RangeFrontend):
                               "median, dB", check=positive, check_doc="> 0"),
         "track_threshold_db": Param(10.0, "float", "tracking: the tracked arrival must stand this far above "
                                     "the envelope's median, dB", check=positive, check_doc="> 0"),
-        "peak_ratio_db": Param(20.0, "float", "acquisition: a first arrival may be this much weaker than the "
-                               "strongest, dB", check=positive, check_doc="> 0"),
+        "peak_ratio_db": Param(10.0, "float", "acquisition: a first arrival may be this much weaker than the "
+                               "strongest, dB (a direct path weaker still is rare: it takes an obstacle)", check=positive, check_doc="> 0"),
         "search_ms": Param(20.0, "float", "acquisition: how far before the main peak to look for the first "
                            "arrival, ms", check=lambda x: x >= 0, check_doc=">= 0"),
         "far_search_ms": Param(50.0, "float", "acquisition: further back, out to this many ms before the main "
@@ -170,7 +170,7 @@ class ToaFrontend(RangeFrontend):
 
     def __init__(self, period: float = 0.1, f0: float = 0.0, f1: float = 8000.0, speed_of_sound: float = 343.0,
                  periods: int = 4, threshold_db: float = 15.0, track_threshold_db: float = 10.0,
-                 peak_ratio_db: float = 20.0, search_ms: float = 20.0, far_search_ms: float = 50.0,
+                 peak_ratio_db: float = 10.0, search_ms: float = 20.0, far_search_ms: float = 50.0,
                  far_threshold_db: float = 20.0,
                  track_window: float = 2.0,
                  max_misses: int = 3, reacquire_after: float = 1.0, sigma_floor: float = 0.005,
@@ -271,12 +271,20 @@ class ToaFrontend(RangeFrontend):
                 if self._misses < self.max_misses:
                     return None
             found = self._acquire(averaged, t_centre)
-            if found is not None and len(segment) >= 2 * self.n:
+            if found is not None and len(segment) >= 2 * self.n and self._rate != 0.0:
                 # Again on the segment's periods aligned with the rate just measured: at speed, the
                 # unaligned periods' arrivals are apart and the earlier of them is not the first arrival.
+                # Kept only if it lands where the two periods' arrivals spanned; else the rate was not
+                # the arrival's (a reflection's peak in one period) and the first look stands, at rate 0.
+                first_look, rate = found, self._rate
                 self._history.clear()
-                found = self._acquire(self._correlation(segment, t_centre - 0.5 * len(segment) / MODEL_FS),
-                                      t_centre) or found
+                again = self._acquire(self._correlation(segment, t_centre - 0.5 * len(segment) / MODEL_FS),
+                                      t_centre)
+                spread = abs(rate) * (len(segment) / MODEL_FS) + 1.0
+                if again is not None and abs(again[0] - first_look[0]) <= spread:
+                    found = again
+                else:
+                    found, self._rate = first_look, 0.0
             if found is None:
                 self._locked = False
                 self._history.clear()
