@@ -142,7 +142,8 @@ class ToaFrontend(RangeFrontend):
         "track_threshold_db": Param(10.0, "float", "tracking: the tracked arrival must stand this far above "
                                     "the envelope's median, dB", check=positive, check_doc="> 0"),
         "peak_ratio_db": Param(10.0, "float", "acquisition: a first arrival may be this much weaker than the "
-                               "strongest, dB (a direct path weaker still is rare: it takes an obstacle)", check=positive, check_doc="> 0"),
+                               "strongest, dB (a direct path weaker still is rare: it takes an obstacle)",
+                               check=positive, check_doc="> 0"),
         "search_ms": Param(20.0, "float", "acquisition: how far before the main peak to look for the first "
                            "arrival, ms", check=lambda x: x >= 0, check_doc=">= 0"),
         "far_search_ms": Param(50.0, "float", "acquisition: further back, out to this many ms before the main "
