@@ -10,11 +10,14 @@ pipeline:
   window: 0.2                   # s
   hop: 0.1                      # s
   chunk: null                   # s; null: the hop
-frontend:
-  type: neural
-backends:                       # swap the estimator here: one line per backend
-  ekf: ekf
-  isam2: isam2
+frontends:                      # both run on every segment
+  neural: {type: neural}        # distance from reverberation (any room the model has heard)
+  toa: {type: toa}              # the chirp's arrival time (the source must play the known chirp)
+backends:                       # swap the estimator here: one line per backend; `frontends:` routes it
+  ekf: {type: ekf, frontends: [neural]}                              # the paper's EKF on neural ranges
+  isam2-scale: {type: isam2, calibration: scale, frontends: [neural]}  # neural ranges, a shared range scale
+  toa-isam2: {type: isam2, frontends: [toa]}                         # pseudo-ranges: mm-level where measured
+  fused-isam2: {type: isam2, calibration: scale, frontends: [neural, toa]}
 truth: null                     # the true source (x, y), m, if known: errors are then reported
 scoring:
   radius: 0.5                   # m

@@ -152,7 +152,7 @@ def test_demo_bad_config(capsys, tmp_path, replace, fragments):
 
 def test_shipped_configs_parse_and_every_key_is_declared():
     from mono_ssl.cli.compare import parse_plan
-    from mono_ssl.cli.demo import parse_demo
+    from mono_ssl.cli.demo import backend_configs, frontend_configs, parse_demo, split_routes
 
     toa = ["toa-ekf", "toa-ukf", "toa-isam2", "toa-batch"]
     for name, backends in (("demo", [*BACKENDS, "isam2-scale", *toa, "fused-ekf", "fused-isam2"]),
@@ -170,6 +170,10 @@ def test_shipped_configs_parse_and_every_key_is_declared():
     plan = parse_plan(load_config(configs_dir() / "compare.yaml"), "compare.yaml")
     assert set(plan["frontends"]) == {"neural", "toa"} and plan["routes"]["fused-isam2"] == ["neural", "toa"]
     assert {"toa-ekf", "toa-isam2", "fused-isam2"} <= set(plan["backends"])
+    shipped = load_config(configs_dir() / "localize.yaml")
+    _, routes = split_routes(backend_configs(shipped, "localize.yaml"), list(frontend_configs(shipped, "x")))
+    assert routes == {"ekf": ["neural"], "isam2-scale": ["neural"], "toa-isam2": ["toa"],
+                      "fused-isam2": ["neural", "toa"]}
     assert plan["sources"] == {"A": (2.0, 2.5), "B": (2.5, 2.5), "C": (1.5, 2.5), "D": (2.0, 2.0)}
     assert plan["windows"] == [0.2, 0.4, 0.6, 0.8]
 
