@@ -391,3 +391,22 @@ def test_localize_a_simulated_recording_with_the_toa_frontend(capsys, tmp_path):
         assert row["final_error_m"] < 0.03 and row["initialised"]
         assert row["clock"]["source_clock_ppm"] == pytest.approx(50.0, abs=1.0)
     assert "front-end 'toa'" in stdout
+
+
+def test_an_uninitialised_backend_is_reported_as_such_without_error_figures():
+    from mono_ssl.cli.demo import results_table, score_traces
+    from mono_ssl.pipeline import BackendTrace, RecordingResult, StreamReport, StreamStats
+
+    waiting = BackendTrace("isam2", times=[1.0, 2.0], positions=[np.ones(2), np.ones(2)],
+                           covariances=[np.eye(2), np.eye(2)], update_seconds=[1e-4, 1e-4],
+                           final_info={"initialised": False})
+    done = BackendTrace("ekf", times=[1.0, 2.0], positions=[np.ones(2), np.array([2.0, 2.4])],
+                        covariances=[np.eye(2), 0.01 * np.eye(2)], update_seconds=[1e-5, 1e-5])
+    result = RecordingResult({"isam2": waiting, "ekf": done}, [], StreamReport(StreamStats(), ()), 2.0)
+    scores = score_traces(result, SOURCE, 0.5)
+    assert scores["isam2"]["initialised"] is False and scores["isam2"]["final_error_m"] is None
+    assert scores["isam2"]["final_nees"] is None and scores["isam2"]["mean_error_m"] is None
+    assert scores["ekf"]["initialised"] is True and scores["ekf"]["final_error_m"] == pytest.approx(0.1)
+    table = results_table(scores, 0.5)
+    row = next(line for line in table.splitlines() if line.startswith("isam2"))
+    assert "not initialised" in row and "never" not in row and "1.00" not in row

@@ -388,9 +388,16 @@ def simulate(room: Mapping[str, Any], frame_origin: Sequence[float], source: Map
         raise ConfigError(f"the scene cannot be simulated: {exc}") from None
 
 
+#: The figures of a run that mean nothing while a backend's estimate is still its prior.
+UNINITIALISED_NONE = ("final_error_m", "mean_error_m", "median_error_m", "convergence_time_s", "final_nees",
+                      "final_sigma_m")
+
+
 def score_traces(result: Any, truth: Sequence[float] | None, radius: float, start_time: float = 0.0
                  ) -> dict[str, dict[str, Any]]:
-    """Per backend: the run's score (with truth) or its truth-free summary, plus failure counts."""
+    """Per backend: the run's score (with truth) or its truth-free summary, plus failure counts, the
+    front-ends it took, ``initialised`` (False: its estimate is still its prior, and the error figures of
+    :data:`UNINITIALISED_NONE` are None) and its ``clock`` estimate where it has one."""
     from mono_ssl.scoring import score_run, summarise_run
 
     out: dict[str, dict[str, Any]] = {}
@@ -409,7 +416,11 @@ def score_traces(result: Any, truth: Sequence[float] | None, radius: float, star
         row["failures"] = trace.failures
         row["last_error"] = trace.last_error
         row["frontends"] = list(trace.frontends)
-        row["initialised"] = trace.final_info.get("initialised", bool(len(times)))
+        row["initialised"] = bool(trace.final_info.get("initialised", bool(len(times))))
+        if not row["initialised"]:  # the estimate is the backend's prior: no error figures from it
+            for key in UNINITIALISED_NONE:
+                if key in row:
+                    row[key] = None
         if "clock" in trace.final_info:
             row["clock"] = trace.final_info["clock"]
         row["update_cost_max_us"] = max(trace.update_seconds) * 1e6 if trace.update_seconds else None
@@ -432,10 +443,13 @@ def results_table(scores: Mapping[str, Mapping[str, Any]], radius: float, with_t
     for name, s in scores.items():
         pos = s.get("final_position")
         pos_txt = "—" if pos is None else f"({pos[0]:.2f}, {pos[1]:.2f})"
+        if not s.get("initialised", True):
+            pos_txt = "not initialised"
         if with_truth:
             conv = s.get("convergence_time_s")
             rows.append([name, _fmt(s.get("final_error_m"), ".3f"), _fmt(s.get("mean_error_m"), ".3f"),
-                         "never" if conv is None and s.get("updates") else _fmt(conv, ".1f"),
+                         "never" if conv is None and s.get("updates") and s.get("initialised", True)
+                         else _fmt(conv, ".1f"),
                          _fmt(s.get("update_cost_us"), ".1f"), pos_txt])
         else:
             sig = s.get("final_sigma_m")
