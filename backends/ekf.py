@@ -433,6 +433,18 @@ class ClockFit:
         """True when enough measurements arrived since the last fit."""
         return len(self.zs) >= self.next_fit
 
+    def offer(self, pseudo: bool, m: RangeMeasurement, start: np.ndarray
+              ) -> tuple[np.ndarray, np.ndarray, bool] | None:
+        """Buffer ``m`` (:meth:`add`) and, when a fit is due, fit from ``start``: ``(state, covariance,
+        settled)``, or None when no fit was due or it failed (then it is tried again later)."""
+        self.add(pseudo, m.sensor_xy, m.range, m.sigma, m.time, m.sensor_velocity)
+        if not self.due():
+            return None
+        result = self.fit(start)
+        if result is None:
+            self.next_fit = len(self) + MIN_FIT_INTERVAL
+        return result
+
     def _arrays(self) -> tuple[np.ndarray, ...]:
         return (np.array(self.pseudo), np.array(self.xs), np.array(self.ys), np.array(self.zs),
                 np.array(self.weights), np.array(self.times), np.array(self.vxs), np.array(self.vys))
@@ -918,14 +930,8 @@ class ExtendedKalmanBackend(Backend):
     def _buffer(self, st: _ClockState, m: RangeMeasurement, pseudo: bool) -> None:
         """Add a fused measurement to the clock fit and refit when due (module docstring)."""
         fit = st.fit
-        if fit is None:
-            return
-        fit.add(pseudo, m.sensor_xy, m.range, m.sigma, m.time, m.sensor_velocity)
-        if not fit.due():
-            return
-        result = fit.fit(np.array(st.s))
-        if result is None:  # the fit failed: keep the filter's state and try again later
-            fit.next_fit = len(fit) + MIN_FIT_INTERVAL
+        result = None if fit is None else fit.offer(pseudo, m, np.array(st.s))
+        if result is None:  # no fit due, or it failed: the filter's state stands
             return
         s, P, settled = result
         st.s, st.P, st.fits = s.tolist(), P.tolist(), fit.fits

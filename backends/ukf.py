@@ -47,6 +47,7 @@ undetermined is not undone by later ones, as for the EKF in :mod:`backends.ekf`)
 from __future__ import annotations
 
 import math
+from typing import Any
 
 import numpy as np
 from filterpy.kalman import MerweScaledSigmaPoints, UnscentedKalmanFilter, unscented_transform
@@ -60,7 +61,6 @@ from .clock import CLOCK_PARAMS, SPEED_OF_SOUND, SensorSpread, pseudorange_dista
 from .ekf import (
     BETA,
     FILTER_PARAMS,
-    MIN_FIT_INTERVAL,
     NO_VELOCITY,
     RANGE_OFFSET_SIGMA,
     RANGE_SCALE_SIGMA,
@@ -197,6 +197,12 @@ class _Clock:
         self.fit: ClockFit | None = fit
         self.fits = 0
         self.cal: int | None = None
+
+
+def _not_fused(m: RangeMeasurement, exc: Exception) -> MeasurementError:
+    """The error for a measurement the UKF's linear algebra refused."""
+    return MeasurementError(f"the UKF could not fuse {m.kind} {m.range!r} m from pose {m.robot_pose!r}: {exc}; "
+                            f"the state is unchanged")
 
 
 class _LandmarkFilter:
@@ -347,22 +353,16 @@ class UnscentedKalmanBackend(Backend):
             self._draw_sigmas(lf)
             x_prior, P_prior = ukf.x, ukf.P
             ukf.update(m.range, R=m.sigma * m.sigma, UT=self._transform, sensor=sensor)
-            innov, innov_var = float(ukf.y[0]), float(ukf.S[0, 0])
-            if innov * innov > self._gate_threshold * innov_var:  # causal gate: undo this correction
-                ukf.x, ukf.P = x_prior, P_prior
-                lf.gated += 1
-            else:
-                ukf.P, repaired = repair_covariance(ukf.P)
-                lf.repairs += repaired
-            if not (np.all(np.isfinite(ukf.x)) and np.all(np.isfinite(ukf.P))):
-                raise MeasurementError(f"range {m.range!r} m from pose {m.robot_pose!r} made the UKF state "
-                                       f"non-finite; the measurement was not fused and the state is unchanged")
+            self._settle(ukf, lf, m, x_prior, P_prior, True, repair_covariance)
         except (MeasurementError, np.linalg.LinAlgError) as exc:
             ukf.x, ukf.P, lf.repairs = x_before, P_before, repairs_before
             if isinstance(exc, MeasurementError):
                 raise
-            raise MeasurementError(f"the UKF could not fuse range {m.range!r} m from pose {m.robot_pose!r}: "
-                                   f"{exc}; the state is unchanged") from exc
+            raise _not_fused(m, exc) from exc
+        return self._kept(m, lf, new)
+
+    def _kept(self, m: RangeMeasurement, lf: _LandmarkFilter, new: bool) -> Estimate:
+        """Count the fused ``m`` on ``lf`` (registering a ``new`` landmark) and return its estimate."""
         lf.time = m.time
         lf.measurements += 1
         if new:
@@ -407,12 +407,7 @@ class UnscentedKalmanBackend(Backend):
             lf.ukf = self._clock_ukf(s, P)
         lf.clock = _Clock(m.time, ranges, fit)
         lf.clock.spread.add(*sensor)
-        lf.time = m.time
-        lf.measurements += 1
-        if new:
-            self._filters[m.landmark] = lf
-        self._last = lf
-        return self._estimate(m.landmark, lf)
+        return self._kept(m, lf, new)
 
     def _add_calibration(self, lf: _LandmarkFilter) -> None:
         """Append the range calibration ``(scale, offset)`` (prior as in :mod:`backends.ekf`) to the state."""
@@ -424,6 +419,23 @@ class UnscentedKalmanBackend(Backend):
         P[n, n], P[n + 1, n + 1] = RANGE_SCALE_SIGMA ** 2, RANGE_OFFSET_SIGMA ** 2
         lf.ukf = self._clock_ukf(s, P)
         clock.cal = n  # the clock fit gets its calibration once the range is fused
+
+    def _settle(self, ukf: UnscentedKalmanFilter, lf: _LandmarkFilter, m: RangeMeasurement, x_prior: np.ndarray,
+                P_prior: np.ndarray, gate: bool, repair: Any) -> bool:
+        """After ``ukf.update``: undo a correction the causal gate rejects (when ``gate``), else repair the
+        covariance with ``repair``; MeasurementError if the state came out non-finite. True if gated."""
+        innov, innov_var = float(ukf.y[0]), float(ukf.S[0, 0])
+        gated = gate and innov * innov > self._gate_threshold * innov_var
+        if gated:
+            ukf.x, ukf.P = x_prior, P_prior
+            lf.gated += 1
+        else:
+            ukf.P, repaired = repair(ukf.P)
+            lf.repairs += repaired
+        if not (np.all(np.isfinite(ukf.x)) and np.all(np.isfinite(ukf.P))):
+            raise MeasurementError(f"{m.kind} {m.range!r} m from pose {m.robot_pose!r} made the UKF state "
+                                   f"non-finite; the measurement was not fused and the state is unchanged")
+        return gated
 
     def _update_clock(self, m: RangeMeasurement, lf: _LandmarkFilter | None) -> Estimate:
         """Fuse a pseudo-range, or any measurement of a landmark with a clock (the n-D UKF)."""
@@ -453,24 +465,14 @@ class UnscentedKalmanBackend(Backend):
             else:
                 ukf.update(m.range, R=m.sigma * m.sigma, UT=self._transform, hx=_calibrated_range, sensor=sensor,
                            cal=clock.cal)
-            innov, innov_var = float(ukf.y[0]), float(ukf.S[0, 0])
-            gated = clock.fit is None and innov * innov > self._gate_threshold * innov_var  # a settled clock only
-            if gated:  # causal gate: undo this correction
-                ukf.x, ukf.P = x_prior, P_prior
-                lf.gated += 1
-            else:
-                ukf.P, repaired = repair_covariance_nd(ukf.P)
-                lf.repairs += repaired
-            if not (np.all(np.isfinite(ukf.x)) and np.all(np.isfinite(ukf.P))):
-                raise MeasurementError(f"{m.kind} {m.range!r} m from pose {m.robot_pose!r} made the UKF state "
-                                       f"non-finite; the measurement was not fused and the state is unchanged")
+            # the gate applies once the clock has settled
+            gated = self._settle(ukf, lf, m, x_prior, P_prior, clock.fit is None, repair_covariance_nd)
         except (MeasurementError, np.linalg.LinAlgError) as exc:
             ukf.x, ukf.P, lf.repairs = x_before, P_before, repairs_before
             lf.ukf, clock.cal = ukf_before, cal_before  # a calibration appended for this range goes too
             if isinstance(exc, MeasurementError):
                 raise
-            raise MeasurementError(f"the UKF could not fuse {m.kind} {m.range!r} m from pose {m.robot_pose!r}: "
-                                   f"{exc}; the state is unchanged") from exc
+            raise _not_fused(m, exc) from exc
         if clock.cal is not None and cal_before is None and clock.fit is not None:
             clock.fit.add_calibration()
         lf.time = m.time
@@ -489,14 +491,8 @@ class UnscentedKalmanBackend(Backend):
         """Add a fused measurement to the clock fit and refit when due (:mod:`backends.ekf`)."""
         clock = lf.clock
         fit = clock.fit
-        if fit is None:
-            return
-        fit.add(pseudo, m.sensor_xy, m.range, m.sigma, m.time, m.sensor_velocity)
-        if not fit.due():
-            return
-        result = fit.fit(lf.ukf.x)
-        if result is None:  # the fit failed: keep the filter's state and try again later
-            fit.next_fit = len(fit) + MIN_FIT_INTERVAL
+        result = None if fit is None else fit.offer(pseudo, m, lf.ukf.x)
+        if result is None:  # no fit due, or it failed: the filter's state stands
             return
         lf.ukf.x, lf.ukf.P, settled = result
         clock.fits = fit.fits

@@ -309,9 +309,6 @@ class ToaFrontend(RangeFrontend):
                 "periods_averaged": self.periods, "acquisitions": self.acquisitions, "misses": self.misses}
 
     # ------------------------------------------------------------------ internals
-    def _history_len(self) -> int:
-        return len(self._history)
-
     def _drop(self) -> None:
         """A segment without a usable signal: the average restarts; the track survives."""
         self._history.clear()
