@@ -51,12 +51,12 @@ def scene(kind: str, seconds: float) -> tuple[np.ndarray, np.ndarray, np.ndarray
     if kind == "chirp":
         traj = circle(laps=min(1.0, seconds * 0.04 / (2 * np.pi)))
         return chirp_train(traj.duration), traj.times, traj.poses, 0.0, (2.0, 2.5)
-    from mono_ssl.cli import demo
+    from mono_ssl import scene as scenes
     from mono_ssl.config import load_config
     from mono_ssl.paths import find_config
 
-    plan = demo.parse_demo(load_config(find_config("demo")), "configs/demo.yaml")
-    rec = demo.simulate(plan["room"], plan["frame_origin"], plan["source"], plan["microphone"], plan["audio"],
+    plan = scenes.parse_demo(load_config(find_config("demo")), "configs/demo.yaml")
+    rec = scenes.simulate(plan["room"], plan["frame_origin"], plan["source"], plan["microphone"], plan["audio"],
                         plan["trajectory"], plan["seed"])
     n = min(len(rec.audio), int(round(seconds * rec.fs)))
     t0 = float(rec.trajectory.times[0])
@@ -65,7 +65,7 @@ def scene(kind: str, seconds: float) -> tuple[np.ndarray, np.ndarray, np.ndarray
 
 def run_once(frontend_cfg: dict, backend: str, window: float, data: tuple) -> dict:
     from mono_ssl import OnlineLocalizer, build_backend, build_frontend
-    from mono_ssl.cli.demo import frontend_runner
+    from mono_ssl.scene import frontend_runner
 
     audio, times, poses, t0, _ = data
     frontend = build_frontend(frontend_cfg)
@@ -133,15 +133,15 @@ def main() -> None:
 
 def whole_loop(data: tuple) -> None:
     """The default demo's loop: its front-ends and routed backends on one stream, in 0.1 s chunks."""
-    from mono_ssl.cli import demo
+    from mono_ssl import scene as scenes
     from mono_ssl.config import load_config
     from mono_ssl.paths import find_config
     from mono_ssl.pipeline import localize_recording
 
     audio, times, poses, t0, _ = data
-    plan = demo.parse_demo(load_config(find_config("demo")), "configs/demo.yaml")
-    frontends = demo.build_frontends(plan["frontends"])
-    backends = demo.build_backends(plan["backends"])
+    plan = scenes.parse_demo(load_config(find_config("demo")), "configs/demo.yaml")
+    frontends = scenes.build_frontends(plan["frontends"])
+    backends = scenes.build_backends(plan["backends"])
     tic = time.perf_counter()
     result = localize_recording(frontends, backends, audio, 16000, times, poses, start_time=t0,
                                 routes=plan["routes"])

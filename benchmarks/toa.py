@@ -46,7 +46,7 @@ def run_one(job: tuple[str, str, float, float, int]) -> list[dict[str, Any]]:
     scenario, location, snr, laps, periods = job
     import torch
 
-    from mono_ssl.cli import demo
+    from mono_ssl import scene as scenes
     from mono_ssl.config import load_config
     from mono_ssl.paths import find_config
     from mono_ssl.pipeline import localize_recording
@@ -54,7 +54,7 @@ def run_one(job: tuple[str, str, float, float, int]) -> list[dict[str, Any]]:
     from mono_ssl.trajectories import circle
 
     torch.set_num_threads(1)
-    plan = demo.parse_demo(load_config(find_config("demo")), "configs/demo.yaml")
+    plan = scenes.parse_demo(load_config(find_config("demo")), "configs/demo.yaml")
     source = {"position": LOCATIONS[location], "height": plan["source"]["height"]}
     audio = dict(plan["audio"], snr_db=0.0 if scenario == "zero_db" else snr, source_clock_ppm=SKEWS[location])
     room = dict(plan["room"], calibrate_t60=scenario == "calibrated")
@@ -72,19 +72,19 @@ def run_one(job: tuple[str, str, float, float, int]) -> list[dict[str, Any]]:
                                            snr_db=audio["snr_db"], seed=seed,
                                            source_clock_ppm=audio["source_clock_ppm"])
     else:
-        recording = demo.simulate(room, plan["frame_origin"], source, plan["microphone"], audio, trajectory, seed)
+        recording = scenes.simulate(room, plan["frame_origin"], source, plan["microphone"], audio, trajectory, seed)
     sim_s = time.perf_counter() - tic
     frontend_cfgs = dict(plan["frontends"])
     frontend_cfgs["toa"] = dict(frontend_cfgs["toa"], periods=periods)
-    frontends = demo.build_frontends(frontend_cfgs)
+    frontends = scenes.build_frontends(frontend_cfgs)
     backend_cfgs = {k: v for k, v in plan["backends"].items() if k in (*TOA_BACKENDS, "isam2-scale")}
     routes = {k: v for k, v in plan["routes"].items() if k in backend_cfgs}
-    backends = demo.build_backends(backend_cfgs)
+    backends = scenes.build_backends(backend_cfgs)
     t0 = float(recording.trajectory.times[0])
     result = localize_recording(frontends, backends, recording.audio, recording.fs, recording.trajectory.times,
                                 recording.trajectory.poses, sensor_offset=plan["microphone"]["offset"],
                                 start_time=t0, routes=routes)
-    scores = demo.score_traces(result, source["position"], RADIUS, start_time=t0)
+    scores = scenes.score_traces(result, source["position"], RADIUS, start_time=t0)
     true_dh = source["height"] - plan["microphone"]["height"]
     rows = []
     for name, s in scores.items():

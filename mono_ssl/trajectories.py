@@ -6,7 +6,9 @@ counter-clockwise, at about 0.04 m/s; the global frame is the robot's start pose
 
 from __future__ import annotations
 
+from collections.abc import Mapping
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 
@@ -109,3 +111,58 @@ def random_waypoints(n: int = 6, bounds: tuple[float, float, float, float] = (-2
     xmin, xmax, ymin, ymax = bounds
     wp = np.column_stack([rng.uniform(xmin, xmax, n), rng.uniform(ymin, ymax, n)])
     return through_waypoints(wp, speed=speed, rate=rate)
+
+
+# --------------------------------------------------------------------------- from a config
+TRAJECTORY_TYPES = ("circle", "lawnmower", "waypoints", "random")
+
+
+def trajectory_params(kind: str) -> dict[str, Any]:
+    """The config parameters of a trajectory of type ``kind`` (one of :data:`TRAJECTORY_TYPES`)."""
+    from .config import Param, positive
+
+    rate = Param(10.0, "float", "pose rate, Hz", check=positive, check_doc="> 0")
+    speed = Param(0.04 if kind == "circle" else 0.3, "float", "speed, m/s", check=positive, check_doc="> 0")
+    if kind == "circle":
+        return {"radius": Param(1.0, "float", "radius, m", check=positive, check_doc="> 0"), "speed": speed,
+                "laps": Param(1.0, "float", "number of laps", check=positive, check_doc="> 0"), "rate": rate,
+                "start": Param((0.0, 0.0, 0.0), "vector", "start pose (x, y, theta)", length=3)}
+    if kind == "lawnmower":
+        return {"width": Param(2.0, "float", "lane length, m", check=positive, check_doc="> 0"),
+                "height": Param(2.0, "float", "span across lanes, m", check=positive, check_doc="> 0"),
+                "lanes": Param(3, "int", "number of lanes", check=lambda n: n >= 2, check_doc=">= 2"),
+                "speed": speed, "rate": rate, "start": Param((0.0, 0.0), "vector", "start (x, y), m", length=2)}
+    if kind == "waypoints":
+        return {"points": Param(kind="any", doc="list of (x, y) waypoints, m"), "speed": speed, "rate": rate}
+    return {"n": Param(6, "int", "number of waypoints", check=lambda n: n >= 2, check_doc=">= 2"),
+            "bounds": Param((-1.0, 1.0, 0.0, 2.0), "vector", "(xmin, xmax, ymin, ymax), m", length=4),
+            "speed": speed, "rate": rate, "seed": Param(0, "int", "waypoint seed")}
+
+
+def build_trajectory(config: Mapping[str, Any], owner: str = "the trajectory") -> Trajectory:
+    """A :class:`~mono_ssl.trajectories.Trajectory` from ``{type: circle | lawnmower | waypoints | random, ...}``."""
+    from .config import parse_params, where
+    from .errors import ConfigError
+
+    if not isinstance(config, Mapping):
+        raise ConfigError(f"{where(config)}: {owner} must be a mapping with a 'type' key, got {config!r}")
+    kind = config.get("type")
+    if kind not in TRAJECTORY_TYPES:
+        raise ConfigError(f"{where(config, 'type')}: key 'type' of {owner} must be one of "
+                          f"{', '.join(TRAJECTORY_TYPES)}; got {kind!r}")
+    p = parse_params(trajectory_params(kind), config, owner=f"{owner} ({kind})")
+    try:
+        if kind == "circle":
+            return circle(p["radius"], p["speed"], p["rate"], p["laps"], p["start"])
+        if kind == "lawnmower":
+            return lawnmower(p["width"], p["height"], p["lanes"], p["speed"], p["rate"], p["start"])
+        if kind == "waypoints":
+            try:
+                points = np.asarray(p["points"], dtype=float)
+            except (TypeError, ValueError):
+                raise ConfigError(f"{where(config, 'points')}: key 'points' of {owner} must be a list of "
+                                  f"[x, y] pairs, got {p['points']!r}") from None
+            return through_waypoints(points, p["speed"], p["rate"])
+        return random_waypoints(p["n"], p["bounds"], p["speed"], p["rate"], p["seed"])
+    except MeasurementError as exc:
+        raise ConfigError(f"{where(config)}: {owner}: {exc}") from None

@@ -152,7 +152,7 @@ def test_demo_bad_config(capsys, tmp_path, replace, fragments):
 
 def test_shipped_configs_parse_and_every_key_is_declared():
     from mono_ssl.cli.compare import parse_plan
-    from mono_ssl.cli.demo import backend_configs, frontend_configs, parse_demo, split_routes
+    from mono_ssl.scene import backend_configs, frontend_configs, parse_demo, split_routes
 
     toa = ["toa-ekf", "toa-ukf", "toa-isam2", "toa-batch"]
     for name, backends in (("demo", [*BACKENDS, "isam2-scale", *toa, "fused-ekf", "fused-isam2"]),
@@ -394,8 +394,8 @@ def test_localize_a_simulated_recording_with_the_toa_frontend(capsys, tmp_path):
 
 
 def test_an_uninitialised_backend_is_reported_as_such_without_error_figures():
-    from mono_ssl.cli.demo import results_table, score_traces
     from mono_ssl.pipeline import BackendTrace, RecordingResult, StreamReport, StreamStats
+    from mono_ssl.scene import results_table, score_traces
 
     waiting = BackendTrace("isam2", times=[1.0, 2.0], positions=[np.ones(2), np.ones(2)],
                            covariances=[np.eye(2), np.eye(2)], update_seconds=[1e-4, 1e-4],
@@ -410,3 +410,57 @@ def test_an_uninitialised_backend_is_reported_as_such_without_error_figures():
     table = results_table(scores, 0.5)
     row = next(line for line in table.splitlines() if line.startswith("isam2"))
     assert "not initialised" in row and "never" not in row and "1.00" not in row
+
+
+def test_simulate_writes_a_recording_and_poses_that_localize_reads(capsys, tmp_path):
+    import soundfile as sf
+
+    from mono_ssl import scene
+    from mono_ssl.io import read_poses
+
+    wav, poses = tmp_path / "rec" / "rec.wav", tmp_path / "rec" / "poses.csv"
+    code, out, _ = run_cli(capsys, "simulate", "--config", "demo_tiny", "--recording", str(wav), "--poses", str(poses))
+    assert code == 0
+    assert f"next: mono-ssl localize --audio {wav} --poses {poses}" in out
+    plan = scene.parse_demo(load_config(configs_dir() / "demo_tiny.yaml"), "demo_tiny")
+    expected = scene.simulate_plan(plan)
+    audio, fs = sf.read(str(wav), dtype="float64")
+    assert fs == expected.fs and audio.shape == expected.audio.shape
+    np.testing.assert_allclose(audio, expected.audio, atol=1e-7)  # float32 on disk
+    trajectory = read_poses(poses)
+    assert trajectory.times[0] == 0.0
+    np.testing.assert_allclose(trajectory.times, expected.trajectory.times - expected.trajectory.times[0])
+    np.testing.assert_allclose(trajectory.poses, expected.trajectory.poses)
+    cfg = write_config(tmp_path, "loc.yaml", LOCALIZE_CONFIG.replace("TRUTH", "[2.0, 2.5]").replace(
+        "audio: {channel: 1, start_time: 100.0}", "audio: {channel: 0, start_time: 0.0}").replace(
+        "backends: {ekf: ekf, isam2: isam2}", "backends: {ekf: ekf}"))
+    code, _, _ = run_cli(capsys, "localize", "--audio", str(wav), "--poses", str(poses), "--config", str(cfg),
+                         "--out", str(tmp_path / "out"))
+    assert code == 0
+    results = json.loads((tmp_path / "out" / "results.json").read_text())
+    assert results["backends"]["ekf"]["final_error_m"] < 0.1
+
+
+@pytest.mark.parametrize(
+    ("args", "message"),
+    [
+        (["--recording", "r.wav"], "a recording needs both --recording OUT.wav and --poses OUT.csv"),
+        (["--recording", "r.wav", "--poses", "p.csv", "--limit", "3"],
+         "--limit belong to data sets, not to --recording/--poses"),
+        (["--recording", ".", "--poses", "p.csv"], "--recording .: is a directory, not a file"),
+        (["--out", "x"], "give --config and --out for a data set, or --recording and --poses for a recording"),
+    ],
+)
+def test_simulate_bad_arguments(capsys, tmp_path, monkeypatch, args, message):
+    monkeypatch.chdir(tmp_path)
+    code, _, err = run_cli(capsys, "simulate", *args)
+    assert_one_line_error(code, err, "simulate", message)
+    assert not (tmp_path / "r.wav").exists() and not (tmp_path / "p.csv").exists()
+
+
+def test_demo_refuses_an_output_path_that_is_a_file_before_simulating(capsys, tmp_path):
+    target = tmp_path / "results.json"
+    target.write_text("{}")
+    code, out, err = run_cli(capsys, "demo", "--out", str(target))
+    assert_one_line_error(code, err, "demo", f"--out {target}: is a file, not a directory")
+    assert "simulating" not in out and target.read_text() == "{}"

@@ -38,18 +38,17 @@ def parse_plan(config: Mapping[str, Any], owner: str) -> dict[str, Any]:
     """Check a comparison config and return a plan of plain, picklable values."""
     from mono_ssl.config import Param, parse_params, section, where
     from mono_ssl.errors import ConfigError
-
-    from .demo import (
-        _params,
+    from mono_ssl.scene import (
         backend_configs,
-        build_trajectory,
         check_keys,
         frontend_configs,
         int_key,
         parse_section,
+        section_params,
         split_routes,
         vector_key,
     )
+    from mono_ssl.trajectories import build_trajectory
 
     check_keys(config, COMPARE_KEYS, owner)
     rooms_value = config.get("rooms")
@@ -59,7 +58,7 @@ def parse_plan(config: Mapping[str, Any], owner: str) -> dict[str, Any]:
     frame_origin = vector_key(config, "frame_origin", 3, (0.0, 0.0, 0.0), owner)
     rooms = []
     for i, r in enumerate(rooms_value):
-        p = parse_params(_params()["room"], r, owner=f"rooms[{i}]", ignore=())
+        p = parse_params(section_params()["room"], r, owner=f"rooms[{i}]", ignore=())
         rooms.append({"name": f"room{i}", **p, "frame_origin": p["frame_origin"] or frame_origin})
     sources_sec = section(config, "sources", owner)
     assert sources_sec is not None
@@ -156,7 +155,7 @@ def _frontend(cfg: Mapping[str, Any]) -> Any:
     if key not in _FRONTEND_CACHE:
         _FRONTEND_CACHE[key] = build_frontend(cfg)
         if "torch" in sys.modules:
-            # Per-segment work is too small to share between threads (see demo.limit_threads), and
+            # Per-segment work is too small to share between threads (see scene.limit_threads), and
             # workers already occupy the cores.
             sys.modules["torch"].set_num_threads(1)
     return _FRONTEND_CACHE[key]
@@ -167,9 +166,8 @@ def run_unit(plan: Mapping[str, Any], unit: tuple[int, str, str, int]) -> list[d
     import numpy as np
 
     from mono_ssl.pipeline import localize_recording
+    from mono_ssl.scene import build_backends, score_traces, simulate
     from mono_ssl.trajectories import Trajectory
-
-    from .demo import build_backends, score_traces, simulate
 
     r, s, t, seed = unit
     room = plan["rooms"][r]
