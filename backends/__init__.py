@@ -5,4 +5,7 @@ Build them by name with :func:`mono_ssl.build_backend`; this package never impor
 
 from .base import Backend
 
+#: Marks this as mono-ssl's package (see :func:`mono_ssl.registry.check_builtin_package`).
+MONO_SSL_PACKAGE = True
+
 __all__ = ["Backend"]

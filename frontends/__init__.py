@@ -5,4 +5,7 @@ Build them by name with :func:`mono_ssl.build_frontend`; this package never impo
 
 from .base import RangeFrontend, SegmentContext
 
+#: Marks this as mono-ssl's package (see :func:`mono_ssl.registry.check_builtin_package`).
+MONO_SSL_PACKAGE = True
+
 __all__ = ["RangeFrontend", "SegmentContext"]

@@ -4,6 +4,7 @@ Core API: the measurement types, the config loader and the registry. Heavy modul
 load only when a component that needs them is built.
 """
 
+from ._version import __version__
 from .config import ConfigMap, Param, load_config
 from .errors import (
     ConfigError,
@@ -15,8 +16,6 @@ from .errors import (
 )
 from .registry import build_backend, build_frontend, register
 from .types import PSEUDORANGE, RANGE, Estimate, RangeEstimate, RangeMeasurement, SegmentContext
-
-__version__ = "0.1.0"
 
 __all__ = [
     "ConfigError",
@@ -34,6 +33,7 @@ __all__ = [
     "SegmentContext",
     "UnknownLandmarkError",
     "UserError",
+    "__version__",
     "build_backend",
     "build_frontend",
     "load_config",

@@ -1,14 +1,20 @@
 """The one registry that maps a config's ``type:`` to a component class.
 
-Built-in components are listed here by import path so that naming one imports only its module
-(``backends`` never pulls in torch, ``frontends`` never pulls in gtsam). Other packages add
-components with :func:`register` (or the ``mono_ssl.backends`` / ``mono_ssl.frontends`` entry-point
-groups) without editing this file.
+Components come from the entry-point groups ``mono_ssl.backends`` and ``mono_ssl.frontends``: the
+built-in ones (``backends.ekf``, ``frontends.neural``, ...) are declared there in ``pyproject.toml``
+exactly as a third-party plug-in declares its own, so this module knows no component by name and naming
+one imports only its module (``backends`` never pulls in torch, ``frontends`` never pulls in gtsam).
+:func:`register` adds a class at run time (tests, notebooks) and wins over an entry point of the same name.
+
+The built-ins live in the top-level packages ``backends`` and ``frontends``. Another installed package of
+the same name would shadow them; :func:`lookup` detects that (each of ours carries the marker
+``MONO_SSL_PACKAGE``) and says which file took the name.
 """
 
 from __future__ import annotations
 
 import importlib
+import sys
 from collections.abc import Callable, Mapping
 from importlib import metadata
 from typing import Any, TypeVar
@@ -19,23 +25,11 @@ from .errors import ConfigError
 T = TypeVar("T")
 
 KINDS = ("backend", "frontend")
+#: The top-level packages that hold the built-in components; each defines ``MONO_SSL_PACKAGE = True``.
+BUILTIN_PACKAGES = ("backends", "frontends")
 
-_BUILTIN: dict[str, dict[str, str]] = {
-    "backend": {
-        "ekf": "backends.ekf:ExtendedKalmanBackend",
-        "ukf": "backends.ukf:UnscentedKalmanBackend",
-        "isam2": "backends.isam2:ISAM2Backend",
-        "batch": "backends.batch:BatchBackend",
-    },
-    "frontend": {
-        "oracle": "frontends.oracle:OracleFrontend",
-        "neural": "frontends.neural:NeuralFrontend",
-        "seldnet": "frontends.neural:SeldNetFrontend",
-        "toa": "frontends.toa:ToaFrontend",
-    },
-}
-_REGISTERED: dict[str, dict[str, Any]] = {kind: {} for kind in KINDS}
-_ENTRY_POINTS_LOADED: set[str] = set()
+_registered: dict[str, dict[str, Any]] = {kind: {} for kind in KINDS}
+_entry_points: dict[str, dict[str, metadata.EntryPoint]] = {}
 
 
 def register(kind: str, name: str) -> Callable[[T], T]:
@@ -44,39 +38,63 @@ def register(kind: str, name: str) -> Callable[[T], T]:
         raise ValueError(f"unknown component kind {kind!r}; kinds: {', '.join(KINDS)}")
 
     def decorate(cls: T) -> T:
-        _REGISTERED[kind][name] = cls
+        _registered[kind][name] = cls
         return cls
 
     return decorate
 
 
-def _load_entry_points(kind: str) -> None:
-    if kind in _ENTRY_POINTS_LOADED:
-        return
-    _ENTRY_POINTS_LOADED.add(kind)
-    for ep in metadata.entry_points(group=f"mono_ssl.{kind}s"):
-        _REGISTERED[kind].setdefault(ep.name, ep)
+def unregister(kind: str, name: str) -> None:
+    """Forget a class added with :func:`register` (entry points stay)."""
+    _registered[kind].pop(name, None)
+
+
+def _group(kind: str) -> dict[str, metadata.EntryPoint]:
+    if kind not in _entry_points:
+        _entry_points[kind] = {ep.name: ep for ep in metadata.entry_points(group=f"mono_ssl.{kind}s")}
+    return _entry_points[kind]
 
 
 def names(kind: str) -> list[str]:
     """Every registered name of ``kind``, sorted."""
-    _load_entry_points(kind)
-    return sorted(set(_BUILTIN[kind]) | set(_REGISTERED[kind]))
+    return sorted(set(_group(kind)) | set(_registered[kind]))
+
+
+def check_builtin_package(top: str) -> None:
+    """ConfigError if the import name ``top`` (one of :data:`BUILTIN_PACKAGES`) is not mono-ssl's package."""
+    try:
+        module = sys.modules.get(top) or importlib.import_module(top)
+    except ImportError as exc:
+        raise ConfigError(f"mono-ssl's package {top!r} cannot be imported ({exc}); reinstall mono-ssl "
+                          f"(pip install -e .)") from None
+    if not getattr(module, "MONO_SSL_PACKAGE", False):
+        raise ConfigError(f"the import name {top!r} belongs to another package ({getattr(module, '__file__', '?')}), "
+                          f"which hides mono-ssl's {top}; uninstall or rename that package, or put mono-ssl "
+                          f"ahead of it on sys.path")
+
+
+def _load(kind: str, name: str, ep: metadata.EntryPoint) -> Any:
+    top = ep.value.split(":")[0].split(".")[0]
+    if top in BUILTIN_PACKAGES:
+        check_builtin_package(top)
+    try:
+        return ep.load()
+    except (ImportError, AttributeError) as exc:
+        raise ConfigError(f"the {kind} type {name!r} ({ep.value}) cannot be loaded: {exc}") from None
 
 
 def lookup(kind: str, name: str) -> Any:
     """The class registered as ``name``; ConfigError listing the choices if there is none."""
-    _load_entry_points(kind)
-    target = _REGISTERED[kind].get(name)
-    if target is None and name in _BUILTIN[kind]:
-        module_name, attr = _BUILTIN[kind][name].split(":")
-        target = getattr(importlib.import_module(module_name), attr)
-        _REGISTERED[kind][name] = target
-    if isinstance(target, metadata.EntryPoint):
-        target = target.load()
-        _REGISTERED[kind][name] = target
+    target = _registered[kind].get(name)
+    if target is None and name in _group(kind):
+        target = _load(kind, name, _group(kind)[name])
+        _registered[kind][name] = target
     if target is None:
-        raise ConfigError(f"unknown {kind} type {name!r}; choices: {', '.join(names(kind))}")
+        choices = names(kind)
+        if not choices:
+            raise ConfigError(f"no {kind} types are registered: mono-ssl's entry points are missing; install it "
+                              f"(pip install -e .)")
+        raise ConfigError(f"unknown {kind} type {name!r}; choices: {', '.join(choices)}")
     return target
 
 

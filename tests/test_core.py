@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -10,7 +11,7 @@ import pytest
 from mono_ssl import ConfigError, Estimate, MeasurementError, RangeMeasurement, build_backend, load_config
 from mono_ssl.config import Param, parse_config_text, parse_params
 from mono_ssl.geometry import interpolate_poses, multilaterate, sensor_positions
-from mono_ssl.registry import _REGISTERED, Configurable, build, names, register
+from mono_ssl.registry import Configurable, build, names, register, unregister
 
 
 def test_measurement_sensor_position_rotates_offset():
@@ -135,5 +136,33 @@ def test_third_party_component_registers_without_core_edit():
         assert "constant_test" in names("backend")
         assert build("backend", {"type": "constant_test", "value": 4}).value == 4.0
     finally:
-        _REGISTERED["backend"].pop("constant_test")
+        unregister("backend", "constant_test")
     assert "constant_test" not in names("backend")
+
+
+def test_builtin_components_come_from_the_entry_point_groups():
+    from importlib import metadata
+
+    for kind, group in (("backend", "mono_ssl.backends"), ("frontend", "mono_ssl.frontends")):
+        declared = {ep.name for ep in metadata.entry_points(group=group)}
+        assert declared >= ({"ekf", "ukf", "isam2", "batch"} if kind == "backend" else
+                            {"oracle", "neural", "seldnet", "toa"})
+        assert set(names(kind)) >= declared
+    assert "\"backends." not in (Path(__file__).parents[1] / "mono_ssl" / "registry.py").read_text()
+
+
+def test_a_foreign_package_that_takes_the_name_backends_is_explained(monkeypatch):
+    import sys
+    import types
+
+    from mono_ssl.registry import check_builtin_package
+
+    check_builtin_package("backends")  # ours: no error
+    fake = types.ModuleType("backends")
+    fake.__file__ = "/elsewhere/site-packages/backends/__init__.py"
+    monkeypatch.setitem(sys.modules, "backends", fake)
+    with pytest.raises(ConfigError) as info:
+        check_builtin_package("backends")
+    assert str(info.value) == ("the import name 'backends' belongs to another package "
+                               "(/elsewhere/site-packages/backends/__init__.py), which hides mono-ssl's backends; "
+                               "uninstall or rename that package, or put mono-ssl ahead of it on sys.path")

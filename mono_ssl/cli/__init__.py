@@ -37,7 +37,7 @@ def _load(name: str):
 
 
 def build_parser() -> argparse.ArgumentParser:
-    from mono_ssl import __version__
+    from mono_ssl._version import __version__
 
     parser = argparse.ArgumentParser(
         prog="mono-ssl", description="Single-microphone sound-source localisation and range-only estimation."

@@ -94,7 +94,7 @@ def write_dataset(args: argparse.Namespace) -> int:
     import soundfile as sf
     from tqdm import tqdm
 
-    from mono_ssl import __version__
+    from mono_ssl._version import __version__
     from mono_ssl.errors import UserError
     from mono_ssl.sim.datasets import DistanceDataset, describe, load_dataset_spec
 
