@@ -52,6 +52,12 @@ def where(config: Mapping[str, Any], key: str | None = None) -> str:
     return "<config>"
 
 
+def owner_suffix(config: Mapping[str, Any], owner: str, word: str) -> str:
+    """``" <word> <owner>"`` for an error message, or ``""`` when :func:`where` already names ``owner`` (a
+    config file's path), so that a message names its file once."""
+    return "" if where(config).split(":")[0] == owner else f" {word} {owner}"
+
+
 def _make_loader(source: str) -> type:
     class Loader(yaml.SafeLoader):
         pass
@@ -105,7 +111,8 @@ class Param:
 
     ``kind`` is one of ``float``, ``int``, ``bool``, ``str``, ``vector`` (a list of ``length`` floats),
     ``matrix`` (``length`` x ``length`` floats), ``mapping`` or ``any``; ``choices`` restricts ``str``.
-    ``check`` is an optional predicate with ``check_doc`` describing it (e.g. "> 0").
+    ``check`` is an optional predicate with ``check_doc`` describing it (e.g. "> 0"). ``keywords`` are
+    strings accepted as they are in place of a value of ``kind`` (e.g. ``"auto"`` for a vector), unchecked.
     """
 
     default: Any = REQUIRED
@@ -116,6 +123,7 @@ class Param:
     check: Callable[[Any], bool] | None = None
     check_doc: str = ""
     nullable: bool = False
+    keywords: Sequence[str] = ()
 
     @property
     def required(self) -> bool:
@@ -136,11 +144,14 @@ def _type_name(value: Any) -> str:
 
 def _coerce(name: str, param: Param, value: Any, loc: str, owner: str) -> Any:
     def fail(expected: str) -> ConfigError:
-        return ConfigError(f"{loc}: key {name!r} of {owner} must be {expected}, got {value!r} "
+        alternatives = "".join(f" or {k!r}" for k in param.keywords)
+        return ConfigError(f"{loc}: key {name!r} of {owner} must be {expected}{alternatives}, got {value!r} "
                            f"({_type_name(value)})")
 
     if value is None and param.nullable:
         return None
+    if isinstance(value, str) and value in param.keywords:
+        return value
     kind = param.kind
     if kind == "float":
         if isinstance(value, bool) or not isinstance(value, (int, float)):
@@ -225,12 +236,12 @@ def section(config: Mapping[str, Any], key: str, owner: str, required: bool = Tr
     """Return the sub-mapping ``config[key]``, with a ConfigError if it is missing or not a mapping."""
     if key not in config:
         if required:
-            raise ConfigError(f"{where(config)}: missing required section {key!r} in {owner}")
+            raise ConfigError(f"{where(config)}: missing required section {key!r}{owner_suffix(config, owner, 'in')}")
         return None
     value = config[key]
     if not isinstance(value, Mapping):
-        raise ConfigError(f"{where(config, key)}: section {key!r} of {owner} must be a mapping, "
-                          f"got {_type_name(value)}")
+        raise ConfigError(f"{where(config, key)}: section {key!r}{owner_suffix(config, owner, 'of')} must be a "
+                          f"mapping, got {_type_name(value)}")
     return value
 
 

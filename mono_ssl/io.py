@@ -153,7 +153,8 @@ def read_wav(path: str | Path, channel: int = 0) -> tuple[np.ndarray, int]:
     try:
         data, fs = sf.read(str(path), dtype="float64", always_2d=True)
     except (sf.LibsndfileError, RuntimeError, TypeError) as exc:
-        raise MeasurementError(f"{path}: not a readable audio file ({exc})") from None
+        reason = getattr(exc, "error_string", None) or str(exc)  # libsndfile's own text, without the path
+        raise MeasurementError(f"{path}: not a readable audio file ({reason.rstrip('.')})") from None
     n_channels = data.shape[1]
     if isinstance(channel, bool) or not isinstance(channel, int) or not 0 <= channel < n_channels:
         raise ConfigError(f"audio channel {channel!r} does not exist in {path}: it has {n_channels} "

@@ -90,10 +90,11 @@ def section_params() -> dict[str, dict[str, Any]]:
 
 def parse_section(config: Mapping[str, Any], key: str, owner: str, required: bool = True) -> dict[str, Any]:
     """Section ``key`` of ``config`` checked against its declaration (defaults filled in)."""
-    from .config import parse_params, section
+    from .config import owner_suffix, parse_params, section
 
     sec = section(config, key, owner, required=required)
-    return parse_params(section_params()[key], sec if sec is not None else {}, owner=f"section {key!r} of {owner}",
+    return parse_params(section_params()[key], sec if sec is not None else {},
+                        owner=f"section {key!r}{owner_suffix(config, owner, 'of')}",
                         ignore=())
 
 
@@ -281,13 +282,13 @@ def stream_summary(result: Any, per_segment: Mapping[str, float]) -> str:
 
 def check_keys(config: Mapping[str, Any], allowed: Sequence[str], owner: str) -> None:
     """ConfigError for a top-level key not in ``allowed``."""
-    from .config import where
+    from .config import owner_suffix, where
     from .errors import ConfigError
 
     for key in config:
         if key not in allowed:
-            raise ConfigError(f"{where(config, key)}: unknown key {key!r} in {owner}; allowed keys: "
-                              f"{', '.join(sorted(allowed))}")
+            raise ConfigError(f"{where(config, key)}: unknown key {key!r}{owner_suffix(config, owner, 'in')}; "
+                              f"allowed keys: {', '.join(sorted(allowed))}")
 
 
 def int_key(config: Mapping[str, Any], key: str, default: int, owner: str) -> int:

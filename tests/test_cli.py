@@ -147,6 +147,7 @@ def test_demo_bad_config(capsys, tmp_path, replace, fragments):
     path = write_config(tmp_path, "demo.yaml", tiny_demo_text(**replace))
     code, _, err = run_cli(capsys, "demo", "--config", str(path), "--out", str(tmp_path / "out"))
     assert_one_line_error(code, err, "demo", *fragments)
+    assert err.count(str(path)) <= 1, err  # a message names its file once
     assert not (tmp_path / "out" / "results.json").exists()
 
 
@@ -275,6 +276,7 @@ def test_localize_bad_input(capsys, recording, change, fragments):
                            "--poses", str(recording / change.get("poses", "poses.csv")), "--config", str(cfg),
                            "--out", str(recording / "out"))
     assert_one_line_error(code, err, "localize", *fragments)
+    assert err.count(str(recording)) <= 1, err  # a path is named once
 
 
 # ----------------------------------------------------------------------------------------- compare
