@@ -243,12 +243,3 @@ def section(config: Mapping[str, Any], key: str, owner: str, required: bool = Tr
         raise ConfigError(f"{where(config, key)}: section {key!r}{owner_suffix(config, owner, 'of')} must be a "
                           f"mapping, got {_type_name(value)}")
     return value
-
-
-def describe_params(declared: Mapping[str, Param]) -> str:
-    """A plain-text table of declared parameters (name, default, doc), for ``--help`` style output."""
-    rows = []
-    for name, p in declared.items():
-        default = "required" if p.required else repr(p.default)
-        rows.append(f"  {name:<24} {default:<18} {p.doc}")
-    return "\n".join(rows)
