@@ -1,11 +1,11 @@
-"""Where shipped configs live, in a source checkout or an installed package."""
+"""Where shipped configs live (in a source checkout or an installed package), and output directories."""
 
 from __future__ import annotations
 
 import sys
 from pathlib import Path
 
-from .errors import ConfigError
+from .errors import ConfigError, UserError
 
 _CANDIDATES = (
     Path(__file__).resolve().parent.parent / "configs",  # source checkout / editable install
@@ -51,3 +51,21 @@ def resolve_backend_config(name: str) -> dict | None:
         if name.endswith((".yaml", ".yml")):
             raise
     return {"type": name} if name in names("backend") else None
+
+
+def prepare_output_dir(out_dir: str | Path, flag: str = "--out") -> Path:
+    """``out_dir`` as a directory that exists and can be written, created if need be; a
+    :class:`~mono_ssl.errors.UserError` naming ``flag`` when it is a file or cannot be created or written.
+    Called before any heavy work, so that a bad output path is reported at once."""
+    import os
+
+    path = Path(out_dir)
+    if path.exists() and not path.is_dir():
+        raise UserError(f"{flag} {path}: is a file, not a directory")
+    try:
+        path.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise UserError(f"{flag} {path}: cannot create the directory ({exc.strerror})") from None
+    if not os.access(path, os.W_OK | os.X_OK):
+        raise UserError(f"{flag} {path}: the directory is not writable")
+    return path

@@ -303,22 +303,19 @@ def run(args: argparse.Namespace) -> int:
     from mono_ssl import plots
     from mono_ssl.config import load_config
     from mono_ssl.errors import UserError
-    from mono_ssl.paths import find_config
+    from mono_ssl.paths import find_config, prepare_output_dir
     from mono_ssl.registry import build_backend
 
     if args.workers < 1:
         raise UserError(f"--workers must be >= 1, got {args.workers}")
     if args.limit is not None and args.limit < 1:
         raise UserError(f"--limit must be >= 1, got {args.limit}")
+    prepare_output_dir(args.out)
     path = find_config(args.config)
     plan = parse_plan(load_config(path), str(path))
     for cfg in plan["backends"].values():  # fail on a bad backend config now, not in a worker
         build_backend(cfg)
     out_dir = Path(args.out)
-    try:
-        out_dir.mkdir(parents=True, exist_ok=True)
-    except OSError as exc:
-        raise UserError(f"cannot create the output directory {out_dir}: {exc.strerror}") from None
     todo = units(plan)[: args.limit] if args.limit else units(plan)
     print(f"{len(todo)} recordings x {len(plan['windows'])} windows x {len(plan['backends'])} backends = "
           f"{len(todo) * len(plan['windows']) * len(plan['backends'])} runs on {args.workers} worker(s)", flush=True)

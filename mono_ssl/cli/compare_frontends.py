@@ -20,7 +20,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 def run(args: argparse.Namespace) -> int:
     from pathlib import Path
 
-    from mono_ssl.paths import find_config
+    from mono_ssl.paths import find_config, prepare_output_dir
     from mono_ssl.training import (
         load_train_config,
         network_cost,
@@ -32,7 +32,7 @@ def run(args: argparse.Namespace) -> int:
 
     path = find_config(args.config, "train")
     base = load_train_config(path)
-    out = Path(args.out) if args.out else Path("runs") / f"compare-{path.stem}"
+    out = prepare_output_dir(args.out if args.out else Path("runs") / f"compare-{path.stem}")
     rows = []
     for name in MODELS:
         cfg = dict(base, model=name, model_args=base["model_args"] if name == base["model"] else {})

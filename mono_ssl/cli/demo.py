@@ -33,11 +33,11 @@ def run(args: argparse.Namespace) -> int:
     from mono_ssl import scene
     from mono_ssl.config import load_config
     from mono_ssl.geometry import sensor_positions
-    from mono_ssl.paths import find_config
+    from mono_ssl.paths import find_config, prepare_output_dir
     from mono_ssl.pipeline import localize_recording
 
     tic = time.perf_counter()
-    out_dir = scene.prepare_output_dir(args.out)
+    out_dir = prepare_output_dir(args.out)
     path = find_config(args.config)
     plan = scene.parse_demo(load_config(path), str(path))
     backend_cfgs = scene.select_backends(plan["backends"], args.backends)
@@ -69,14 +69,14 @@ def run(args: argparse.Namespace) -> int:
     payload = scene.demo_payload(plan, path, frontends, result, per_segment,
                                  {"setup_s": setup_s, "simulation_s": sim_s, "localisation_s": loop_s})
     robot_xy = sensor_positions(recording.trajectory.poses, plan["microphone"]["offset"])
-    scene.write_outputs(out_dir, result, scores, payload, robot_xy, truth, radius,
-                        title=f"demo: T60 {room['rt60']} s, window {pipe['window']} s, "
-                              f"front-ends {', '.join(frontends)}")
+    written = scene.write_outputs(out_dir, result, scores, payload, robot_xy, truth, radius,
+                                  title=f"demo: T60 {room['rt60']} s, window {pipe['window']} s, "
+                                        f"front-ends {', '.join(frontends)}")
     print(scene.stream_summary(result, per_segment))
     print(scene.results_table(scores, radius))
     for name, row in scores.items():
         if row["failures"]:
             print(f"note: {name} raised on {row['failures']} measurements (skipped); last: {row['last_error']}")
     print(f"simulation {sim_s:.1f} s, localisation {loop_s:.1f} s for {result.audio_seconds:.1f} s of audio; "
-          f"wrote {out_dir / 'results.json'}, estimates.csv, trajectory.png, error_vs_time.png")
+          f"{scene.wrote_line(written)}")
     return 0

@@ -26,12 +26,12 @@ def run(args: argparse.Namespace) -> int:
     import os
     from pathlib import Path
 
-    from mono_ssl.paths import find_config
+    from mono_ssl.paths import find_config, prepare_output_dir
     from mono_ssl.training import load_train_config, ship_model, train
 
     path = find_config(args.config, "train")
     cfg = load_train_config(path)
-    out = Path(args.out) if args.out else Path("runs") / path.stem
+    out = prepare_output_dir(args.out if args.out else Path("runs") / path.stem)
     result = train(cfg, out, resume=args.resume, device=args.device, epochs=args.epochs,
                    progress=not args.quiet, finalize_after=not args.no_finalize)
     if int(os.environ.get("RANK", "0")) != 0:  # under torchrun only the first process reports and ships
