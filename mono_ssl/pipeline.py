@@ -347,13 +347,39 @@ class RangeStream:
             del self._poses[:i]
 
 
+def _piece_bounds(pieces: Sequence[tuple[int, float]], n_samples: int, fs: int) -> list[tuple[int, int, float]]:
+    """``(first sample, end sample, start time)`` of each piece of a recording with gaps (see :func:`replay`)."""
+    try:
+        firsts = [int(first) for first, _ in pieces]
+        starts = [finite_float("piece start time", start) for _, start in pieces]
+    except (TypeError, ValueError):
+        raise MeasurementError(f"pieces must be (first sample index, start time s) pairs, got {pieces!r}") from None
+    if not firsts or firsts[0] != 0 or any(b <= a for a, b in zip(firsts, firsts[1:])) \
+            or firsts[-1] >= max(n_samples, 1):
+        raise MeasurementError(f"pieces must start at sample 0, then at increasing indices below the {n_samples} "
+                               f"samples; got first samples {firsts}")
+    for k in range(1, len(firsts)):
+        previous_end = starts[k - 1] + (firsts[k] - firsts[k - 1]) / fs
+        if starts[k] < previous_end:
+            raise MeasurementError(f"piece {k} starts at t={starts[k]:.6f} s, before the previous piece ends "
+                                   f"(t={previous_end:.6f} s)")
+    return list(zip(firsts, firsts[1:] + [n_samples], starts))
+
+
 def replay(stream: RangeStream | OnlineLocalizer | MultiStream, audio: np.ndarray, pose_times: np.ndarray,
-           poses: np.ndarray, start_time: float = 0.0, chunk_seconds: float | None = None) -> Iterator[Any]:
+           poses: np.ndarray, start_time: float = 0.0, chunk_seconds: float | None = None,
+           pieces: Sequence[tuple[int, float]] | None = None) -> Iterator[Any]:
     """Feed a whole recording to ``stream`` as a live system would, yielding what it returns.
 
     The audio (mono, at the stream's rate, first sample at ``start_time`` s) goes in chunks of
     ``chunk_seconds`` (default: the hop); before each chunk, every pose stamped up to that chunk's end
     is fed. Remaining poses are fed at the end; the stream is not closed.
+
+    ``pieces`` describes a recording with gaps: ``audio`` then holds only the recorded samples, and
+    ``pieces`` the ``(first sample index, start time s)`` of each contiguous piece, the first at index 0,
+    each starting no earlier than the previous one ends (``start_time`` is then unused). Sample ``n`` of
+    the piece starting at index ``i`` and time ``t`` is at ``t + (n - i) / fs``. A piece's chunks never
+    straddle its end, so a stream whose ``time_tolerance`` is 0 restarts its buffer at every gap.
     """
     audio = np.asarray(audio, dtype=float)
     pose_times = np.asarray(pose_times, dtype=float)
@@ -362,14 +388,16 @@ def replay(stream: RangeStream | OnlineLocalizer | MultiStream, audio: np.ndarra
         raise MeasurementError(f"poses must have shape ({len(pose_times)}, 3) to match pose_times, got {poses.shape}")
     fs = stream.fs
     n = max(1, int(round((chunk_seconds if chunk_seconds is not None else stream.hop) * fs)))
+    bounds = [(0, len(audio), start_time)] if pieces is None else _piece_bounds(pieces, len(audio), fs)
     k = 0
-    for i0 in range(0, len(audio), n):
-        chunk = audio[i0:i0 + n]
-        chunk_end = start_time + (i0 + len(chunk)) / fs
-        while k < len(pose_times) and pose_times[k] <= chunk_end:
-            yield from stream.feed_pose(pose_times[k], poses[k])
-            k += 1
-        yield from stream.feed_audio(chunk, start_time + i0 / fs)
+    for first, end, piece_start in bounds:
+        for i0 in range(first, end, n):
+            chunk = audio[i0:min(i0 + n, end)]
+            chunk_end = piece_start + (i0 - first + len(chunk)) / fs
+            while k < len(pose_times) and pose_times[k] <= chunk_end:
+                yield from stream.feed_pose(pose_times[k], poses[k])
+                k += 1
+            yield from stream.feed_audio(chunk, piece_start + (i0 - first) / fs)
     while k < len(pose_times):
         yield from stream.feed_pose(pose_times[k], poses[k])
         k += 1
@@ -462,14 +490,16 @@ class OnlineLocalizer:
 @dataclass
 class BackendTrace:
     """One backend's run: estimate ``times`` (s), ``positions`` (N, 2) m, ``covariances`` (N, 2, 2) m²,
-    wall time of each ``update`` (s), the failures (measurements it raised on, skipped), the front-ends
-    whose measurements it took (``frontends``) and the last estimate's ``final_info``."""
+    wall time of each ``update`` (s), whether each estimate came from measurements (``initialised``;
+    False while a backend still reports its prior), the failures (measurements it raised on, skipped), the
+    front-ends whose measurements it took (``frontends``) and the last estimate's ``final_info``."""
 
     name: str
     times: list[float] = field(default_factory=list)
     positions: list[np.ndarray] = field(default_factory=list)
     covariances: list[np.ndarray] = field(default_factory=list)
     update_seconds: list[float] = field(default_factory=list)
+    initialised: list[bool] = field(default_factory=list)
     failures: int = 0
     last_error: str | None = None
     final_info: dict[str, Any] = field(default_factory=dict)
@@ -480,6 +510,13 @@ class BackendTrace:
         n = len(self.times)
         return (np.asarray(self.times, dtype=float), np.asarray(self.positions, dtype=float).reshape(n, 2),
                 np.asarray(self.covariances, dtype=float).reshape(n, 2, 2))
+
+    def first_initialised(self) -> int | None:
+        """Index of the first estimate made from measurements rather than the prior; None if there is none
+        (a trace without the ``initialised`` flags counts every estimate)."""
+        if len(self.initialised) != len(self.times):
+            return 0 if self.times else None
+        return next((i for i, ok in enumerate(self.initialised) if ok), None)
 
 
 @dataclass
@@ -534,14 +571,17 @@ def localize_recording(frontend: Any, backends: Mapping[str, Any], audio: np.nda
                        pose_times: np.ndarray, poses: np.ndarray, window: float = 0.2, hop: float = 0.1,
                        sensor_offset: Sequence[float] = (0.0, 0.0), landmark: LandmarkId = 0,
                        start_time: float = 0.0, chunk_seconds: float | None = None,
-                       routes: Mapping[str, Sequence[str]] | None = None) -> RecordingResult:
+                       routes: Mapping[str, Sequence[str]] | None = None,
+                       pieces: Sequence[tuple[int, float]] | None = None) -> RecordingResult:
     """Run the front-end(s) once over a recording, online, and feed every backend its measurements.
 
     ``frontend`` is one front-end or a mapping label -> front-end (several run side by side on the same
     segments); ``routes`` maps a backend label to the front-end labels whose measurements it takes (a
     backend not named takes every front-end's). The backends see their measurement sequences side by
     side, as each would online; a backend that raises a mono-ssl error on a measurement keeps its state,
-    the failure is counted in its trace and the run goes on.
+    the failure is counted in its trace and the run goes on. ``pieces`` places a recording with gaps
+    (see :func:`replay`); the streams then take every piece boundary with a positive gap as a gap (time
+    tolerance 0, as the pieces' times are exact), so no segment spans missing audio.
     """
     frontends = dict(frontend) if isinstance(frontend, Mapping) else {DEFAULT_FRONTEND: frontend}
     routes = dict(routes or {})
@@ -551,13 +591,16 @@ def localize_recording(frontend: Any, backends: Mapping[str, Any], audio: np.nda
             raise MeasurementError(f"route of backend {name!r}: {list(wanted)!r} must name one or more of the "
                                    f"front-ends {', '.join(map(repr, frontends))}, for a backend in the run")
     takes = {name: tuple(routes.get(name, tuple(frontends))) for name in backends}
-    stream = MultiStream(frontends, fs=fs, window=window, hop=hop, sensor_offset=sensor_offset, landmark=landmark)
+    exact = {} if pieces is None else {"time_tolerance": 0.0}
+    stream = MultiStream(frontends, fs=fs, window=window, hop=hop, sensor_offset=sensor_offset, landmark=landmark,
+                         **exact)
     traces = {name: BackendTrace(name, frontends=takes[name]) for name in backends}
     listeners = {label: [(name, backends[name], traces[name]) for name in backends if label in takes[name]]
                  for label in frontends}
     measurements: list[RangeMeasurement] = []
     sources: list[str] = []
-    for label, m in replay(stream, audio, pose_times, poses, start_time=start_time, chunk_seconds=chunk_seconds):
+    for label, m in replay(stream, audio, pose_times, poses, start_time=start_time, chunk_seconds=chunk_seconds,
+                             pieces=pieces):
         measurements.append(m)
         sources.append(label)
         for _, backend, trace in listeners[label]:
@@ -572,6 +615,7 @@ def localize_recording(frontend: Any, backends: Mapping[str, Any], audio: np.nda
             trace.times.append(est.time)
             trace.positions.append(np.array(est.position))
             trace.covariances.append(np.array(est.covariance))
+            trace.initialised.append(bool(est.info.get("initialised", True)))
             trace.final_info = dict(est.info)
     reports = stream.close()
     return RecordingResult(traces, measurements, next(iter(reports.values())), len(audio) / fs, reports, sources)

@@ -403,38 +403,19 @@ def results_table(scores: Mapping[str, Mapping[str, Any]], radius: float, with_t
     return "\n".join(lines)
 
 
-OUTPUT_FILES = ("results.json", "estimates.csv", "trajectory.png", "error_vs_time.png")
-
-
-def prepare_output_dir(out_dir: str | Path, flag: str = "--out") -> Path:
-    """``out_dir`` as a directory that exists and can be written, created if need be; a
-    :class:`~mono_ssl.errors.UserError` naming ``flag`` when it is a file or cannot be created or written.
-    Called before any heavy work, so that a bad output path is reported at once."""
-    import os
-
-    from .errors import UserError
-
-    path = Path(out_dir)
-    if path.exists() and not path.is_dir():
-        raise UserError(f"{flag} {path}: is a file, not a directory")
-    try:
-        path.mkdir(parents=True, exist_ok=True)
-    except OSError as exc:
-        raise UserError(f"{flag} {path}: cannot create the directory ({exc.strerror})") from None
-    if not os.access(path, os.W_OK | os.X_OK):
-        raise UserError(f"{flag} {path}: the directory is not writable")
-    return path
-
 
 def write_outputs(out_dir: Path, result: Any, scores: Mapping[str, Any], payload: dict[str, Any],
-                  robot_xy: Any, truth: Sequence[float] | None, radius: float, title: str) -> None:
-    """``results.json``, ``estimates.csv`` and the plots (error-vs-time only with truth)."""
+                  robot_xy: Any, truth: Sequence[float] | None, radius: float, title: str) -> list[Path]:
+    """Write ``results.json``, ``estimates.csv`` and the plots (error-vs-time only with truth) into
+    ``out_dir``; returns the paths written. The plots draw each backend from its first estimate made from
+    measurements, and leave out a backend still at its prior."""
     import csv
     import json
 
     import numpy as np
 
     from . import plots
+    from .paths import prepare_output_dir
     from .scoring import errors_over_time
 
     prepare_output_dir(out_dir)
@@ -452,19 +433,39 @@ def write_outputs(out_dir: Path, result: Any, scores: Mapping[str, Any], payload
                 row = [name, f"{times[i]:.4f}", f"{pos[i, 0]:.5f}", f"{pos[i, 1]:.5f}", f"{cov[i, 0, 0]:.6g}",
                        f"{cov[i, 0, 1]:.6g}", f"{cov[i, 1, 1]:.6g}"]
                 writer.writerow(row + ([f"{err[i]:.5f}"] if err is not None else []))
+    finals, tracks, series = plot_inputs(result, scores, truth)
+    written = [out_dir / "results.json", out_dir / "estimates.csv",
+               plots.plot_trajectory(out_dir / "trajectory.png", np.asarray(robot_xy), finals, truth=truth,
+                                     tracks=tracks, title=title)]
+    if truth is not None:
+        written.append(plots.plot_error_vs_time(out_dir / "error_vs_time.png", series, radius=radius))
+    return written
+
+
+def wrote_line(paths: Sequence[Path]) -> str:
+    """``wrote DIR/first, second, ...``: the files an output directory received, the first with its path."""
+    first, *rest = paths
+    return "wrote " + ", ".join([str(first), *(p.name for p in rest)])
+
+
+def plot_inputs(result: Any, scores: Mapping[str, Any], truth: Sequence[float] | None
+                ) -> tuple[dict[str, tuple[Any, Any]], dict[str, Any], dict[str, tuple[Any, Any]]]:
+    """What the plots draw per backend: the final ``(position, covariance)``, the track of positions and,
+    with truth, ``(times, errors)``, each from the first estimate made from measurements; a backend still
+    at its prior is left out."""
+    from .scoring import errors_over_time
+
     finals, tracks, series = {}, {}, {}
     for name, trace in result.traces.items():
         times, pos, cov = trace.arrays()
-        if len(times) == 0:
+        first = trace.first_initialised()
+        if first is None or not scores[name].get("initialised", True):
             continue
         finals[name] = (pos[-1], cov[-1])
-        tracks[name] = pos
+        tracks[name] = pos[first:]
         if truth is not None:
-            series[name] = (times, errors_over_time(pos, truth))
-    plots.plot_trajectory(out_dir / "trajectory.png", np.asarray(robot_xy), finals, truth=truth, tracks=tracks,
-                          title=title)
-    if truth is not None:
-        plots.plot_error_vs_time(out_dir / "error_vs_time.png", series, radius=radius)
+            series[name] = (times[first:], errors_over_time(pos[first:], truth))
+    return finals, tracks, series
 
 
 def json_default(value: Any) -> Any:

@@ -466,3 +466,36 @@ def test_demo_refuses_an_output_path_that_is_a_file_before_simulating(capsys, tm
     code, out, err = run_cli(capsys, "demo", "--out", str(target))
     assert_one_line_error(code, err, "demo", f"--out {target}: is a file, not a directory")
     assert "simulating" not in out and target.read_text() == "{}"
+
+
+def test_demo_backend_is_repeatable_and_the_wrote_line_names_every_file(capsys, tmp_path):
+    code, out, _ = run_cli(capsys, "demo", "--config", "demo_tiny", "--out", str(tmp_path), "--backend", "ekf",
+                           "--backend", "isam2")
+    assert code == 0
+    assert list(json.loads((tmp_path / "results.json").read_text())["backends"]) == ["ekf", "isam2"]
+    wrote = out.strip().splitlines()[-1].split("wrote ", 1)[1].split(", ")
+    assert wrote[0] == str(tmp_path / "results.json")
+    assert sorted(Path(name).name for name in wrote) == sorted(p.name for p in tmp_path.iterdir())
+
+
+@pytest.mark.parametrize(
+    ("args", "message"),
+    [
+        (["--audio", "missing.wav", "--poses", "poses.csv"], "audio file not found: missing.wav"),
+        (["--audio", "rec.wav", "--poses", "backwards.csv"],
+         "backwards.csv:4: pose times must increase strictly; time 0.5 after 1.0 on line 3"),
+        (["--audio", "rec.wav", "--poses", "poses.csv", "--threads", "0"], "--threads must be >= 1, got 0"),
+        (["--audio", "rec.wav", "--poses", "poses.csv", "--out", "rec.wav"], "--out rec.wav: is a file, not a "
+                                                                              "directory"),
+    ],
+)
+def test_localize_reports_bad_input_before_building_the_neural_frontend(recording, args, message):
+    # The shipped localize.yaml runs the neural front-end, whose construction loads torch: a bad input
+    # must be reported before that.
+    (recording / "backwards.csv").write_text("time,x,y,theta\n0,0,0,0\n1,0,0,0\n0.5,0,0,0\n")
+    script = ("import sys; from mono_ssl.cli import main; code = main(sys.argv[1:]); "
+              "print('torch' in sys.modules, code)")
+    proc = subprocess.run([sys.executable, "-c", script, "localize", *args], cwd=recording, capture_output=True,
+                          text=True, timeout=120)
+    assert proc.stdout.split() == ["False", "1"], proc.stdout + proc.stderr
+    assert proc.stderr.strip() == f"mono-ssl localize: error: {message}"
