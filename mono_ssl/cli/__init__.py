@@ -2,7 +2,8 @@
 
 Each sub-command lives in its own module exposing ``add_arguments(parser)`` and ``run(args) -> int``;
 those modules import only argparse at top level, so ``--help`` answers instantly. A
-:class:`~mono_ssl.errors.MonoSSLError` raised by a command is printed as one line, exit code 1.
+:class:`~mono_ssl.errors.MonoSSLError` raised by a command is printed as one line, exit code 1. Without
+a command, ``mono-ssl`` prints its help (the commands) and exits with code 2.
 """
 
 from __future__ import annotations
@@ -16,7 +17,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "demo": ("mono_ssl.cli.demo", "simulate the paper's experiment and localise the source with every backend"),
     "localize": ("mono_ssl.cli.localize", "localise a source from a real recording and robot poses"),
     "compare": ("mono_ssl.cli.compare", "Monte-Carlo comparison of backends and window lengths"),
-    "simulate": ("mono_ssl.cli.simulate", "write simulated distance-estimation samples (WAV + labels)"),
+    "simulate": ("mono_ssl.cli.simulate", "write a simulated recording + poses, or data-set samples (WAV + labels)"),
     "train": ("mono_ssl.cli.train", "train a neural range front-end"),
     "evaluate": ("mono_ssl.cli.evaluate", "evaluate a trained front-end on a simulated test split"),
     "model-info": ("mono_ssl.cli.model_info", "print a model's parameter count and MACs"),
@@ -24,6 +25,20 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "compare-frontends": ("mono_ssl.cli.compare_frontends", "train and compare the neural and SeldNet front-ends"),
     "example": ("mono_ssl.cli.example", "a short range-only localisation example (no audio)"),
 }
+
+
+#: Longest ``--seconds`` segment that ``model-info`` and ``export`` accept (s).
+MAX_SECONDS = 60.0
+
+
+def check_segment_seconds(seconds: float) -> None:
+    """UserError unless ``seconds`` (a command's ``--seconds``) lies between one 512-sample STFT frame at
+    16 kHz and :data:`MAX_SECONDS` (NaN and infinity are refused)."""
+    from mono_ssl.errors import UserError
+
+    if not 512 <= seconds * 16000 <= MAX_SECONDS * 16000:
+        raise UserError(f"--seconds must be from 0.032 s (one 512-sample STFT frame) to {MAX_SECONDS:g} s, "
+                        f"got {seconds}")
 
 
 def _load(name: str):
@@ -40,7 +55,8 @@ def build_parser() -> argparse.ArgumentParser:
     from mono_ssl._version import __version__
 
     parser = argparse.ArgumentParser(
-        prog="mono-ssl", description="Single-microphone sound-source localisation and range-only estimation."
+        prog="mono-ssl", description="Single-microphone sound-source localisation and range-only estimation.",
+        epilog="Run 'mono-ssl COMMAND --help' for the options of a command.",
     )
     parser.add_argument("--version", action="version", version=f"mono-ssl {__version__}")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")

@@ -19,24 +19,56 @@ exporter cannot decompose their GRU when the batch or length is symbolic.
 from __future__ import annotations
 
 import argparse
+import os
 from pathlib import Path
 from typing import Any
+
+#: ``--out`` DIRECTORY writes ``<checkpoint stem><suffix>`` into it.
+SUFFIXES = {"torchscript": ".torchscript.pt", "onnx": ".onnx"}
+#: Largest difference (m) between the written file's output and the model's that is accepted.
+TOLERANCE = 1e-4
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--format", choices=("torchscript", "onnx"), required=True, help="output format")
     parser.add_argument("--checkpoint", metavar="PATH",
                         help="checkpoint to export (default: the shipped Filter-Attention model)")
-    parser.add_argument("--out", required=True, metavar="FILE", help="output file (.pt for TorchScript, .onnx)")
+    parser.add_argument("--out", required=True, metavar="PATH",
+                        help="output file (.pt for TorchScript, .onnx), or a directory (an existing one, or a path "
+                             "ending in /) to write <checkpoint name>.torchscript.pt or <checkpoint name>.onnx into")
     parser.add_argument("--seconds", type=float, default=0.2,
                         help="segment length (s) of the checks' example; SeldNet's ONNX graph takes exactly this")
 
 
-def export_module(model: Any, fmt: str, out: Path, seconds: float = 0.2) -> Path:
-    """Write ``model`` (eval mode) to ``out`` as ``torchscript`` or ``onnx``; returns ``out``.
+def output_file(out: str | Path, fmt: str, checkpoint: Path) -> Path:
+    """The file that ``--out out`` names for exporting ``checkpoint`` as ``fmt``.
 
-    UserError when the ONNX packages are missing; the TorchScript file is checked by reloading it
-    and comparing its output on a random segment.
+    An existing directory, or a path ending in a separator, gets ``<checkpoint stem><SUFFIXES[fmt]>``
+    inside it; any other path is the file itself. UserError when that file is a directory or is the
+    checkpoint itself.
+    """
+    from mono_ssl.errors import UserError
+
+    text = str(out)
+    path = Path(text)
+    if path.is_dir() or text.endswith(("/", os.sep)):
+        path = path / f"{checkpoint.stem}{SUFFIXES[fmt]}"
+    if path.is_dir():
+        raise UserError(f"--out {path} is a directory, not a file name")
+    if path.resolve() == checkpoint.resolve():
+        raise UserError(f"--out {path} is the checkpoint being exported; choose another file name")
+    return path
+
+
+def export_module(model: Any, fmt: str, out: Path, seconds: float = 0.2) -> Path:
+    """Write ``model`` (eval mode) to the file ``out`` as ``torchscript`` or ``onnx``; returns ``out``.
+
+    The export goes to a hidden temporary file beside ``out`` and is renamed to ``out`` only once it
+    matches the model within :data:`TOLERANCE` m (the TorchScript file reloaded and run on two batch
+    sizes and lengths, the ONNX graph run by onnxruntime). On any failure neither ``out`` is written
+    nor the temporary file left behind. UserError when ``out`` is a directory or its folder cannot be
+    made, when the ONNX packages are missing, when the exporter fails, or when the file's outputs
+    differ from the model's.
     """
     import warnings
 
@@ -44,25 +76,66 @@ def export_module(model: Any, fmt: str, out: Path, seconds: float = 0.2) -> Path
 
     from mono_ssl.errors import UserError
 
+    out = Path(out)
+    if out.is_dir():
+        raise UserError(f"cannot write {out}: it is a directory")
+    existing = next((folder for folder in (out.parent, *out.parent.parents) if folder.exists()), Path())
+    if not existing.is_dir():
+        raise UserError(f"cannot write {out}: {existing} is a file, not a directory")
+    try:
+        out.parent.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise UserError(f"cannot make the folder {out.parent}: {exc.strerror}") from None
     # torch 2.13 marks torch.jit as deprecated; TorchScript still loads in C++ (libtorch) on a robot.
     warnings.filterwarnings("ignore", category=DeprecationWarning, module=r"torch\.jit")
     model = model.eval()
     example = torch.randn(1, int(round(seconds * 16000)), generator=torch.Generator().manual_seed(0))
-    out.parent.mkdir(parents=True, exist_ok=True)
     tmp = out.with_name(f".{out.name}.tmp")  # checked before it becomes ``out``
-    if fmt == "torchscript":
+    try:
+        if fmt == "torchscript":
+            delta, what = _write_torchscript(model, example, tmp), "the TorchScript module"
+        else:
+            delta, what = _write_onnx(model, example, tmp), "the ONNX graph under onnxruntime"
+        if not delta < TOLERANCE:
+            raise UserError(f"{what} differs from the model by {delta:.3g} m; not written")
         try:
-            scripted = torch.jit.script(model)
-        except RuntimeError as exc:
-            first = str(exc).strip().splitlines()[0]
-            raise UserError(f"TorchScript cannot compile {type(model).__name__}: {first}") from None
-        torch.jit.save(scripted, str(tmp))
-        reloaded = torch.jit.load(str(tmp))
-        other = torch.randn(3, example.shape[-1] + 1000, generator=torch.Generator().manual_seed(1))
-        with torch.no_grad():
-            delta = max(float((reloaded(a) - model(a)).abs().max()) for a in (example, other))
-        return _keep_if_equal(tmp, out, delta, "the TorchScript module")
+            tmp.replace(out)
+        except OSError as exc:
+            raise UserError(f"cannot write {out}: {exc.strerror}") from None
+    finally:
+        tmp.unlink(missing_ok=True)
+    return out
+
+
+def _write_torchscript(model: Any, example: Any, tmp: Path) -> float:
+    """Script ``model`` into ``tmp``; the largest difference (m) of the reloaded file from the model on
+    ``example`` and on another batch size and length."""
+    import torch
+
+    from mono_ssl.errors import UserError
+
+    try:
+        scripted = torch.jit.script(model)
+    except RuntimeError as exc:
+        first = str(exc).strip().splitlines()[0]
+        raise UserError(f"TorchScript cannot compile {type(model).__name__}: {first}") from None
+    torch.jit.save(scripted, str(tmp))
+    reloaded = torch.jit.load(str(tmp))
+    other = torch.randn(3, example.shape[-1] + 1000, generator=torch.Generator().manual_seed(1))
+    with torch.no_grad():
+        return max(float((reloaded(a) - model(a)).abs().max()) for a in (example, other))
+
+
+def _write_onnx(model: Any, example: Any, tmp: Path) -> float:
+    """Export ``model`` as an ONNX graph into ``tmp``; the largest difference (m) of the graph under
+    onnxruntime from the model (a symbolic graph also at another batch size and length)."""
+    import warnings
+
+    import numpy as np
+    import torch
+
     from frontends.fused import AudioBody, FusedFilterAttentionNet
+    from mono_ssl.errors import UserError
 
     symbolic = isinstance(model, FusedFilterAttentionNet)
     needed = [("onnx", "pip install onnx"), ("onnxruntime", "pip install onnxruntime")]
@@ -74,7 +147,6 @@ def export_module(model: Any, fmt: str, out: Path, seconds: float = 0.2) -> Path
         except ModuleNotFoundError:
             raise UserError(f"ONNX export of this model needs the {package!r} package, which is not installed: "
                             f"{install} (or use --format torchscript)") from None
-    import numpy as np
     import onnxruntime
 
     from frontends.onnxrt import export_audio_graph
@@ -88,7 +160,6 @@ def export_module(model: Any, fmt: str, out: Path, seconds: float = 0.2) -> Path
                 torch.onnx.export(model, (example,), str(tmp), dynamo=True, input_names=["audio"],
                                   output_names=["distance"], verbose=False)
     except Exception as exc:  # the exporter raises many types; report one line
-        tmp.unlink(missing_ok=True)
         raise UserError(f"ONNX export failed: {type(exc).__name__}: {str(exc).splitlines()[0][:300]}") from None
     session = onnxruntime.InferenceSession(str(tmp), providers=["CPUExecutionProvider"])
     generator = torch.Generator().manual_seed(1)
@@ -101,37 +172,26 @@ def export_module(model: Any, fmt: str, out: Path, seconds: float = 0.2) -> Path
             expected = model(audio).numpy()
         got = session.run(None, {"audio": audio.numpy()})[0]
         delta = max(delta, float(np.abs(got - expected).max()))
-    return _keep_if_equal(tmp, out, delta, "the ONNX graph under onnxruntime")
-
-
-def _keep_if_equal(tmp: Path, out: Path, delta: float, what: str) -> Path:
-    """Move the checked export ``tmp`` to ``out`` if it matches the model (``delta`` < 1e-4 m), else delete
-    it and raise UserError: a file that gives other ranges is never written."""
-    from mono_ssl.errors import UserError
-
-    if not delta < 1e-4:
-        tmp.unlink(missing_ok=True)
-        raise UserError(f"{what} differs from the model by {delta:.3g} m; not written")
-    tmp.replace(out)
-    return out
+    return delta
 
 
 def run(args: argparse.Namespace) -> int:
     from frontends.checkpoint import build_model, load_checkpoint
     from frontends.filter_attention import FilterAttentionNet
     from frontends.neural import SHIPPED_CHECKPOINT
+    from mono_ssl.cli import check_segment_seconds
     from mono_ssl.errors import UserError
 
     path = Path(args.checkpoint) if args.checkpoint else SHIPPED_CHECKPOINT
     if not args.checkpoint and not path.is_file():
         raise UserError(f"no --checkpoint given and the shipped model {path} is not installed")
-    if not args.seconds * 16000 >= 512:
-        raise UserError(f"--seconds must be at least 0.032 s (one 512-sample STFT frame), got {args.seconds}")
+    check_segment_seconds(args.seconds)
+    target = output_file(args.out, args.format, path)
     model = build_model(load_checkpoint(path), str(path))
     if isinstance(model, FilterAttentionNet):
         from frontends.fused import fuse
 
         model = fuse(model)
-    out = export_module(model, args.format, Path(args.out), args.seconds)
+    out = export_module(model, args.format, target, args.seconds)
     print(f"wrote {out} ({args.format}, {type(model).__name__} from {path}, {out.stat().st_size / 1e3:.0f} kB)")
     return 0

@@ -5,12 +5,18 @@ running the literal operations of the paper (three depth-wise branches, per-head
 folded inference network's count is printed beside it. On CPU the GRU decomposes into matrix
 products the counter sees, so it is included; the line "GRU" says whether the counted matrix
 products match the GRU's analytic count. Normalisations, activations and the STFT are not counted
-(they are not multiply-accumulates of weights), as in the paper's figures.
+(they are not multiply-accumulates of weights), as in the paper's figures. The paper's figures are
+printed beside the counts only for the paper's network at the paper's size (every constructor argument
+at its default); a network of another size is described by the arguments that differ. A checkpoint's
+epoch and stored metrics follow as aligned ``key  value`` lines, nested mappings as indented sections
+and lists of per-bin figures as tables.
 """
 
 from __future__ import annotations
 
 import argparse
+import textwrap
+from collections.abc import Mapping
 from typing import Any
 
 PAPER = {"FilterAttentionNet": {"params": 43_000, "macs": 17.4e6}, "SeldNet": {"params": 649_000, "macs": 93.6e6}}
@@ -68,15 +74,65 @@ def model_report(model: Any, seconds: float) -> dict[str, Any]:
     matrix = report["macs"].get("mm", 0.0) + report["macs"].get("addmm", 0.0)
     report["gru_macs"] = gru_macs(model.gru, frames)
     report["gru_counted"] = bool(matrix >= report["gru_macs"])
-    report["paper"] = PAPER.get(name)
+    report["paper"] = paper_figures(model)
+    report["size_changes"] = size_changes(model)
     return report
 
 
-def run(args: argparse.Namespace) -> int:
-    from mono_ssl.errors import UserError
+def size_changes(model: Any) -> dict[str, tuple[Any, Any]]:
+    """The constructor arguments of ``model`` that differ from its class's defaults (the paper's network at
+    the paper's size): ``{name: (value, default)}``, empty for the paper's network."""
+    default = type(model)().init_args
+    return {key: (value, default.get(key)) for key, value in model.init_args.items() if value != default.get(key)}
 
-    if not (args.seconds * 16000 >= 512):
-        raise UserError(f"--seconds must be at least 0.032 s (one 512-sample STFT frame), got {args.seconds}")
+
+def paper_figures(model: Any) -> dict[str, float] | None:
+    """The paper's parameter and MAC figures for ``model``, or None unless it is one of the paper's networks
+    (:data:`PAPER`) with every constructor argument at the paper's value."""
+    figures = PAPER.get(type(model).__name__)
+    return figures if figures is not None and not size_changes(model) else None
+
+
+def format_section(entries: Mapping[str, Any], indent: int = 0) -> list[str]:
+    """``entries`` as lines of ``key  value`` with the values of one level in one column; a mapping value
+    is a section (its key, then its entries indented by two), a list of mappings a table (a header of their
+    keys, then one row each). Floats have four significant digits."""
+    pad = " " * indent
+    width = max(17 - indent, *(len(str(k)) + 2 for k in entries))
+    lines: list[str] = []
+    for key, value in entries.items():
+        if isinstance(value, Mapping) and value:
+            lines.append(f"{pad}{key}")
+            lines.extend(format_section(value, indent + 2))
+        elif _is_table(value):
+            lines.append(f"{pad}{key}")
+            lines.extend(_format_table(value, indent + 2))
+        else:
+            lines.append(f"{pad}{str(key):<{width}}{_scalar(value)}".rstrip())
+    return lines
+
+
+def _is_table(value: Any) -> bool:
+    return (isinstance(value, list) and bool(value) and all(isinstance(row, Mapping) for row in value)
+            and all(list(row) == list(value[0]) for row in value))
+
+
+def _format_table(rows: list[Mapping[str, Any]], indent: int) -> list[str]:
+    cells = [list(rows[0])] + [[_scalar(v) for v in row.values()] for row in rows]
+    widths = [max(len(str(row[i])) for row in cells) for i in range(len(cells[0]))]
+    return [" " * indent + "  ".join(f"{str(c):>{w}}" for c, w in zip(row, widths)) for row in cells]
+
+
+def _scalar(value: Any) -> str:
+    if isinstance(value, float):
+        return f"{value:.4g}"
+    return str(value)
+
+
+def run(args: argparse.Namespace) -> int:
+    from mono_ssl.cli import check_segment_seconds
+
+    check_segment_seconds(args.seconds)
     from frontends.checkpoint import MODEL_CLASSES, build_model, load_checkpoint
 
     ckpt = None
@@ -89,6 +145,13 @@ def run(args: argparse.Namespace) -> int:
     macs = rep["macs"]
     print(f"model            {rep['model']}" + (f"  (checkpoint {args.checkpoint})" if ckpt else ""))
     paper = rep["paper"] or {}
+    if rep["size_changes"]:
+        changes = ", ".join(f"{key} {value} (paper: {default})"
+                            for key, (value, default) in rep["size_changes"].items())
+        reference = PAPER.get(rep["model"])
+        what = f"the paper's {reference['params'] / 1e3:.0f}k-parameter network" if reference else "the paper's size"
+        print(f"size             not {what}, so not compared with the paper:")
+        print(textwrap.fill(changes, 120, initial_indent=" " * 17, subsequent_indent=" " * 17))
     if paper:
         print(f"parameters       {rep['params']:,} trainable  (paper: {paper['params'] / 1e3:.0f}k, "
               f"{(rep['params'] / paper['params'] - 1):+.1%})")
@@ -109,7 +172,7 @@ def run(args: argparse.Namespace) -> int:
         cal = ckpt.get("sigma_calibration")
         print("sigma            " + (f"max({cal['min']:g}, {cal['intercept']:g} + {cal['slope']:g} * range) m"
                                      if cal else "no calibration (front-ends use a constant fallback)"))
-        for key in ("epoch", "metrics"):
-            if ckpt.get(key) is not None:
-                print(f"{key:<16} {ckpt[key]}")
+        shown = {key: ckpt[key] for key in ("epoch", "metrics") if ckpt.get(key) is not None}
+        if shown:
+            print("\n".join(format_section(shown)))
     return 0

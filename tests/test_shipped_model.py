@@ -1,0 +1,76 @@
+"""The shipped Filter-Attention model on simulated room audio: its accuracy, its sigma, and its runners.
+
+The audio is the paper's chirp through Sim1's room (FRAM-RIR, T60 0.6 s): 200 segments of 0.2 s drawn
+with a fixed seed from the test split (microphones never used in training), as the ``neural`` front-end
+receives them.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+pytest.importorskip("torch")
+
+from frontends.neural import SHIPPED_CHECKPOINT  # noqa: E402
+from mono_ssl import build_frontend  # noqa: E402
+from mono_ssl.sim.datasets import DistanceDataset  # noqa: E402
+
+N_SEGMENTS = 200
+#: Mean absolute error (m) of the shipped model on the segments below is 0.559 m: the bound is 25 % above.
+MAE_BOUND = 0.70
+#: Fraction of the segments whose error is within the front-end's 2 sigma is 0.96 (a Gaussian: 0.954).
+COVERAGE_2SIGMA_MIN = 0.90
+#: Largest difference (m) between the runners' ranges on room audio (measured: 1.4e-6 m).
+RUNNER_TOLERANCE = 1e-5
+
+pytestmark = [pytest.mark.usefixtures("one_torch_thread"),
+              pytest.mark.skipif(not SHIPPED_CHECKPOINT.is_file(), reason="the shipped model is not installed")]
+
+
+@pytest.fixture(scope="module")
+def sim1_test() -> tuple[list[np.ndarray], np.ndarray]:
+    """``N_SEGMENTS`` 0.2 s segments of Sim1's test split (a fixed draw) and their distances (m)."""
+    data = DistanceDataset("sim1", "test", length=N_SEGMENTS)
+    items = [data.item(i) for i in range(N_SEGMENTS)]
+    return [audio for audio, _ in items], np.array([info["distance"] for _, info in items])
+
+
+def test_the_draw_spreads_over_the_split(sim1_test):
+    _, truth = sim1_test
+    assert len(truth) == N_SEGMENTS
+    assert truth.min() < 0.5 and truth.max() > 5.0
+
+
+def test_shipped_model_accuracy_and_sigma_on_sim1_test_segments(sim1_test, record_property):
+    audio, truth = sim1_test
+    estimates = build_frontend({"type": "neural"}).estimate_batch(audio, 16000)
+    assert all(e is not None for e in estimates)
+    pred = np.array([e.range for e in estimates])
+    sigma = np.array([e.sigma for e in estimates])
+    error = np.abs(pred - truth)
+    mae, coverage = float(error.mean()), float(np.mean(error <= 2 * sigma))
+    print(f"\nshipped model on {N_SEGMENTS} Sim1 test segments: MAE {mae:.3f} m (bound {MAE_BOUND}), "
+          f"2-sigma coverage {coverage:.3f}")
+    record_property("mae_m", mae)
+    record_property("coverage_2sigma", coverage)
+    assert mae <= MAE_BOUND
+    assert coverage >= COVERAGE_2SIGMA_MIN
+
+
+def test_onnxruntime_and_torchscript_runners_give_the_eager_ranges_on_room_audio(sim1_test):
+    pytest.importorskip("onnxruntime")
+    pytest.importorskip("onnx")
+    audio, _ = sim1_test
+    long = DistanceDataset("sim1", "test", length=3, segment_seconds=0.8)
+    segments = audio[:12] + [long.item(i)[0] for i in range(3)]
+    eager = build_frontend({"type": "neural", "fused": False})
+    ort = build_frontend({"type": "neural", "onnxruntime": True})
+    scripted = build_frontend({"type": "neural", "onnxruntime": False})
+    assert ort.describe()["small_batch_runner"] == "OnnxRunner"
+    expected = np.array([eager.estimate(a, 16000).range for a in segments])
+    for runner in (ort, scripted):
+        single = np.array([runner.estimate(a, 16000).range for a in segments])
+        np.testing.assert_allclose(single, expected, rtol=0, atol=RUNNER_TOLERANCE)
+    batch = np.array([e.range for e in ort.estimate_batch(audio[:8], 16000)])  # one onnxruntime call
+    np.testing.assert_allclose(batch, expected[:8], rtol=0, atol=RUNNER_TOLERANCE)
