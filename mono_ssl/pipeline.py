@@ -28,7 +28,7 @@ from typing import Any
 import numpy as np
 
 from .errors import MeasurementError, MonoSSLError
-from .types import RANGE, Estimate, LandmarkId, RangeMeasurement, SegmentContext, finite_float
+from .types import Estimate, LandmarkId, RangeEstimate, RangeMeasurement, SegmentContext, finite_float
 
 
 @dataclass
@@ -70,6 +70,11 @@ class StreamReport:
         return text
 
 
+#: Pose buffer length from which poses older than the next segment's centre are dropped (trimming a short
+#: buffer at every drain would cost more than it frees).
+POSE_TRIM_LENGTH = 256
+
+
 @dataclass(frozen=True)
 class _Segment:
     centre: float
@@ -103,9 +108,9 @@ class RangeStream:
     def __init__(self, frontend: Any, fs: int = 16000, window: float = 0.2, hop: float = 0.1,
                  sensor_offset: Sequence[float] = (0.0, 0.0), landmark: LandmarkId = 0,
                  time_tolerance: float = 0.02, max_wait: float | None = None, max_batch: int = 64) -> None:
-        if not hasattr(frontend, "estimate"):
-            raise MeasurementError(f"frontend must have an estimate(audio, fs, context) method, "
-                                   f"got {type(frontend).__name__}")
+        if not (callable(getattr(frontend, "estimate", None)) and callable(getattr(frontend, "estimate_batch", None))):
+            raise MeasurementError(f"frontend must have the RangeFrontend methods estimate(audio, fs, context) and "
+                                   f"estimate_batch(segments, fs, contexts), got {type(frontend).__name__}")
         if isinstance(fs, bool) or not isinstance(fs, (int, np.integer)) or fs <= 0:
             raise MeasurementError(f"fs must be a positive integer in Hz, got {fs!r}")
         self.frontend = frontend
@@ -273,12 +278,11 @@ class RangeStream:
                 break
             posed = [(seg, pose, ctx) for seg, pose, ctx in ready if pose is not None]
             tic = _time.perf_counter()
-            batch = getattr(self.frontend, "estimate_batch", None)
-            if len(posed) == 1 or (posed and batch is None):
-                results = [self.frontend.estimate(p[0].audio, self.fs, p[2]) for p in posed]
+            if len(posed) == 1:
+                results = [self.frontend.estimate(posed[0][0].audio, self.fs, posed[0][2])]
             elif posed:
-                results = list(batch([p[0].audio for p in posed], self.fs,
-                                     [p[2] for p in posed]))
+                results = list(self.frontend.estimate_batch([p[0].audio for p in posed], self.fs,
+                                                            [p[2] for p in posed]))
             else:
                 results = []
             self.stats.frontend_seconds += _time.perf_counter() - tic
@@ -298,12 +302,12 @@ class RangeStream:
                 if result is None:
                     self.stats.rejected += 1  # no usable signal: skipped, never fed as a zero range
                     continue
-                if not (hasattr(result, "range") and hasattr(result, "sigma")):
+                if not isinstance(result, RangeEstimate):
                     raise MeasurementError(f"the front-end returned {type(result).__name__}; expected a "
                                            f"RangeEstimate or None")
                 out.append(RangeMeasurement(seg.centre, pose[0], result.range, result.sigma,
                                             sensor_offset=self.sensor_offset, landmark=self.landmark,
-                                            kind=getattr(result, "kind", RANGE), sensor_velocity=pose[1]))
+                                            kind=result.kind, sensor_velocity=pose[1]))
                 self.stats.measured += 1
         self._trim_poses()
         return out
@@ -333,7 +337,7 @@ class RangeStream:
 
     def _trim_poses(self) -> None:
         # Keep the pose just before the next centre time still to come; older ones are never needed.
-        if len(self._pose_times) < 256:
+        if len(self._pose_times) < POSE_TRIM_LENGTH:
             return
         if self._pending:
             next_centre = self._pending[0].centre
@@ -427,9 +431,7 @@ class OnlineLocalizer:
         self.keep_history = keep_history
         self.measurements: list[RangeMeasurement] = []
         self.estimates: list[Estimate] = []
-        self.backend_seconds = 0.0
-        self.backend_failures = 0
-        self.last_backend_error: str | None = None
+        self.trace = BackendTrace(type(backend).__name__)
 
     @property
     def fs(self) -> int:
@@ -466,20 +468,25 @@ class OnlineLocalizer:
         """End the stream; the report lists segments that never got a pose."""
         return self.stream.close()
 
+    @property
+    def backend_seconds(self) -> float:
+        """Wall time spent in ``backend.update`` (s), failed updates included."""
+        return sum(self.trace.update_seconds) + self.trace.failed_seconds
+
+    @property
+    def backend_failures(self) -> int:
+        return self.trace.failures
+
+    @property
+    def last_backend_error(self) -> str | None:
+        return self.trace.last_error
+
     def _fuse(self, measurements: list[RangeMeasurement]) -> list[Estimate]:
         out = []
         for m in measurements:
-            tic = _time.perf_counter()
-            try:
-                est = self.backend.update(m)
-            except MonoSSLError as exc:
-                # The backend refused this measurement and kept its state (the Backend contract); the
-                # stream goes on rather than losing the measurements after it.
-                self.backend_failures += 1
-                self.last_backend_error = str(exc)
-                continue
-            finally:
-                self.backend_seconds += _time.perf_counter() - tic
+            est = self.trace.record(self.backend, m, keep=False)
+            if est is None:
+                continue  # refused: counted in the trace; the stream goes on
             out.append(est)
             if self.keep_history:
                 self.measurements.append(m)
@@ -501,6 +508,7 @@ class BackendTrace:
     update_seconds: list[float] = field(default_factory=list)
     initialised: list[bool] = field(default_factory=list)
     failures: int = 0
+    failed_seconds: float = 0.0
     last_error: str | None = None
     final_info: dict[str, Any] = field(default_factory=dict)
     frontends: tuple[str, ...] = ()
@@ -510,6 +518,27 @@ class BackendTrace:
         n = len(self.times)
         return (np.asarray(self.times, dtype=float), np.asarray(self.positions, dtype=float).reshape(n, 2),
                 np.asarray(self.covariances, dtype=float).reshape(n, 2, 2))
+
+    def record(self, backend: Any, measurement: RangeMeasurement, keep: bool = True) -> Estimate | None:
+        """Feed ``measurement`` to ``backend`` and record the outcome: its update's wall time, and the
+        estimate (kept in the history when ``keep``), or, when the backend raises a mono-ssl error (it then
+        keeps its state, by the Backend contract), the failure; returns the estimate or None."""
+        tic = _time.perf_counter()
+        try:
+            est = backend.update(measurement)
+        except MonoSSLError as exc:
+            self.failures += 1
+            self.last_error = str(exc)
+            self.failed_seconds += _time.perf_counter() - tic
+            return None
+        self.update_seconds.append(_time.perf_counter() - tic)
+        self.final_info = dict(est.info)
+        if keep:
+            self.times.append(est.time)
+            self.positions.append(np.array(est.position))
+            self.covariances.append(np.array(est.covariance))
+            self.initialised.append(bool(est.info.get("initialised", True)))
+        return est
 
     def first_initialised(self) -> int | None:
         """Index of the first estimate made from measurements rather than the prior; None if there is none
@@ -604,18 +633,6 @@ def localize_recording(frontend: Any, backends: Mapping[str, Any], audio: np.nda
         measurements.append(m)
         sources.append(label)
         for _, backend, trace in listeners[label]:
-            tic = _time.perf_counter()
-            try:
-                est = backend.update(m)
-            except MonoSSLError as exc:
-                trace.failures += 1
-                trace.last_error = str(exc)
-                continue
-            trace.update_seconds.append(_time.perf_counter() - tic)
-            trace.times.append(est.time)
-            trace.positions.append(np.array(est.position))
-            trace.covariances.append(np.array(est.covariance))
-            trace.initialised.append(bool(est.info.get("initialised", True)))
-            trace.final_info = dict(est.info)
+            trace.record(backend, m)
     reports = stream.close()
     return RecordingResult(traces, measurements, next(iter(reports.values())), len(audio) / fs, reports, sources)

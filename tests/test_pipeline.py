@@ -111,7 +111,9 @@ def test_measurements_carry_the_sensor_velocity_from_the_poses():
 
 
 def test_a_pseudorange_frontend_makes_pseudorange_measurements():
-    class Pseudo:
+    from frontends.base import RangeFrontend
+
+    class Pseudo(RangeFrontend):
         def estimate(self, audio, fs, context=None):
             from mono_ssl.types import PSEUDORANGE, RangeEstimate
 
@@ -542,3 +544,21 @@ def test_plots_write_pngs(tmp_path):
     ]
     for p in paths:
         assert p.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and p.stat().st_size > 5000
+
+
+def test_a_stream_refuses_a_frontend_without_the_rangefrontend_methods_and_a_result_of_another_type():
+    class EstimateOnly:
+        def estimate(self, audio, fs, context=None):
+            return None
+
+    with pytest.raises(MeasurementError, match="frontend must have the RangeFrontend methods estimate"):
+        RangeStream(EstimateOnly())
+    from frontends.base import RangeFrontend
+
+    class Tuples(RangeFrontend):
+        def estimate(self, audio, fs, context=None):
+            return (1.0, 0.1)  # not a RangeEstimate
+
+    traj = circle(speed=0.4, laps=0.1)
+    with pytest.raises(MeasurementError, match="the front-end returned tuple; expected a RangeEstimate or None"):
+        list(replay(RangeStream(Tuples()), noise_audio(traj.duration), traj.times, traj.poses))
