@@ -1,13 +1,15 @@
 """The time-of-arrival front-end on measured real-room impulse responses: does the arrival it finds in the
 audio agree with each RIR's own direct-path onset, up to one constant per room?
 
-Each RIR (a folder of WAVs with ``metadata.csv``: ``file,distance_m,room``) is played as the data's README
-says: folded modulo one chirp period, circularly convolved with one period of the chirp and tiled, here for
-``--seconds`` s, with white noise at ``--snr`` dB. The ``toa`` front-end runs on it as on a stationary
-robot. The RIR's own onset is the first local maximum of its analytic envelope (band 0-8 kHz) within 20 dB
-of its strongest tap and 30 ms before it, refined by a parabola: an independent reading of the same
-direct path. The table gives, per RIR, the front-end's median pseudo-range ρ, ``c · onset``, their
-difference, and that difference less its room's median; the acceptance bound is 3 cm on the last.
+Each RIR (a folder of WAVs with ``metadata.csv``: ``file,distance_m,room``; read by
+:func:`mono_ssl.datasets.real_rirs.load_rir_set`) is played as the data's README says
+(:func:`mono_ssl.datasets.real_rirs.play`): folded modulo one chirp period, circularly convolved with one
+period of the chirp and tiled, here for ``--seconds`` s, with white noise at ``--snr`` dB. The ``toa``
+front-end runs on it as on a stationary robot. The RIR's own onset is the first local maximum of its
+analytic envelope (band 0-8 kHz) within 20 dB of its strongest tap and 30 ms before it, refined by a
+parabola: an independent reading of the same direct path. The table gives, per RIR, the front-end's
+median pseudo-range ρ, ``c · onset``, their difference, and that difference less its room's median; the
+acceptance bound is 3 cm on the last.
 
     python benchmarks/toa_real_rirs.py [--rirs ../shared/data/real_rirs] [--snr 20] [--seconds 3]
 """
@@ -15,17 +17,15 @@ difference, and that difference less its room's median; the acceptance bound is 
 from __future__ import annotations
 
 import argparse
-import csv
 import platform
 from pathlib import Path
 
 import numpy as np
-import soundfile as sf
 from scipy.signal import hilbert
 
+from mono_ssl.datasets.real_rirs import load_rir_set, play
 from mono_ssl.pipeline import RangeStream, replay
 from mono_ssl.registry import build_frontend
-from mono_ssl.sim.signals import chirp, periodic_response
 
 FS = 16000
 C = 343.0
@@ -52,15 +52,6 @@ def onset_samples(rir: np.ndarray, within_db: float = 20.0, search_ms: float = 5
     return first + 0.5 * (y0 - y2) / (y0 - 2 * y1 + y2)
 
 
-def play(rir: np.ndarray, seconds: float, snr_db: float, seed: int) -> np.ndarray:
-    """What a microphone hears of the periodic chirp through ``rir``, with white noise at ``snr_db``."""
-    period = periodic_response(rir, chirp(FS))
-    n = int(round(seconds * FS))
-    audio = 0.05 * period[np.arange(n) % len(period)] / np.max(np.abs(period))
-    rng = np.random.default_rng(seed)
-    return audio + rng.normal(0.0, np.sqrt(np.mean(audio**2) / 10 ** (snr_db / 10)), n)
-
-
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--rirs", default="../shared/data/real_rirs", help="folder with metadata.csv and WAVs")
@@ -69,14 +60,9 @@ def main() -> None:
     parser.add_argument("--seed", type=int, default=0)
     args = parser.parse_args()
     folder = Path(args.rirs)
-    with open(folder / "metadata.csv", newline="") as fh:
-        rows = list(csv.DictReader(fh))
     results = []
-    for i, row in enumerate(rows):
-        rir, fs = sf.read(folder / row["file"], dtype="float64")
-        if rir.ndim > 1:
-            rir = rir[:, 0]
-        assert fs == FS, f"{row['file']}: {fs} Hz, expected {FS}"
+    for i, entry in enumerate(load_rir_set(folder)):
+        rir = entry.rir
         audio = play(rir, args.seconds, args.snr, args.seed + i)
         frontend = build_frontend({"type": "toa"})
         stream = RangeStream(frontend, fs=FS)
@@ -85,7 +71,7 @@ def main() -> None:
         rho = np.array([m.range for m in ms])
         sigma = np.array([m.sigma for m in ms])
         onset = onset_samples(rir)
-        results.append({"file": row["file"], "room": row["room"], "distance": float(row["distance_m"]),
+        results.append({"file": entry.file, "room": entry.room, "distance": entry.distance,
                         "rho": float(np.median(rho)) if len(rho) else np.nan,
                         "spread": float(np.std(rho)) if len(rho) else np.nan,
                         "sigma": float(np.median(sigma)) if len(sigma) else np.nan,

@@ -8,8 +8,13 @@ A checkpoint is a dict of plain types and tensors, loaded with ``torch.load(weig
      # optional: "optimizer", "epoch", "history", "versions", "train_config", "metrics"}
 
 ``sigma_calibration`` maps a predicted range r (m) to its standard deviation
-``max(min, intercept + slope * r)`` (m). Files are written to a temporary file in the same
-directory and renamed into place, so a crash never leaves a half-written checkpoint.
+``max(min, intercept + slope * r)`` (m); ``licence`` (optional) is the licence notice of weights
+from elsewhere. Files are written to a temporary file in the same directory and renamed into place,
+so a crash never leaves a half-written checkpoint.
+
+:func:`load_checkpoint` also reads the paper authors' released checkpoint (a dict with their ``model``
+state dict, :mod:`frontends.authors`): it is converted on loading into this format, with the authors'
+input front and attention normalisation in ``model_args`` and no sigma calibration.
 """
 
 from __future__ import annotations
@@ -30,13 +35,14 @@ from torch import nn
 
 from mono_ssl.errors import UserError
 
+from .authors import from_authors_checkpoint, is_authors_checkpoint
 from .filter_attention import FilterAttentionNet
 from .seldnet import SeldNet
 
 FORMAT = "mono-ssl-checkpoint"
 VERSION = 1
 MODEL_CLASSES: dict[str, type[nn.Module]] = {"FilterAttentionNet": FilterAttentionNet, "SeldNet": SeldNet}
-OPTIONAL_KEYS = ("optimizer", "epoch", "history", "versions", "train_config", "metrics")
+OPTIONAL_KEYS = ("optimizer", "epoch", "history", "versions", "train_config", "metrics", "licence")
 _REQUIRED_KEYS = ("format", "version", "model_class", "model_args", "state_dict", "sigma_calibration")
 
 
@@ -68,7 +74,7 @@ def package_versions() -> dict[str, str]:
     """Versions of the packages that shape a checkpoint's numerics."""
     import numpy
 
-    from mono_ssl import __version__
+    from mono_ssl._version import __version__
 
     return {"mono_ssl": str(__version__), "torch": str(torch.__version__), "numpy": str(numpy.__version__),
             "python": platform.python_version()}
@@ -97,7 +103,7 @@ def save_checkpoint(path: str | Path, model: nn.Module, *, extra: Mapping[str, A
     """Write ``model`` (class, constructor arguments, weights) plus ``extra`` keys atomically to ``path``.
 
     ``extra`` may hold ``sigma_calibration`` and any of the optional keys (``optimizer``, ``epoch``,
-    ``history``, ``versions``, ``train_config``, ``metrics``); ``versions`` defaults to
+    ``history``, ``versions``, ``train_config``, ``metrics``, ``licence``); ``versions`` defaults to
     :func:`package_versions`. Returns the path written.
     """
     name = type(model).__name__
@@ -132,7 +138,9 @@ def save_checkpoint(path: str | Path, model: nn.Module, *, extra: Mapping[str, A
 
 
 def load_checkpoint(path: str | Path) -> dict[str, Any]:
-    """Read and validate a checkpoint; UserError naming the path and the reason if it is not one."""
+    """Read and validate a checkpoint (the project's format, or the authors' converted by
+    :func:`frontends.authors.from_authors_checkpoint`); UserError naming the path and the reason if it is
+    neither."""
     path = Path(path)
     if not path.exists():
         raise UserError(f"checkpoint {path} not found")
@@ -159,15 +167,22 @@ def load_checkpoint(path: str | Path) -> dict[str, Any]:
         reason = text.splitlines()[0].split(". ")[0] if text else type(exc).__name__
         raise UserError(f"checkpoint {path} cannot be read (corrupted, truncated, or not a torch file): "
                         f"{reason[:200]}") from None
+    if is_authors_checkpoint(ckpt):
+        ckpt = {"format": FORMAT, "version": VERSION, **from_authors_checkpoint(ckpt, str(path))}
     return validate_checkpoint(ckpt, str(path))
 
 
 def validate_checkpoint(ckpt: Any, source: str = "<checkpoint>") -> dict[str, Any]:
     """Check a loaded checkpoint dict's format, version, class and keys; UserError otherwise."""
     if not isinstance(ckpt, dict) or ckpt.get("format") != FORMAT:
-        found = f"a {type(ckpt).__name__}" if not isinstance(ckpt, dict) else f"format {ckpt.get('format')!r}"
-        raise UserError(f"checkpoint {source} is not a mono-ssl checkpoint (expected format {FORMAT!r}, "
-                        f"found {found})")
+        if not isinstance(ckpt, dict):
+            found = f"a {type(ckpt).__name__}"
+        elif "format" in ckpt:
+            found = f"format {ckpt['format']!r}"
+        else:
+            found = f"a dict with keys {', '.join(map(repr, list(ckpt)[:4]))}{', ...' if len(ckpt) > 4 else ''}"
+        raise UserError(f"checkpoint {source} is not a mono-ssl checkpoint (format {FORMAT!r}) nor the paper "
+                        f"authors' release (a dict whose 'model' holds their state dict): found {found}")
     if ckpt.get("version") != VERSION:
         raise UserError(f"checkpoint {source} has format version {ckpt.get('version')!r}; "
                         f"this mono-ssl reads version {VERSION}")

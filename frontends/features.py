@@ -11,6 +11,8 @@ from torch import Tensor
 
 #: Samples below this peak amplitude are treated as silence by :func:`peak_normalise`.
 PEAK_EPS = 1e-8
+#: The input fronts of the Filter-Attention network (``front`` of :func:`filter_attention_features`).
+FRONTS = ("project", "authors")
 
 
 def peak_normalise(audio: Tensor, eps: float = PEAK_EPS) -> Tensor:
@@ -21,6 +23,35 @@ def peak_normalise(audio: Tensor, eps: float = PEAK_EPS) -> Tensor:
     """
     peak = audio.abs().amax(dim=-1, keepdim=True).clamp_min(eps)
     return audio / peak
+
+
+def authors_pad(n_fft: int, hop: int) -> int:
+    """The reflect padding (samples, each side) the paper authors' code adds before its centred STFT:
+    ``(n_fft - hop) // 2``, 192 for 512 / 128."""
+    return (n_fft - hop) // 2
+
+
+def front_frames(samples: int, n_fft: int, hop: int, front: str = "project") -> int:
+    """STFT frames of a ``samples``-long segment: ``1 + samples // hop`` with the project's front,
+    ``1 + (samples + 2 * authors_pad) // hop`` with the authors' (29 for 3,200 samples, 54 for 6,400)."""
+    extra = 2 * authors_pad(n_fft, hop) if front == "authors" else 0
+    return 1 + (samples + extra) // hop
+
+
+def front_signal(audio: Tensor, n_fft: int, hop: int, front: str = "project") -> Tensor:
+    """The (batch, samples) audio as the network's STFT sees it before its own centring.
+
+    * ``project``: peak-normalised, ``x / max(max|x|, 1e-8)`` (:func:`peak_normalise`);
+    * ``authors``: ``x / (max|x| + 1e-8)``, then reflect-padded by :func:`authors_pad` samples on each
+      side (the centred STFT then pads another ``n_fft / 2`` by reflection of the padded signal).
+    """
+    if front == "project":
+        return peak_normalise(audio)
+    if front != "authors":
+        raise ValueError(f"front must be one of {', '.join(FRONTS)}, got {front!r}")
+    x = audio / (audio.abs().amax(dim=-1, keepdim=True) + PEAK_EPS)
+    pad = authors_pad(n_fft, hop)
+    return torch.nn.functional.pad(x.unsqueeze(1), (pad, pad), mode="reflect").squeeze(1)
 
 
 def check_audio_tensor(audio: Tensor, n_fft: int) -> Tensor:
@@ -48,13 +79,15 @@ def complex_stft(audio: Tensor, window: Tensor, n_fft: int, hop: int, n_bins: in
 
 
 def filter_attention_features(audio: Tensor, window: Tensor, n_fft: int = 512, hop: int = 128,
-                              n_bins: int = 256, power: float = 0.5) -> Tensor:
+                              n_bins: int = 256, power: float = 0.5, front: str = "project") -> Tensor:
     """The paper's input features X_in = [Re, Im, sin(phase), cos(phase)]: (batch, 4, n_bins, frames).
 
-    The audio is peak-normalised, the magnitude compressed as |X|^power with the phase kept, so
-    Re and Im are those of |X|^power e^{j phase}. Bins of zero magnitude get phase 0 (sin 0, cos 1).
+    The audio goes through :func:`front_signal` (peak normalisation, and for ``front="authors"`` the
+    extra reflect padding; frames as :func:`front_frames`), then the centred STFT; the magnitude is
+    compressed as |X|^power with the phase kept, so Re and Im are those of |X|^power e^{j phase}. Bins
+    of zero magnitude get phase 0 (sin 0, cos 1).
     """
-    spec = complex_stft(peak_normalise(audio), window, n_fft, hop, n_bins)
+    spec = complex_stft(front_signal(audio, n_fft, hop, front), window, n_fft, hop, n_bins)
     re, im = spec.real, spec.imag
     mag = torch.sqrt(re * re + im * im)
     nonzero = mag > 0

@@ -19,9 +19,12 @@ total: 2,145 + 4 x 8,975 + 4,866       42,911
 =====================================  ======
 
 Every normalisation has one gain and one bias per channel (the count above depends on it). The
-"normalisation over channels and frequency" is taken per frame; the final channel normalisation
-is over channels at every (frequency, frame) bin. Subband stacking puts feature k of subband n in
-channel k * N + n, which makes it a view.
+attention's "normalisation over channels and frequency" is taken per frame (``attention_norm="frame"``,
+the default, as the paper writes it) or over channels alone at every (frequency, frame) bin
+(``attention_norm="bin"``, what the paper authors' released code computes); the final channel
+normalisation is over channels at every bin. Subband stacking puts feature k of subband n in channel
+k * N + n, which makes it a view. ``front`` picks the input front (:func:`~frontends.features.front_signal`):
+the project's (``"project"``) or the authors' code's (``"authors"``: another reflect padding, 3 more frames).
 
 Two forward paths compute the same function with the same parameters and gradients:
 
@@ -45,37 +48,39 @@ import torch
 import torch.nn.functional as F
 from torch import Tensor, nn
 
-from .features import check_audio_tensor, filter_attention_features
+from .features import FRONTS, check_audio_tensor, filter_attention_features
 
 
 class GroupFrameNorm(nn.Module):
-    """Normalise each group of ``channels_per_group`` channels over (channels, frequency) per frame.
+    """Normalise each group of ``channels_per_group`` channels over (channels, frequency) per frame, or
+    (``per_bin``) over the group's channels alone at every (frequency, frame) bin.
 
     Input (batch, groups * channels_per_group, F, T); mean and (biased) variance over the group's
-    channels and F, separately for every frame; then one gain and bias per channel.
+    channels and F, separately for every frame (``per_bin``: over the group's channels, separately for
+    every bin); then one gain and bias per channel.
     """
 
-    def __init__(self, groups: int, channels_per_group: int, eps: float = 1e-5) -> None:
+    def __init__(self, groups: int, channels_per_group: int, eps: float = 1e-5, per_bin: bool = False) -> None:
         super().__init__()
         self.groups = groups
         self.channels_per_group = channels_per_group
         self.eps = eps
+        self.per_bin = per_bin
         channels = groups * channels_per_group
         self.weight = nn.Parameter(torch.ones(channels))
         self.bias = nn.Parameter(torch.zeros(channels))
 
     def forward(self, x: Tensor) -> Tensor:
         b, c, f, t = x.shape
-        g = x.view(b, self.groups, self.channels_per_group * f, t)
+        g = x.view(b, self.groups, self.channels_per_group, f, t) if self.per_bin else \
+            x.view(b, self.groups, self.channels_per_group * f, t)
         var, mean = torch.var_mean(g, dim=2, unbiased=False, keepdim=True)
         g = (g - mean) * torch.rsqrt(var + self.eps)
         return g.view(b, c, f, t) * self.weight.view(1, c, 1, 1) + self.bias.view(1, c, 1, 1)
 
     def fast(self, h: Tensor) -> Tensor:
         """The same normalisation on a time-major (B, T, F, C) tensor, with torch's fused group norm."""
-        b, t, f, c = h.shape
-        out = F.group_norm(_as_nchw(h.reshape(b * t, f, 1, c)), self.groups, self.weight, self.bias, self.eps)
-        return _as_btfc(out).view(b, t, f, c)
+        return _group_norm_btfc(h, self.groups, self.weight, self.bias, self.eps, self.per_bin)
 
 
 class ChannelNorm(nn.Module):
@@ -110,6 +115,16 @@ class HeadPReLU(nn.Module):
 
     def forward(self, x: Tensor) -> Tensor:
         return F.prelu(x, self.per_channel())
+
+
+def _group_norm_btfc(h: Tensor, groups: int, weight: Tensor, bias: Tensor, eps: float, per_bin: bool) -> Tensor:
+    """Group norm of a time-major (B, T, F, C) tensor's channel groups: over (F, group's channels) per
+    frame, or over the group's channels per (frame, bin) when ``per_bin``."""
+    b, t, f, c = h.shape
+    if per_bin:
+        return F.group_norm(h.reshape(-1, c), groups, weight, bias, eps).view(b, t, f, c)
+    out = F.group_norm(_as_nchw(h.reshape(b * t, f, 1, c)), groups, weight, bias, eps)
+    return _as_btfc(out).view(b, t, f, c)
 
 
 def _same_padding(kernel: Sequence[int]) -> tuple[int, int]:
@@ -280,32 +295,34 @@ class TimeSelfAttention(nn.Module):
     """Multi-head self-attention along time (paper Fig. 2c and its attention equation).
 
     Per head h: Q_h, K_h (``att_channels`` x F x T) and V_h (C / heads x F x T) from 1x1 convs, each
-    followed by PReLU and a normalisation over channels and frequency; Q_h and K_h are read as
+    followed by PReLU and a normalisation over channels and frequency per frame (``per_bin_norm``: over
+    channels at every bin); Q_h and K_h are read as
     (att_channels * F)-dim vectors per frame and softmax(Q_h K_h^T / sqrt(att_channels * F)) V_h is
     taken over frames; the heads are concatenated, projected by a 1x1 conv + PReLU + the same
     normalisation over all channels, and added to the input.
     """
 
-    def __init__(self, channels: int, n_heads: int, att_channels: int, eps: float) -> None:
+    def __init__(self, channels: int, n_heads: int, att_channels: int, eps: float, per_bin_norm: bool = False) -> None:
         super().__init__()
         if channels % n_heads:
             raise ValueError(f"channels ({channels}) must be divisible by n_heads ({n_heads})")
         self.n_heads = n_heads
+        self.per_bin_norm = per_bin_norm
         self.att_channels = att_channels
         self.value_channels = channels // n_heads
         qk = n_heads * att_channels
         self.query = nn.Conv2d(channels, qk, 1)
         self.query_act = HeadPReLU(n_heads, att_channels)
-        self.query_norm = GroupFrameNorm(n_heads, att_channels, eps)
+        self.query_norm = GroupFrameNorm(n_heads, att_channels, eps, per_bin_norm)
         self.key = nn.Conv2d(channels, qk, 1)
         self.key_act = HeadPReLU(n_heads, att_channels)
-        self.key_norm = GroupFrameNorm(n_heads, att_channels, eps)
+        self.key_norm = GroupFrameNorm(n_heads, att_channels, eps, per_bin_norm)
         self.value = nn.Conv2d(channels, channels, 1)
         self.value_act = HeadPReLU(n_heads, self.value_channels)
-        self.value_norm = GroupFrameNorm(n_heads, self.value_channels, eps)
+        self.value_norm = GroupFrameNorm(n_heads, self.value_channels, eps, per_bin_norm)
         self.project = nn.Conv2d(channels, channels, 1)
         self.project_act = nn.PReLU()
-        self.project_norm = GroupFrameNorm(1, channels, eps)
+        self.project_norm = GroupFrameNorm(1, channels, eps, per_bin_norm)
 
     def _heads(self, x: Tensor) -> Tensor:
         """(B, H * c, F, T) -> (B, H, T, c * F): one (c * F)-dim vector per head and frame."""
@@ -341,8 +358,7 @@ class TimeSelfAttention(nn.Module):
         gain = torch.cat((self.query_norm.weight, self.key_norm.weight))
         shift = torch.cat((self.query_norm.bias, self.key_norm.bias))
         nqk = wqk.shape[0]
-        qk = _as_btfc(F.group_norm(_as_nchw(qk.reshape(b * t, f, 1, nqk)), 2 * self.n_heads, gain, shift,
-                                   self.query_norm.eps)).view(b, t, f, nqk)
+        qk = _group_norm_btfc(qk, 2 * self.n_heads, gain, shift, self.query_norm.eps, self.per_bin_norm)
         v = _prelu(_pointwise(h, self.value), self.value_act.per_channel())
         v = self.value_norm.fast(v)
         half = nqk // 2
@@ -357,10 +373,10 @@ class FilterAttentionBlock(nn.Module):
     """One FA block: Filter Process, Self-Attention, then a channel normalisation."""
 
     def __init__(self, channels: int, n_heads: int, att_channels: int, kernels: Sequence[Sequence[int]],
-                 eps: float) -> None:
+                 eps: float, per_bin_norm: bool = False) -> None:
         super().__init__()
         self.filter = FilterProcess(channels, kernels)
-        self.attention = TimeSelfAttention(channels, n_heads, att_channels, eps)
+        self.attention = TimeSelfAttention(channels, n_heads, att_channels, eps, per_bin_norm)
         self.norm = ChannelNorm(channels, eps)
 
     def forward(self, x: Tensor) -> Tensor:
@@ -377,7 +393,9 @@ class FilterAttentionNet(nn.Module):
 
     ``forward(audio)`` takes raw audio (batch, samples) or (samples,) at 16 kHz, at least ``n_fft``
     samples long, and returns the distance per segment in metres, shape (batch,). Every constructor
-    argument is a keyword with the paper's value as default, so a checkpoint can rebuild the model.
+    argument is a keyword with the paper's value as default, so a checkpoint can rebuild the model;
+    ``front`` (``"project"`` or ``"authors"``) and ``attention_norm`` (``"frame"`` or ``"bin"``) are
+    described in the module docstring (the authors' released weights need ``"authors"`` and ``"bin"``).
     Set ``literal = True`` on an instance to run every operation exactly as the paper lists them
     (slower; same function).
     """
@@ -385,17 +403,29 @@ class FilterAttentionNet(nn.Module):
     def __init__(self, *, n_fft: int = 512, hop: int = 128, n_bins: int = 256, power: float = 0.5,
                  n_subbands: int = 16, channels: int = 32, n_blocks: int = 4, n_heads: int = 4,
                  att_channels: int = 4, kernels: Sequence[Sequence[int]] = ((1, 3), (3, 7), (7, 15)),
-                 gru_hidden: int = 32, eps: float = 1e-5) -> None:
+                 gru_hidden: int = 32, eps: float = 1e-5, front: str = "project",
+                 attention_norm: str = "frame") -> None:
         super().__init__()
         self.init_args = {"n_fft": n_fft, "hop": hop, "n_bins": n_bins, "power": power, "n_subbands": n_subbands,
                           "channels": channels, "n_blocks": n_blocks, "n_heads": n_heads,
                           "att_channels": att_channels, "kernels": [list(k) for k in kernels],
                           "gru_hidden": gru_hidden, "eps": eps}
+        # The two layout options are recorded only when they differ from the defaults, so checkpoints of the
+        # project's own layout keep the arguments they always had.
+        if front != "project":
+            self.init_args["front"] = front
+        if attention_norm != "frame":
+            self.init_args["attention_norm"] = attention_norm
+        if front not in FRONTS:
+            raise ValueError(f"front must be one of {', '.join(FRONTS)}, got {front!r}")
+        if attention_norm not in ("frame", "bin"):
+            raise ValueError(f"attention_norm must be 'frame' or 'bin', got {attention_norm!r}")
         if n_bins % n_subbands:
             raise ValueError(f"n_bins ({n_bins}) must be divisible by n_subbands ({n_subbands})")
         if n_bins > n_fft // 2:
             raise ValueError(f"n_bins ({n_bins}) must be at most n_fft // 2 ({n_fft // 2})")
         self.n_fft, self.hop, self.n_bins, self.power = n_fft, hop, n_bins, power
+        self.front, self.attention_norm = front, attention_norm
         self.n_subbands = n_subbands
         self.subband_bins = n_bins // n_subbands
         self.literal = False
@@ -404,7 +434,8 @@ class FilterAttentionNet(nn.Module):
         self.input_bn = nn.BatchNorm2d(channels)
         self.input_act = nn.PReLU()
         self.blocks = nn.ModuleList(
-            FilterAttentionBlock(channels, n_heads, att_channels, kernels, eps) for _ in range(n_blocks))
+            FilterAttentionBlock(channels, n_heads, att_channels, kernels, eps, attention_norm == "bin")
+            for _ in range(n_blocks))
         self.output_conv = nn.Conv2d(channels, 1, 1)
         self.gru = nn.GRU(self.subband_bins, gru_hidden, batch_first=True)
         self.regressor = nn.Linear(gru_hidden, 1)
@@ -415,12 +446,13 @@ class FilterAttentionNet(nn.Module):
         Channel ``k * N + n`` holds feature k (Re, Im, sin, cos) of subband n, so the stacking is a view.
         """
         x = filter_attention_features(audio, self.window, n_fft=self.n_fft, hop=self.hop, n_bins=self.n_bins,
-                                      power=self.power)
+                                      power=self.power, front=self.front)
         b, _, _, t = x.shape
         return x.reshape(b, 4 * self.n_subbands, self.subband_bins, t)
 
     def frame_distances(self, audio: Tensor) -> Tensor:
-        """Distance per STFT frame (batch, frames) in metres, frames = 1 + samples // hop."""
+        """Distance per STFT frame (batch, frames) in metres, frames = :func:`~frontends.features.front_frames`
+        (1 + samples // hop with the project's front)."""
         audio = check_audio_tensor(audio, self.n_fft)
         x = self.features(audio)
         if self.literal:

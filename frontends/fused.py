@@ -11,7 +11,9 @@ rows (B * T * F, C): every 1x1 conv is one ``addmm``, every norm one layer norm,
 is the channels-last image the depth-wise conv wants. The Q/K/V columns are ordered (channel, head),
 so each head's (T, F * channels) block comes out of one 2-D transpose. V's affine passes through the
 attention into the projection (softmax rows sum to one) and the Q/K affines move to the query side.
-The attention normalisations depend on the data and stay. Outputs equal the eager model's to float
+The attention normalisations depend on the data and stay (over a head's (bin, channel) vector per frame,
+or over its channels per bin for ``attention_norm="bin"``); the input front is the model's
+(:func:`frontends.features.front_signal`). Outputs equal the eager model's to float
 rounding (tests check |delta| < 1e-4 m). :class:`FusedFilterAttentionNet` is TorchScript-compatible
 (``torch.jit.script``); the ``neural`` front-end runs it frozen with ``onnxruntime: false``.
 :class:`AudioBody` is the same network with the STFT as matrix products by the windowed DFT (a radix-4
@@ -27,7 +29,7 @@ import torch
 import torch.nn.functional as F
 from torch import Tensor, nn
 
-from .features import PEAK_EPS
+from .features import PEAK_EPS, authors_pad
 from .filter_attention import FilterAttentionNet
 
 
@@ -88,6 +90,9 @@ class FusedFilterAttentionNet(nn.Module):
         self.channel_eps = float(model.blocks[0].norm.eps)
         self.tiny = float(torch.finfo(torch.float32).tiny)
         self.peak_eps = float(PEAK_EPS)
+        # The authors' front: x / (peak + eps), then this much more reflect padding (0: the project's front).
+        self.extra_pad = authors_pad(self.n_fft, self.hop) if model.front == "authors" else 0
+        self.per_bin_norm = model.attention_norm == "bin"
         # Scalar PReLU slopes become leaky-ReLU slopes (plain numbers, fast kernels).
         self.in_a = float(model.input_act.weight.detach())
         self.pw_a, self.dw_a, self.pr_a = [], [], []
@@ -140,9 +145,10 @@ class FusedFilterAttentionNet(nn.Module):
                 stacks["pr_b"].append(b + w @ sv)
                 self.pr_a.append(float(at.project_act.weight.detach()))
                 # The projection norm is over (F, C) per frame: a layer norm over F * C values whose
-                # gain and shift repeat per channel.
-                stacks["pr_g"].append(at.project_norm.weight.repeat(f))
-                stacks["pr_h"].append(at.project_norm.bias.repeat(f))
+                # gain and shift repeat per channel (per bin: a layer norm over C).
+                repeat = 1 if self.per_bin_norm else f
+                stacks["pr_g"].append(at.project_norm.weight.repeat(repeat))
+                stacks["pr_h"].append(at.project_norm.bias.repeat(repeat))
                 stacks["cn_g"].append(block.norm.weight)
                 stacks["cn_h"].append(block.norm.bias)
             for name, tensors in stacks.items():
@@ -170,17 +176,24 @@ class FusedFilterAttentionNet(nn.Module):
     def features(self, audio: Tensor) -> Tensor:
         """The paper's input features, time-major: (batch, T, F, 4 * N), the last dim ordered (feature,
         subband), so that each (segment, frame, bin of the subband) is one row of the input 1x1 conv."""
-        spec = torch.stft(self._peak_normalised(audio), n_fft=self.n_fft, hop_length=self.hop, window=self.window,
+        x = self._front(audio)
+        spec = torch.stft(x, n_fft=self.n_fft, hop_length=self.hop, window=self.window,
                           center=True, pad_mode="reflect", return_complex=True)
         ri = torch.view_as_real(spec[:, : self.n_bins])  # (B, bins, T, 2)
-        b, t = audio.shape[0], audio.shape[-1] // self.hop + 1
+        b, t = audio.shape[0], x.shape[-1] // self.hop + 1
         n, f = self.n_subbands, self.subband_bins
         parts = self._feature_parts(ri[..., 0], ri[..., 1])
         # Stacking views ordered (B, T, F, N) writes the (row, column) layout in the one copy.
         return torch.stack([p.view(b, n, f, t).permute(0, 3, 2, 1) for p in parts], dim=-2).view(b, t, f, 4 * n)
 
-    def _peak_normalised(self, audio: Tensor) -> Tensor:
-        return audio / audio.abs().amax(dim=-1, keepdim=True).clamp_min(self.peak_eps)
+    def _front(self, audio: Tensor) -> Tensor:
+        """The model's input front (:func:`frontends.features.front_signal`): the peak-normalised audio, and
+        for the authors' front ``x / (peak + eps)`` reflect-padded by ``extra_pad`` samples on each side."""
+        peak = audio.abs().amax(dim=-1, keepdim=True)
+        if self.extra_pad == 0:
+            return audio / peak.clamp_min(self.peak_eps)
+        x = (audio / (peak + self.peak_eps)).unsqueeze(1)
+        return F.pad(x, (self.extra_pad, self.extra_pad), mode="reflect").squeeze(1)
 
     def _feature_parts(self, re: Tensor, im: Tensor) -> list[Tensor]:
         """[Re, Im] of |X|^power e^{j phase}, then [sin, cos] of the phase (0 where |X| = 0: sin 0, cos 1)."""
@@ -249,8 +262,9 @@ class FusedFilterAttentionNet(nn.Module):
         strided convolution; same values to float rounding where bins hold signal): plain operators that
         an ONNX runtime runs fast."""
         f, n = self.subband_bins, self.n_subbands
-        padded = F.pad(self._peak_normalised(audio).unsqueeze(1), (self.n_fft // 2, self.n_fft // 2), mode="reflect")
-        b, t = audio.shape[0], audio.shape[-1] // self.hop + 1
+        x = self._front(audio)
+        padded = F.pad(x.unsqueeze(1), (self.n_fft // 2, self.n_fft // 2), mode="reflect")
+        b, t = audio.shape[0], x.shape[-1] // self.hop + 1
         if self.radix4:
             spec = self._spectrum_radix4(padded, t)
         else:
@@ -287,16 +301,23 @@ class FusedFilterAttentionNet(nn.Module):
             # Columns are (channel, head): a transpose of (B, T * F * channels, heads) gives each head's
             # (T, F * channels) block, its vectors in (bin, channel) order.
             qk = a[:, :nqk].reshape(b, t * f * att_c, 2 * heads).transpose(1, 2).reshape(b, 2 * heads, t, f * att_c)
-            qk = F.layer_norm(qk, (f * att_c,), eps=self.norm_eps)
             v = a[:, nqk:].reshape(b, t * f * val_c, heads).transpose(1, 2).reshape(b, heads, t, f * val_c)
-            v = F.layer_norm(v, (f * val_c,), eps=self.norm_eps)
+            if self.per_bin_norm:  # over each bin's channels: the last dim seen as (bin, channel)
+                qk = F.layer_norm(qk.view(b, 2 * heads, t, f, att_c), (att_c,), eps=self.norm_eps).view(qk.shape)
+                v = F.layer_norm(v.view(b, heads, t, f, val_c), (val_c,), eps=self.norm_eps).view(v.shape)
+            else:
+                qk = F.layer_norm(qk, (f * att_c,), eps=self.norm_eps)
+                v = F.layer_norm(v, (f * val_c,), eps=self.norm_eps)
             q = torch.addcmul(self.q_h[i], qk[:, :heads], self.q_g[i])
             weights = torch.softmax(torch.matmul(q, qk[:, heads:].transpose(-1, -2)), dim=-1)  # (B, H, T, T)
             # Back to rows with (channel, head) columns, the order of the projection's input rows.
             o = torch.matmul(weights, v).view(b, heads, t * f * val_c).transpose(1, 2).reshape(rows, c)
             p = F.leaky_relu_(torch.addmm(self.pr_b[i], o, self.pr_wt[i]), self.pr_a[i])
-            h = h + F.layer_norm(p.view(b * t, f * c), (f * c,), self.pr_g[i], self.pr_h[i],
-                                 self.norm_eps).view(rows, c)
+            if self.per_bin_norm:
+                h = h + F.layer_norm(p, (c,), self.pr_g[i], self.pr_h[i], self.norm_eps)
+            else:
+                h = h + F.layer_norm(p.view(b * t, f * c), (f * c,), self.pr_g[i], self.pr_h[i],
+                                     self.norm_eps).view(rows, c)
             # Channel norm: over C at every (frame, bin).
             h = F.layer_norm(h, (c,), self.cn_g[i], self.cn_h[i], self.channel_eps)
         out, _ = self.gru(torch.addmm(self.out_b, h, self.out_wt).view(b, t, f))

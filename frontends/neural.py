@@ -27,11 +27,12 @@ from mono_ssl.types import RangeEstimate
 from .audio import MIN_SAMPLES, SegmentChecks, prepare_segment
 from .base import RangeFrontend, SegmentContext
 from .checkpoint import build_model, load_checkpoint
+from .models import NAMED_MODELS, model_path
 
 #: Batches up to this size run the folded network when ``fused`` is on.
 SMALL_BATCH = 4
 #: The shipped Filter-Attention model (written by the training code; see frontends/models/).
-SHIPPED_CHECKPOINT = Path(__file__).resolve().parent / "models" / "filter_attention.pt"
+SHIPPED_CHECKPOINT = model_path("shipped")
 
 _COMMON_PARAMS: dict[str, Param] = {
     "channel": Param(None, "int", "channel to use for (samples, channels) input; null: mono input only",
@@ -199,7 +200,9 @@ class _CheckpointFrontend(RangeFrontend):
 class NeuralFrontend(_CheckpointFrontend):
     """The paper's Filter-Attention network (:class:`~frontends.filter_attention.FilterAttentionNet`).
 
-    ``checkpoint: null`` loads the model shipped in ``frontends/models/filter_attention.pt``;
+    ``checkpoint: null`` loads a named model of ``frontends/models/`` (``model``: ``shipped``, the default,
+    ``frontends/models/filter_attention.pt``; ``paper-room``, the paper authors' weights); a ``checkpoint``
+    may be a mono-ssl checkpoint or the authors' released file (converted on loading, no sigma calibration);
     ``fused: true`` runs the folded inference network (:mod:`frontends.fused`, same outputs, faster) for
     batches of up to :data:`SMALL_BATCH` segments: on the CPU as one onnxruntime graph
     (:mod:`frontends.onnxrt`, ``onnxruntime: auto``, the default), otherwise (or with ``onnxruntime: false``)
@@ -211,7 +214,11 @@ class NeuralFrontend(_CheckpointFrontend):
     type_name = "neural"
     model_class = "FilterAttentionNet"
     params = {
-        "checkpoint": Param(None, "str", "checkpoint path; null: the shipped model", nullable=True),
+        "checkpoint": Param(None, "str", "checkpoint path (a mono-ssl checkpoint or the paper authors' released "
+                                         "file); null: the named model", nullable=True),
+        "model": Param(None, "str", "a model shipped in frontends/models/ (with checkpoint null): shipped (the "
+                                    "project's, the default) or paper-room (the paper authors' weights)",
+                       choices=tuple(NAMED_MODELS), nullable=True),
         **_COMMON_PARAMS,
         "fused": Param(True, "bool", "run the folded inference network for batches of up to 4 segments "
                                      "(same outputs, faster)"),
@@ -226,15 +233,30 @@ class NeuralFrontend(_CheckpointFrontend):
 
     def __init__(self, checkpoint: str | None = None, channel: int | None = None, device: str = "cpu",
                  fallback_sigma: float = 1.0, silence_level: float = 1e-5, clip_fraction: float = 0.05,
-                 fused: bool = True, torchscript: bool = True, onnxruntime: bool | str = "auto") -> None:
+                 fused: bool = True, torchscript: bool = True, onnxruntime: bool | str = "auto",
+                 model: str | None = None) -> None:
+        if checkpoint is not None and model is not None:
+            raise ConfigError(f"<config>: keys 'checkpoint' and 'model' of type {self.type_name!r} exclude each "
+                              f"other; give one (got checkpoint {checkpoint!r} and model {model!r})")
+        if model is not None and model not in NAMED_MODELS:
+            raise ConfigError(f"<config>: key 'model' of type {self.type_name!r} must be one of "
+                              f"{', '.join(map(repr, NAMED_MODELS))}; got {model!r}")
+        #: The named model loaded (None when a ``checkpoint`` path was given).
+        self.model_name = (model or "shipped") if checkpoint is None else None
         super().__init__(checkpoint, channel, device, fallback_sigma, silence_level, clip_fraction, fused,
                          torchscript, onnxruntime if fused else False)
 
     def _default_checkpoint(self) -> Path:
-        if not SHIPPED_CHECKPOINT.is_file():
-            raise UserError(f"the shipped model {SHIPPED_CHECKPOINT} is not installed; train one "
+        name = self.model_name or "shipped"
+        path = model_path(name)
+        if not path.is_file():
+            raise UserError(f"the {name} model {path} is not installed; train one "
                             f"(mono-ssl train) and pass its path as the front-end's 'checkpoint'")
-        return SHIPPED_CHECKPOINT
+        return path
+
+    def describe(self) -> dict[str, Any]:
+        """As :meth:`_CheckpointFrontend.describe`, plus the named model (None for a ``checkpoint`` path)."""
+        return {**super().describe(), "model": self.model_name}
 
 
 class SeldNetFrontend(_CheckpointFrontend):

@@ -224,6 +224,63 @@ def distance_metrics(pred: Any, truth: Any, sigma: Any | None = None,
                            pred=p, truth=t, sigma=s)
 
 
+@dataclass(frozen=True)
+class GroupErrors:
+    """Distance errors (m) of the ``n`` samples of one group (a room, or ``all``), beside a constant predictor's.
+
+    ``ratio`` is the mean of ``pred / truth`` (1: unbiased in scale); ``coverage_*`` the fractions of absolute
+    errors within 1 and 2 stated sigmas; ``constant_mae`` the MAE of predicting ``constant`` for every sample.
+    """
+
+    name: str
+    n: int
+    mae: float
+    median: float
+    ratio: float
+    coverage_1sigma: float
+    coverage_2sigma: float
+    constant: float
+    constant_mae: float
+
+
+def grouped_errors(pred: Any, truth: Any, sigma: Any, groups: Sequence[str],
+                   constant: float | None = None) -> list[GroupErrors]:
+    """:class:`GroupErrors` of each group (in order of first appearance), then of all samples (``all``).
+
+    The constant predictor says ``constant`` for every sample (default: the mean true distance over all
+    samples, the constant of least squared error: what a predictor that hears nothing could say).
+    """
+    p, t = _pair(pred, truth)
+    s = np.broadcast_to(np.asarray(sigma, dtype=float), p.shape)
+    names = [str(g) for g in groups]
+    if len(names) != p.size:
+        raise MeasurementError(f"groups must name every sample: got {len(names)} names for {p.size} samples")
+    if np.any(t <= 0):
+        raise MeasurementError("truth must be > 0 m for the ratio pred / truth")
+    c = float(np.mean(t)) if constant is None else float(constant)
+    labels = np.array(names, dtype=object)
+    out = []
+    for name in [*dict.fromkeys(names), "all"]:
+        mask = np.ones(p.size, bool) if name == "all" else labels == name
+        err = np.abs(p[mask] - t[mask])
+        cov1, cov2 = sigma_coverage(p[mask], t[mask], s[mask])
+        out.append(GroupErrors(name, int(mask.sum()), float(err.mean()), float(np.median(err)),
+                               float(np.mean(p[mask] / t[mask])), cov1, cov2, c, float(np.mean(np.abs(c - t[mask])))))
+    return out
+
+
+def format_grouped_errors(rows: Sequence[GroupErrors], title: str = "") -> str:
+    """A markdown table of :func:`grouped_errors`: one row per group, the constant predictor's MAE beside."""
+    lines = [title, ""] if title else []
+    lines.append("| room | segments | MAE (m) | median (m) | predicted/true | within 1σ | within 2σ | "
+                 f"constant {rows[0].constant:.2f} m: MAE (m) |")
+    lines.append("|---|---|---|---|---|---|---|---|")
+    for r in rows:
+        lines.append(f"| {r.name} | {r.n} | {r.mae:.3f} | {r.median:.3f} | {r.ratio:.2f} | "
+                     f"{100 * r.coverage_1sigma:.0f} % | {100 * r.coverage_2sigma:.0f} % | {r.constant_mae:.3f} |")
+    return "\n".join(lines)
+
+
 def format_metrics(metrics: DistanceMetrics, title: str = "") -> str:
     """A plain-text report: the scalar figures, then the error-by-distance-bin table."""
     lines = [title] if title else []

@@ -646,20 +646,40 @@ def finalize(checkpoint: str | Path, *, device: str = "cpu", log: Callable[[str]
     test-split metrics (of the training data set, or each of ``test_datasets``) are written back into the
     checkpoint (atomically). Returns the metrics dict stored there.
     """
-    from .evaluation import distance_metrics, fit_sigma_calibration
-
     say = log if log is not None else (lambda msg: print(msg, file=sys.stderr, flush=True))
     ckpt = read_checkpoint(checkpoint)
     cfg = dict(ckpt.get("train_config") or {})
     if not cfg:
         raise UserError(f"{checkpoint} has no train_config: cannot tell which validation data to calibrate on")
     model = network_from_checkpoint(ckpt).to(device)
+    calibration, metrics = calibrate_and_measure(model, cfg, dict(ckpt.get("metrics") or {}), device=device, say=say,
+                                                 test_datasets=test_datasets, test_samples=test_samples)
+    extra = {k: v for k, v in ckpt.items() if k not in ("format", "version", "model_class", "model_args",
+                                                           "state_dict")}
+    extra["sigma_calibration"] = calibration.to_dict()
+    extra["metrics"] = metrics
+    save_checkpoint_atomic(checkpoint, model.cpu(), extra)
+    return metrics
+
+
+def calibrate_and_measure(model: Any, cfg: Mapping[str, Any], metrics: dict[str, Any], *, device: str = "cpu",
+                          say: Callable[[str], None] = print, test_datasets: tuple[str, ...] | None = None,
+                          test_samples: int | None = None) -> tuple[Any, dict[str, Any]]:
+    """The sigma calibration of :func:`finalize` and its test metrics, for ``model`` and the data keys of ``cfg``.
+
+    Predictions on the first ``val_samples`` segments of the ``val`` split of ``cfg["dataset"]`` (RIR mode
+    ``calibrate_t60``) fit ``sigma(d) = max(sigma_min, a + b d)`` by maximum likelihood
+    (:func:`mono_ssl.evaluation.fit_sigma_calibration`); then ``test_samples`` segments of the ``test`` split of
+    each of ``test_datasets`` (default ``cfg["test_datasets"]``, else the data set) are measured with it.
+    Returns the calibration and ``metrics`` with ``val`` and ``test`` entries filled in.
+    """
+    from .evaluation import distance_metrics, fit_sigma_calibration
+
     workers = min(int(cfg.get("num_workers", 0)), 2)
     val_pred, val_truth = evaluate_network(model, cfg, cfg["dataset"], "val", cfg.get("val_samples"), device,
                                            workers)
     calibration = fit_sigma_calibration(val_pred, val_truth, min_sigma=float(cfg.get("sigma_min", 0.02)))
     val = distance_metrics(val_pred, val_truth, calibration.sigma(val_pred))
-    metrics: dict[str, Any] = dict(ckpt.get("metrics") or {})
     metrics["val"] = {cfg["dataset"]: val.summary()}
     say(f"sigma calibration on {val.n} validation segments: sigma = max({calibration.min:.3f}, "
         f"{calibration.intercept:.4f} + {calibration.slope:.4f} d) m; validation MAE {val.mae:.4f} m")
@@ -672,12 +692,7 @@ def finalize(checkpoint: str | Path, *, device: str = "cpu", log: Callable[[str]
             metrics["test"][name] = m.summary()
             say(f"test {name}: {m.n} segments, MAE {m.mae:.4f} m, median {m.median:.4f} m, p90 {m.p90:.4f} m, "
                 f"within 1 sigma {100 * m.coverage_1sigma:.1f} %, 2 sigma {100 * m.coverage_2sigma:.1f} %")
-    extra = {k: v for k, v in ckpt.items() if k not in ("format", "version", "model_class", "model_args",
-                                                           "state_dict")}
-    extra["sigma_calibration"] = calibration.to_dict()
-    extra["metrics"] = metrics
-    save_checkpoint_atomic(checkpoint, model.cpu(), extra)
-    return metrics
+    return calibration, metrics
 
 
 def strip_for_shipping(src: str | Path, dst: str | Path) -> Path:
@@ -730,6 +745,48 @@ def ship_model(src: str | Path, dst: str | Path, notes: str = "") -> tuple[Path,
     }
     strip_for_shipping(src, dst)
     os.chmod(dst, 0o644)  # a package file, readable by everyone (the temporary file was private)
+    return dst, write_json(dst.with_suffix(".json"), info)
+
+
+def ship_external_model(src: str | Path, dst: str | Path, calibration_data: Mapping[str, Any], *, source: str,
+                        licence: str, notes: str = "", device: str = "cpu",
+                        log: Callable[[str], None] | None = None) -> tuple[Path, Path]:
+    """Ship a model trained elsewhere (e.g. the paper authors' released file) as the package model ``dst``.
+
+    ``dst`` (``.pt``) holds the weights, ``licence`` (the weights' licence notice), the source's ``epoch``
+    and a sigma calibration fitted here exactly as :func:`finalize` fits a trained model's
+    (:func:`calibrate_and_measure`), on the data keys of ``calibration_data`` (``dataset``, ``val_samples``,
+    ``calibrate_t60``, ``segment_seconds``, ``sigma_min``, ``test_samples``, ``test_datasets``,
+    ``eval_batch_size``, ``seed``); no optimiser state. ``dst`` with ``.json`` describes it: ``source``,
+    the calibration data, the calibration and its metrics, date, machine, ``licence`` and ``notes``.
+    """
+    from frontends.checkpoint import package_versions
+
+    say = log if log is not None else (lambda msg: print(msg, file=sys.stderr, flush=True))
+    dst = Path(dst).with_suffix(".pt")
+    ckpt = read_checkpoint(src)
+    model = network_from_checkpoint(ckpt, str(src)).to(device)
+    cfg = dict(calibration_data)
+    calibration, metrics = calibrate_and_measure(model, cfg, {}, device=device, say=say)
+    metrics["sigma_calibration_data"] = _plain(cfg)
+    extra: dict[str, Any] = {"sigma_calibration": calibration.to_dict(), "metrics": metrics, "licence": licence}
+    if isinstance(ckpt.get("epoch"), int):
+        extra["epoch"] = ckpt["epoch"]
+    save_checkpoint_atomic(dst, model.cpu(), extra)
+    os.chmod(dst, 0o644)  # a package file, readable by everyone (the temporary file was private)
+    info = {
+        "model_class": ckpt["model_class"],
+        "model_args": ckpt["model_args"],
+        "parameters": int(sum(p.numel() for p in model.parameters() if p.requires_grad)),
+        "source": source,
+        "sigma_calibration": calibration.to_dict(),
+        "metrics": metrics,
+        "date": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
+        "machine": machine_description(),
+        "versions": package_versions(),
+        "licence": licence,
+        "notes": notes,
+    }
     return dst, write_json(dst.with_suffix(".json"), info)
 
 

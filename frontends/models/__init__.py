@@ -1,1 +1,18 @@
-"""Shipped model weights: ``filter_attention.pt`` (a mono-ssl checkpoint), loaded by the ``neural`` front-end."""
+"""Shipped model weights (mono-ssl checkpoints), loaded by the ``neural`` front-end by name (``model:``).
+
+* ``shipped`` -- ``filter_attention.pt``: the project's model, trained on Sim4 (``filter_attention.json``);
+* ``paper-room`` -- ``paper_room.pt``: the paper authors' released weights (simulation, then fine-tuned on
+  recordings in the paper's 5.9 x 6.9 x 2.9 m room), converted to this format with a sigma calibration of
+  the project's (``paper_room.json``); MIT licence, © 2025 JiangWAV: see ``paper_room.LICENSE``.
+"""
+
+from pathlib import Path
+
+MODELS_DIR = Path(__file__).resolve().parent
+#: Model name -> checkpoint file in this folder.
+NAMED_MODELS = {"shipped": "filter_attention.pt", "paper-room": "paper_room.pt"}
+
+
+def model_path(name: str) -> Path:
+    """The checkpoint file of the named model ``name`` (a key of :data:`NAMED_MODELS`)."""
+    return MODELS_DIR / NAMED_MODELS[name]

@@ -1,0 +1,181 @@
+"""Measured room impulse responses with known distances: reading a set, and hearing the periodic chirp through it.
+
+A set is a folder of WAV files (one impulse response each, any rate: resampled to 16 kHz) and a ``metadata.csv``
+with at least the columns ``file,distance_m,room`` (more are allowed and ignored). :func:`load_rir_set` reads
+it, with a one-line :class:`~mono_ssl.errors.UserError` for every problem (no folder, no metadata, a bad row,
+a missing or unreadable WAV).
+
+What a microphone hears of the periodic source through a RIR is its steady state (:func:`play`): the RIR folded
+modulo one period P and circularly convolved with one period of the source
+(:func:`mono_ssl.sim.signals.periodic_response`), tiled, scaled to a peak of ``level`` and with white noise of
+power ``mean(y^2) / 10^(snr/10)`` added.
+"""
+
+from __future__ import annotations
+
+import csv
+import math
+from dataclasses import dataclass
+from fractions import Fraction
+from pathlib import Path
+
+import numpy as np
+
+from ..errors import UserError
+
+FS = 16000
+REQUIRED_COLUMNS = ("file", "distance_m", "room")
+
+
+@dataclass(frozen=True)
+class MeasuredRir:
+    """One measured impulse response (16 kHz, float64) with its loudspeaker-microphone distance (m) and room."""
+
+    file: str
+    distance: float
+    room: str
+    rir: np.ndarray
+
+
+def _read_wav(path: Path, what: str) -> tuple[np.ndarray, int]:
+    """The first channel of a WAV file as float64 and its rate; UserError naming ``what`` if it cannot be read."""
+    import soundfile as sf
+
+    try:
+        data, fs = sf.read(path, dtype="float64", always_2d=True)
+    except (RuntimeError, OSError, sf.LibsndfileError) as exc:
+        raise UserError(f"{what}: cannot read {path.name} as audio ({str(exc).splitlines()[0][:120]})") from None
+    if data.shape[0] == 0:
+        raise UserError(f"{what}: {path.name} holds no samples")
+    return data[:, 0], int(fs)
+
+
+def _to_model_rate(x: np.ndarray, fs: int) -> np.ndarray:
+    if fs == FS:
+        return x
+    from scipy.signal import resample_poly
+
+    ratio = Fraction(FS, fs)
+    return resample_poly(x, ratio.numerator, ratio.denominator)
+
+
+def load_rir_set(folder: str | Path) -> list[MeasuredRir]:
+    """Every RIR listed in ``folder/metadata.csv``, in file order, at 16 kHz."""
+    folder = Path(folder)
+    if not folder.is_dir():
+        raise UserError(f"RIR folder {folder} not found" if not folder.exists() else f"{folder} is not a folder")
+    meta = folder / "metadata.csv"
+    if not meta.is_file():
+        raise UserError(f"{folder} has no metadata.csv (with columns {','.join(REQUIRED_COLUMNS)})")
+    with meta.open(newline="") as fh:
+        reader = csv.DictReader(fh)
+        missing = [c for c in REQUIRED_COLUMNS if c not in (reader.fieldnames or [])]
+        if missing:
+            raise UserError(f"{meta}: missing column(s) {', '.join(missing)} (need {','.join(REQUIRED_COLUMNS)})")
+        rows = list(reader)
+    if not rows:
+        raise UserError(f"{meta} lists no RIRs")
+    out = []
+    for line, row in enumerate(rows, start=2):  # line 1 is the header
+        where = f"{meta} line {line}"
+        name, text, room = (row.get(c) or "" for c in REQUIRED_COLUMNS)
+        if not name.strip():
+            raise UserError(f"{where}: empty file name")
+        if not room.strip():
+            raise UserError(f"{where}: empty room")
+        try:
+            distance = float(text)
+        except ValueError:
+            distance = math.nan
+        if not (math.isfinite(distance) and distance > 0):
+            raise UserError(f"{where}: distance_m must be a positive number of metres, got {text!r}")
+        path = folder / name.strip()
+        if not path.is_file():
+            raise UserError(f"{where}: {name.strip()} not found in {folder}")
+        rir, fs = _read_wav(path, where)
+        if not np.all(np.isfinite(rir)):
+            raise UserError(f"{where}: {path.name} holds NaN or infinite samples")
+        out.append(MeasuredRir(name.strip(), distance, room.strip(), _to_model_rate(rir, fs)))
+    return out
+
+
+def source_period(wav: str | Path | None = None, period: float = 0.1) -> np.ndarray:
+    """One period (``period`` s at 16 kHz) of the periodic source: the project's chirp
+    (:func:`mono_ssl.sim.signals.chirp`, a sine sweep 0-8 kHz) or, from ``wav``, its first period."""
+    from ..sim.signals import chirp
+
+    if wav is None:
+        return chirp(FS, period=period)
+    path = Path(wav)
+    if not path.is_file():
+        raise UserError(f"source WAV {path} not found")
+    x, fs = _read_wav(path, "source WAV")
+    x = _to_model_rate(x, fs)
+    n = int(round(period * FS))
+    if len(x) < n:
+        raise UserError(f"source WAV {path} is shorter ({len(x)} samples) than one {period:g} s period ({n})")
+    return x[:n]
+
+
+def play(rir: np.ndarray, seconds: float, snr_db: float | None, seed: int, one_period: np.ndarray | None = None,
+         level: float = 0.05) -> np.ndarray:
+    """``seconds`` of the periodic source (one period ``one_period``, default :func:`source_period`) through
+    ``rir`` in steady state, peak ``level``, with white noise at ``snr_db`` dB (None: none), seeded by ``seed``."""
+    from ..sim.signals import periodic_response
+
+    one = source_period() if one_period is None else np.asarray(one_period, dtype=float)
+    response = periodic_response(rir, one)
+    n = int(round(seconds * FS))
+    audio = level * response[np.arange(n) % len(response)] / np.max(np.abs(response))
+    if snr_db is None:
+        return audio
+    rng = np.random.default_rng(seed)
+    return audio + rng.normal(0.0, np.sqrt(np.mean(audio**2) / 10 ** (snr_db / 10)), n)
+
+
+@dataclass(frozen=True)
+class RirPredictions:
+    """A front-end's ranges (m) and sigmas (m) on segments of a RIR set, with each segment's truth, room and file.
+
+    ``skipped`` counts the segments the front-end returned no range for (silence, clipping).
+    """
+
+    pred: np.ndarray
+    sigma: np.ndarray
+    truth: np.ndarray
+    room: list[str]
+    file: list[str]
+    skipped: int
+
+
+def predict_rirs(frontend: object, rirs: list[MeasuredRir], *, segments: int = 20, window: float = 0.2,
+                 seconds: float = 3.0, snr_db: float | None = 30.0, seed: int = 0,
+                 one_period: np.ndarray | None = None, progress: bool = False) -> RirPredictions:
+    """Run ``frontend`` (``estimate_batch(segments, fs)``) on ``segments`` segments of ``window`` s per RIR.
+
+    RIR i is played for ``seconds`` s (:func:`play`, noise seeded by ``seed + i``); the segments start at
+    sample offsets drawn uniformly (seeded by ``seed + i`` too) over the played signal, so they meet the
+    source at every phase of its period, as a robot's do.
+    """
+    from tqdm import tqdm
+
+    n = int(round(window * FS))
+    total = int(round(seconds * FS))
+    if n > total:
+        raise UserError(f"a {window:g} s window does not fit in {seconds:g} s of audio")
+    pred, sigma, truth, room, file = [], [], [], [], []
+    skipped = 0
+    for i, entry in enumerate(tqdm(rirs, desc="RIRs", unit="rir", disable=not progress)):
+        audio = play(entry.rir, seconds, snr_db, seed + i, one_period)
+        starts = np.random.default_rng([seed, i]).integers(0, total - n + 1, size=segments)
+        estimates = frontend.estimate_batch([audio[s:s + n] for s in starts], FS)  # type: ignore[attr-defined]
+        for est in estimates:
+            if est is None:
+                skipped += 1
+                continue
+            pred.append(est.range)
+            sigma.append(est.sigma)
+            truth.append(entry.distance)
+            room.append(entry.room)
+            file.append(entry.file)
+    return RirPredictions(np.array(pred), np.array(sigma), np.array(truth), room, file, skipped)
