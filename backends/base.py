@@ -16,23 +16,34 @@ class Backend(Configurable, ABC):
 
     Subclasses implement :meth:`_update`, :meth:`estimate` and :meth:`landmarks`; :meth:`update`
     checks the measurement first, so a rejected measurement leaves the state untouched.
+
+    Time order: a backend whose :meth:`accepts_unsorted` is false (the filters, whose state is the posterior
+    given the past, and the smoothers in range-only SLAM, where a measurement attaches to the latest pose)
+    refuses a measurement earlier than the latest one with a MeasurementError ("time went backwards ...");
+    sort a log by time before feeding it. One whose result does not depend on the order (the smoothers with
+    known poses) accepts any order.
     """
 
     def __init__(self) -> None:
-        self._last_time = -math.inf
+        self._last_time = -math.inf  # the latest measurement time so far, s
+
+    def accepts_unsorted(self) -> bool:
+        """Whether measurements may come in any time order (False: non-decreasing times only)."""
+        return False
 
     def update(self, measurement: RangeMeasurement) -> Estimate:
         """Fuse one measurement; return the estimate of that measurement's landmark."""
         self._check(measurement)
         estimate = self._update(measurement)
-        self._last_time = measurement.time
+        self._last_time = max(self._last_time, measurement.time)
         return estimate
 
     def _check(self, measurement: RangeMeasurement) -> None:
-        """Reject a non-measurement or one earlier than the previous one, before any state changes."""
+        """Reject a non-measurement, or one earlier than the latest one unless :meth:`accepts_unsorted`,
+        before any state changes."""
         if not isinstance(measurement, RangeMeasurement):
             raise MeasurementError(f"expected a RangeMeasurement, got {type(measurement).__name__}")
-        if measurement.time < self._last_time:
+        if measurement.time < self._last_time and not self.accepts_unsorted():
             raise MeasurementError(f"time went backwards: measurement at t={measurement.time:.6f} s after "
                                    f"t={self._last_time:.6f} s; the state is unchanged")
 
@@ -42,7 +53,7 @@ class Backend(Configurable, ABC):
 
     @abstractmethod
     def _update(self, measurement: RangeMeasurement) -> Estimate:
-        """Fuse a checked measurement (time is not before the previous one)."""
+        """Fuse a checked measurement (its time is not before the previous one unless :meth:`accepts_unsorted`)."""
 
     @abstractmethod
     def estimate(self, landmark: LandmarkId = 0) -> Estimate:

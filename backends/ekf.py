@@ -83,6 +83,7 @@ import numpy as np
 
 from mono_ssl.config import Param, non_negative
 from mono_ssl.errors import MeasurementError, UnknownLandmarkError
+from mono_ssl.geometry import PositionFit, fit_position, multilaterate
 from mono_ssl.types import PSEUDORANGE, RANGE, Estimate, LandmarkId, RangeMeasurement
 
 from .base import Backend
@@ -96,6 +97,7 @@ from .clock import (
     pseudorange_distance,
     spread_geometry,
 )
+from .consistency import CONSISTENCY_PARAMS, InnovationMonitor
 
 #: Below this sensor-to-estimate distance (m) the Jacobian of eq. 10 has no direction; the correction
 #: is skipped (and counted) instead of dividing by zero.
@@ -115,18 +117,34 @@ def _is_probability(p: float) -> bool:
     return 0.0 < p < 1.0
 
 
+#: ``initial_position: auto``: start each landmark from its first ranges (:class:`AutoStart`).
+AUTO = "auto"
+#: ``auto``: the sensor positions must spread at least this much (m) along both principal axes, and the linear
+#: multilateration's condition number stay below :data:`AUTO_MAX_CONDITION` (the smoothers' defaults).
+AUTO_MIN_SPREAD = 0.05
+AUTO_MAX_CONDITION = 1e4
+
 #: Parameters shared by the Kalman-type backends (ekf, ukf); the defaults are the paper's (Sec. IV-A:
-#: "initialized with the sound source at (1,1) and the covariance matrix as the identity matrix").
+#: "initialized with the sound source at (1,1) and the covariance matrix as the identity matrix"), and the
+#: innovation-consistency check of :mod:`backends.consistency`.
 FILTER_PARAMS: dict[str, Param] = {
-    "initial_position": Param((1.0, 1.0), "vector", "prior mean (x, y) of a new landmark, m", length=2),
-    "initial_covariance": Param(((1.0, 0.0), (0.0, 1.0)), "matrix", "prior covariance of a new landmark, m²",
+    "initial_position": Param((1.0, 1.0), "vector", "prior mean (x, y) of a new landmark, m (the paper's room); "
+                              "auto: each landmark starts from the least-squares fit of its first ranges that "
+                              "determine it, with the fit's covariance (use it unless the landmarks lie within "
+                              "about a prior sigma of the given mean)", length=2, keywords=(AUTO,)),
+    "initial_covariance": Param(((1.0, 0.0), (0.0, 1.0)), "matrix", "prior covariance of a new landmark, m² "
+                                "(with auto: the position covariance at a landmark's first pseudo-range)",
                                 length=2, check=_is_spd_2x2,
                                 check_doc="a finite symmetric positive definite 2x2 matrix"),
+    "calibration": Param("none", "str", "none: ranges are the distance (the paper); scale: each landmark's ranges "
+                         "are k times the distance, k estimated with it (prior N(1, 0.2²)), for a front-end whose "
+                         "errors grow with the distance", choices=("none", "scale")),
     "process_noise": Param(0.0, "float", "random-walk rate added to P per second between a landmark's "
                            "measurements, m²/s (0: static source, eq. 6)", check=non_negative, check_doc=">= 0"),
     "gate": Param(None, "float", "chi-square probability of a causal innovation gate, e.g. 0.997 "
                   "(null: off, as in the paper)", nullable=True, check=_is_probability,
                   check_doc="a probability strictly between 0 and 1, or null"),
+    **CONSISTENCY_PARAMS,
 }
 
 
@@ -623,6 +641,91 @@ def clock_read_out(s: Sequence[float], P: Sequence[Sequence[float]], clock: Cloc
     return position, cov, info
 
 
+class AutoStart:
+    """A landmark of a filter with ``initial_position: auto``, held until its ranges determine it.
+
+    Its measurements are kept in order. Once at least three ranges spread at least :data:`AUTO_MIN_SPREAD`
+    along both principal axes of their sensor positions and their linear multilateration
+    (:func:`mono_ssl.geometry.multilaterate`, weights 1/σ²) has a condition number of at most
+    :data:`AUTO_MAX_CONDITION`, the Gauss-Newton fit of all of them from there
+    (:func:`mono_ssl.geometry.fit_position`: mean ŝ and covariance ``(Jᵀ W J + Π)⁻¹``, scaled by the reduced
+    chi-square where that exceeds 1; with ``calibration: scale`` over ``(x, y, k)`` with the scale's prior
+    ``k ~ N(1, RANGE_SCALE_SIGMA²)``) is a candidate. It becomes the landmark's first state once the filter can
+    linearise about it: the second-order term of the latest range under its covariance,
+    ``½ (λ / d)²`` (``λ`` the covariance's largest eigenvalue, ``d`` the distance from ŝ to that range's
+    sensor; :func:`second_order_variance` with ``p⊥ <= λ``), is at most :data:`SETTLE_NONLINEARITY` of that
+    range's noise variance. (An earlier start, from a short arc, leaves the fit metres off with a covariance
+    the filter then shrinks about the wrong point.) The filter starts as if it had fused those ranges from a
+    flat prior and does not fuse them again; with ``process_noise`` the random walk over their span is added
+    to the position covariance. The pseudo-ranges held meanwhile are then fused in their order. Past 64
+    ranges an attempt is made only at every ~3 % growth (each is O(n)).
+
+    Until then the estimate (:meth:`estimate`) is the sensors' mean position with the covariance ``r̄² I``
+    (``r̄`` the root-mean-square range: the landmark lies about that far from them) and ``info["initialised"]``
+    false. A landmark with pseudo-ranges only is never initialised this way.
+    """
+
+    __slots__ = ("measurements", "ranges", "time")
+
+    def __init__(self) -> None:
+        self.measurements: list[RangeMeasurement] = []
+        self.ranges = 0
+        self.time = 0.0
+
+    @staticmethod
+    def hold(states: dict[LandmarkId, Any], m: RangeMeasurement, process_noise: float,
+             scale: bool) -> tuple[AutoStart, PositionFit | None]:
+        """Add ``m`` to its landmark's AutoStart in ``states`` (a new one if there is none) and try to start it:
+        ``(the AutoStart, its fit or None)`` (:meth:`start`)."""
+        waiting = states.get(m.landmark)
+        if waiting is None:
+            waiting = states[m.landmark] = AutoStart()
+        waiting.add(m)
+        return waiting, waiting.start(process_noise, scale)
+
+    def add(self, m: RangeMeasurement) -> None:
+        self.measurements.append(m)
+        self.ranges += m.kind == RANGE
+        self.time = m.time
+
+    def start(self, process_noise: float, scale: bool = False) -> PositionFit | None:
+        """The fit of the held ranges (over ``(x, y, k)`` with ``scale``) once they determine the landmark
+        (class docstring), else None."""
+        n = self.ranges
+        if n < (4 if scale else 3) or (n > 64 and n % max(1, n // 32) != 0):
+            return None
+        rows = np.array([(*m.sensor_xy, m.range, m.sigma, m.time) for m in self.measurements if m.kind == RANGE])
+        sensors, ranges, sigmas = rows[:, :2], rows[:, 2], rows[:, 3]
+        linear = multilaterate(sensors, ranges, 1.0 / sigmas**2, min_spread=AUTO_MIN_SPREAD,
+                               max_condition=AUTO_MAX_CONDITION)
+        if not linear.ok:
+            return None
+        fit = fit_position(sensors, ranges, sigmas, linear.position, RANGE_SCALE_SIGMA if scale else None)
+        covariance = fit.covariance.copy()
+        covariance[0, 0] += process_noise * float(rows[-1, 4] - rows[0, 4])
+        covariance[1, 1] += process_noise * float(rows[-1, 4] - rows[0, 4])
+        if not (np.all(np.isfinite(fit.position)) and np.all(np.isfinite(covariance))
+                and np.all(np.linalg.eigvalsh(covariance) > 0.0)):
+            return None
+        largest = float(np.linalg.eigvalsh(covariance[:2, :2])[-1])
+        distance = math.hypot(*(fit.position - sensors[-1]))
+        if not 0.5 * (largest / max(distance, MIN_JACOBIAN_DISTANCE)) ** 2 <= SETTLE_NONLINEARITY * sigmas[-1] ** 2:
+            return None
+        return fit._replace(covariance=covariance)
+
+    def pseudoranges(self) -> list[RangeMeasurement]:
+        return [m for m in self.measurements if m.kind != RANGE]
+
+    def estimate(self, landmark: LandmarkId) -> Estimate:
+        """The estimate while waiting: the sensors' mean position, covariance ``r̄² I`` (class docstring)."""
+        sensors = np.array([m.sensor_xy for m in self.measurements])
+        rms = math.sqrt(float(np.mean([m.range * m.range for m in self.measurements])))
+        spread = max(rms * rms, 1.0)  # pseudo-ranges carry a clock offset: at least 1 m either way
+        return Estimate(position=sensors.mean(axis=0), covariance=spread * np.eye(2), time=self.time,
+                        landmark=landmark, info={"measurements": len(self.measurements), "initialised": False,
+                                                 "status": "waiting for geometry"})
+
+
 class _LandmarkState:
     """One landmark's EKF state: position (m), covariance entries (m²), last time (s) and counters."""
 
@@ -655,6 +758,62 @@ class _ClockState:
         self.fit: ClockFit | None = fit
         self.fits = 0
         self.cal: int | None = None  # index of the range scale (then offset) once the landmark has a calibration
+
+
+def joseph_update(s: list[float], P: list[list[float]], a: list[float], innov: float, innov_var: float
+                  ) -> tuple[list[float], list[float], list[list[float]]]:
+    """The scalar Kalman correction of the n-D state ``s``, ``P`` in plain floats: ``(gain k, mean, covariance)``.
+
+    ``a = P Hᵀ``, ``innov`` the innovation and ``innov_var = H a + W`` its variance; ``k = a / innov_var``,
+    ``s + k innov`` and the Joseph form ``(I - k H) P (I - k H)ᵀ + W k kᵀ``, expanded as
+    ``P - k aᵀ - a kᵀ + innov_var k kᵀ`` (symmetric by construction).
+    """
+    n = len(s)
+    k = [v / innov_var for v in a]
+    s_new = [v + g * innov for v, g in zip(s, k)]
+    P_new = [[0.0] * n for _ in range(n)]
+    for i in range(n):
+        ki, ai, row, new_row = k[i], a[i], P[i], P_new[i]
+        for j in range(i, n):
+            v = row[j] - ki * a[j] - ai * k[j] + innov_var * ki * k[j]
+            new_row[j] = v
+            P_new[j][i] = v
+    return k, s_new, P_new
+
+
+class _ScaledState:
+    """One landmark's EKF state with ``calibration: scale``: mean ``s = (x, y, k)`` (m, m, 1), covariance ``P``
+    (3x3 lists), last time (s) and counters. Its ranges are ``k d``."""
+
+    __slots__ = ("s", "P", "time", "measurements", "gated", "zero_jacobian")
+
+    def __init__(self, s: Sequence[float], P: Sequence[Sequence[float]], time: float) -> None:
+        self.s = [float(v) for v in s]
+        self.P = [[float(v) for v in row] for row in P]
+        self.time = time
+        self.measurements = 0
+        self.gated = 0
+        self.zero_jacobian = 0
+
+    @classmethod
+    def from_prior(cls, position: tuple[float, float], cov: Any, time: float) -> _ScaledState:
+        """At ``position``, ``cov`` with the scale ``k ~ N(1, RANGE_SCALE_SIGMA²)`` independent of them."""
+        (c00, c01), (c10, c11) = cov
+        return cls((position[0], position[1], 1.0), ((c00, c01, 0.0), (c10, c11, 0.0),
+                                                    (0.0, 0.0, RANGE_SCALE_SIGMA ** 2)), time)
+
+    @property
+    def x(self) -> float:
+        return self.s[0]
+
+    @property
+    def y(self) -> float:
+        return self.s[1]
+
+
+def scale_info(scale: float, variance: float) -> dict[str, float]:
+    """``info["range_calibration"]`` of a landmark with ``calibration: scale`` (no offset)."""
+    return {"scale": float(scale), "scale_sigma": math.sqrt(max(variance, 0.0)), "offset_m": 0.0, "offset_sigma_m": 0.0}
 
 
 def with_calibration(s: list[float], P: list[list[float]]) -> tuple[list[float], list[list[float]]]:
@@ -690,27 +849,58 @@ class ExtendedKalmanBackend(Backend):
     ``measurements_by_kind`` (received, gated ones included), ``geometry``, ``observable`` (geometry ``ok``),
     ``clock_settled``, ``clock_fits`` and, once it has one, ``range_calibration``. ``x``, ``P`` and ``K`` stay
     the position parts; :meth:`state` has the whole state. A landmark that never received a pseudo-range is
-    the paper's filter, number for number.
+    the paper's filter, number for number, as long as the consistency check below finds nothing.
+
+    Initial state: the paper's ``N((1, 1), I)`` suits its room, a source within about a metre of (1, 1). A
+    landmark several prior sigmas away from the prior mean (beacons tens of metres off, another room's
+    frame) is linearised about the wrong point from the first update on, and the filter can settle in a wrong
+    basin with a confident covariance. There give ``initial_position: auto`` (:class:`AutoStart`: each
+    landmark waits until its ranges determine it and starts from their least-squares fit and its
+    covariance), or a prior of your own.
+
+    Range scale (``calibration: scale``): a landmark's state is ``(x, y, k)`` with ``k ~ N(1, RANGE_SCALE_SIGMA²)``
+    independent of the position prior, its ranges ``k d`` (``H = (k dx/d, k dy/d, d)``, the n-D Joseph update
+    of :func:`joseph_update`), and ``info["range_calibration"]`` reports ``k`` (offset 0). It absorbs a
+    front-end whose errors grow with the distance, one scale per landmark. A pseudo-range restarts the
+    landmark as above (its clock state brings its own ``(scale, offset)``).
+
+    Consistency (``consistency``, :mod:`backends.consistency`): every fused measurement's innovation and its
+    variance ``S`` (of a landmark with a clock: once the clock has settled) enter a windowed test per
+    landmark; ``info["consistency"]`` reports it (``consistent`` false once a window was rejected). With
+    ``consistency_inflation`` the reported ``covariance`` is ``P + b² I``, ``b²`` the largest excess innovation
+    variance of a rejected window so far; the filter itself (its mean, ``P``, ``x``, gains) is unchanged.
+
+    Measurements must come in time order (a filter's state is the posterior given the past): sort a log by
+    time first. One earlier than the previous one is refused with a MeasurementError, the state unchanged.
+    ``info["initialised"]`` is true once a landmark has a state (false only while ``auto`` waits).
     """
 
     type_name = "ekf"
     params = {**FILTER_PARAMS, **CLOCK_PARAMS}
 
-    def __init__(self, initial_position: tuple[float, float] = (1.0, 1.0),
+    def __init__(self, initial_position: tuple[float, float] | str = (1.0, 1.0),
                  initial_covariance: tuple[tuple[float, float], tuple[float, float]] = ((1.0, 0.0), (0.0, 1.0)),
-                 process_noise: float = 0.0, gate: float | None = None, clock_drift_sigma_ppm: float = 200.0,
+                 calibration: str = "none", process_noise: float = 0.0, gate: float | None = None,
+                 clock_drift_sigma_ppm: float = 200.0,
                  clock_noise: float = 0.0, height_difference: float | None = None,
                  height_prior_sigma: float = 4.0, speed_of_sound: float = SPEED_OF_SOUND,
-                 latency_sigma: float = 0.1) -> None:
+                 latency_sigma: float = 0.1, consistency: float | None = 0.999, consistency_window: int = 50,
+                 consistency_inflation: bool = True) -> None:
         super().__init__()
-        self.initial_position = (float(initial_position[0]), float(initial_position[1]))
+        self.auto = initial_position == AUTO
+        #: the prior mean of a new landmark; None with ``auto``
+        self.initial_position = None if self.auto else (float(initial_position[0]), float(initial_position[1]))
         self.initial_covariance = tuple(tuple(float(v) for v in row) for row in initial_covariance)
+        self.calibration = calibration
         self.process_noise = float(process_noise)
         self.gate = gate
         self._gate_threshold = gate_threshold(gate)
         self.clock = ClockSettings.configure(self, clock_drift_sigma_ppm, clock_noise, height_difference,
                                              height_prior_sigma, speed_of_sound, process_noise, latency_sigma)
-        self._states: dict[LandmarkId, _LandmarkState | _ClockState] = {}
+        self.consistency, self.consistency_window = consistency, consistency_window
+        self.consistency_inflation = consistency_inflation
+        self.monitor = InnovationMonitor(consistency, consistency_window, consistency_inflation)
+        self._states: dict[LandmarkId, _LandmarkState | _ScaledState | _ClockState | AutoStart] = {}
         self._last: _LandmarkState | None = None
         self.y = 0.0
         self.S = 0.0
@@ -725,11 +915,13 @@ class ExtendedKalmanBackend(Backend):
 
     @property
     def x(self) -> np.ndarray:
-        """Position (2,) of the landmark updated last (the prior mean before any update), m."""
+        """Position (2,) of the landmark updated last (the prior mean before any update; NaN with auto), m."""
         st = self._last
-        if type(st) is _ClockState:
+        if type(st) is _ClockState or type(st) is _ScaledState:
             return np.array(st.s[:2])
-        return np.array(self.initial_position if st is None else (st.x, st.y))
+        if st is None:
+            return np.full(2, np.nan) if self.initial_position is None else np.array(self.initial_position)
+        return np.array((st.x, st.y))
 
     @property
     def P(self) -> np.ndarray:
@@ -737,17 +929,20 @@ class ExtendedKalmanBackend(Backend):
         st = self._last
         if st is None:
             return np.array(self.initial_covariance)
-        if type(st) is _ClockState:
+        if type(st) is _ClockState or type(st) is _ScaledState:
             return np.array(st.P)[:2, :2]
         return np.array(((st.p00, st.p01), (st.p01, st.p11)))
 
     def state(self, landmark: LandmarkId = 0) -> tuple[np.ndarray, np.ndarray]:
-        """The full mean and covariance of ``landmark``: (x, y) or (x, y, b, β[, q][, δ]) in m, m/s, m² and s
-        (then the range calibration once it has one)."""
+        """The full mean and covariance of ``landmark``: (x, y), (x, y, k) with ``calibration: scale``, or
+        (x, y, b, β[, q][, δ]) in m, m/s, m² and s (then the range calibration once it has one)."""
         st = self._states.get(landmark)
         if st is None:
             raise unknown_landmark(landmark, self.landmarks())
-        if type(st) is _ClockState:
+        if type(st) is AutoStart:
+            estimate = st.estimate(landmark)
+            return np.asarray(estimate.position), np.asarray(estimate.covariance)
+        if type(st) is _ClockState or type(st) is _ScaledState:
             return np.array(st.s), np.array(st.P)
         return np.array((st.x, st.y)), np.array(((st.p00, st.p01), (st.p01, st.p11)))
 
@@ -755,8 +950,12 @@ class ExtendedKalmanBackend(Backend):
     def _update(self, measurement: RangeMeasurement) -> Estimate:
         m = measurement
         st = self._states.get(m.landmark)
+        if self.auto and (st is None or type(st) is AutoStart):
+            return self._auto_start(m)
         if m.kind != RANGE or type(st) is _ClockState:
             return self._update_clock(m, st)
+        if self.calibration == "scale":
+            return self._update_scaled(m, st)
         if st is None:
             st = _LandmarkState(self.initial_position, self.initial_covariance, m.time)
             self._states[m.landmark] = st
@@ -805,6 +1004,7 @@ class ExtendedKalmanBackend(Backend):
         n00 = b00 * a00 + b01 * a01 + r * k0 * k0
         n01 = b00 * a10 + b01 * a11 + r * k0 * k1
         n11 = b10 * a10 + b11 * a11 + r * k1 * k1
+        self.monitor.observe(m.landmark, innov, innov_var)  # the consistency check
         if not (math.isfinite(x_new) and math.isfinite(y_new) and math.isfinite(n00) and math.isfinite(n01)
                 and math.isfinite(n11)):
             if st.measurements == 0:  # the landmark was created for this measurement: forget it again
@@ -817,8 +1017,63 @@ class ExtendedKalmanBackend(Backend):
         self._last = st
         return self._estimate(m.landmark, st)
 
+    def _auto_start(self, m: RangeMeasurement) -> Estimate:
+        """``initial_position: auto``: hold ``m`` until the landmark's ranges determine it (:class:`AutoStart`),
+        then start its state from their fit and fuse the pseudo-ranges held meanwhile."""
+        scaled = self.calibration == "scale"
+        waiting, fit = AutoStart.hold(self._states, m, self.process_noise, scaled)
+        if fit is None:
+            return waiting.estimate(m.landmark)
+        cov = fit.covariance.tolist()
+        st = (_ScaledState((*fit.position, fit.scale), cov, waiting.time) if scaled else
+              _LandmarkState((float(fit.position[0]), float(fit.position[1])), cov, waiting.time))
+        st.measurements = waiting.ranges
+        self._states[m.landmark] = self._last = st
+        self._gain = (0.0, 0.0)
+        for held in waiting.pseudoranges():
+            self._update_clock(held, self._states[m.landmark])
+        st = self._states[m.landmark]
+        st.time = waiting.time
+        return self._estimate(m.landmark, st)
+
+    def _update_scaled(self, m: RangeMeasurement, st: _ScaledState | None) -> Estimate:
+        """``calibration: scale``: the range ``k d`` updates ``(x, y, k)`` with ``H = (k dx/d, k dy/d, d)``; a
+        sensor on the estimate or a gated range only runs the prediction (counted as for the 2-D state)."""
+        if st is None:
+            st = _ScaledState.from_prior(self.initial_position, self.initial_covariance, m.time)
+        P, s = st.P, st.s
+        if self.process_noise > 0.0:  # prediction (eq. 6)
+            P = [row[:] for row in P]
+            P[0][0] += self.process_noise * (m.time - st.time)
+            P[1][1] += self.process_noise * (m.time - st.time)
+        sensor = m.sensor_xy
+        dx, dy = s[0] - sensor[0], s[1] - sensor[1]
+        dist = math.hypot(dx, dy)
+        self._gain = (0.0, 0.0)
+        if dist < MIN_JACOBIAN_DISTANCE:
+            st.zero_jacobian += 1
+        else:
+            H = (s[2] * dx / dist, s[2] * dy / dist, dist)
+            a = [sum(map(mul, row, H)) for row in P]  # P Hᵀ
+            innov_var = sum(map(mul, H, a)) + m.sigma * m.sigma
+            innov = m.range - s[2] * dist
+            self.y, self.S, self.nis = innov, innov_var, innov * innov / innov_var
+            if self.nis > self._gate_threshold:
+                st.gated += 1
+            else:
+                k, s, P = joseph_update(s, P, a, innov, innov_var)
+                if not math.isfinite(sum(s) + sum(map(sum, P))):
+                    raise MeasurementError(f"range {m.range!r} m from pose {m.robot_pose!r} made the EKF state "
+                                           f"non-finite; the measurement was not fused and the state is unchanged")
+                self.monitor.observe(m.landmark, innov, innov_var)
+                self._gain = (k[0], k[1])
+        st.s, st.P, st.time = s, P, m.time
+        st.measurements += 1
+        self._states[m.landmark] = self._last = st
+        return self._estimate(m.landmark, st)
+
     # -- pseudo-ranges ---------------------------------------------------------------------------
-    def _augment(self, m: RangeMeasurement, st: _LandmarkState | None) -> Estimate:
+    def _augment(self, m: RangeMeasurement, st: _LandmarkState | _ScaledState | None) -> Estimate:
         """A landmark's first pseudo-range: condition on it (:func:`augment_with_clock`)."""
         base = st if st is not None else _LandmarkState(self.initial_position, self.initial_covariance, m.time)
         cov = np.array(self.initial_covariance)  # earlier ranges only move the mean (class docstring)
@@ -893,19 +1148,12 @@ class ExtendedKalmanBackend(Backend):
             self.y, self.S, self.nis, self._gain = innov, innov_var, nis, (0.0, 0.0)
             self._last = st
             return self._estimate(m.landmark, st)
-        k = [v / innov_var for v in a]
-        s_new = [v + g * innov for v, g in zip(s, k)]
-        # Joseph form (I - k H) P (I - k H)ᵀ + W k kᵀ, expanded: P - k aᵀ - a kᵀ + innov_var k kᵀ.
-        P_new = [[0.0] * n for _ in range(n)]
-        for i in range(n):
-            ki, ai, row, new_row = k[i], a[i], P[i], P_new[i]
-            for j in range(i, n):
-                v = row[j] - ki * a[j] - ai * k[j] + innov_var * ki * k[j]
-                new_row[j] = v
-                P_new[j][i] = v
+        k, s_new, P_new = joseph_update(s, P, a, innov, innov_var)
         if not math.isfinite(sum(s_new) + sum(map(sum, P_new))):  # inf or nan anywhere (or beyond 1e308 in all)
             raise MeasurementError(f"{m.kind} {m.range!r} m from pose {m.robot_pose!r} made the EKF state "
                                    f"non-finite; the measurement was not fused and the state is unchanged")
+        if st.fit is None:  # the consistency check, once the clock has settled
+            self.monitor.observe(m.landmark, innov, innov_var)
         self._commit(st, s_new, P_new, m, new_cal)
         st.spread.add(*sensor)
         self.y, self.S, self.nis, self._gain = innov, innov_var, nis, (k[0], k[1])
@@ -938,20 +1186,29 @@ class ExtendedKalmanBackend(Backend):
         if settled:
             st.fit = None
 
-    def _estimate(self, landmark: LandmarkId, st: _LandmarkState | _ClockState) -> Estimate:
+    def _estimate(self, landmark: LandmarkId, st: _LandmarkState | _ClockState | AutoStart) -> Estimate:
+        if type(st) is AutoStart:
+            return st.estimate(landmark)
         if type(st) is _ClockState:
             position, cov, info = clock_read_out(st.s, st.P, self.clock, st.t0, st.ranges, st.pseudoranges,
                                                  st.spread, self.initial_covariance, st.fit is None, st.cal)
-            return Estimate(position=position, covariance=cov, time=st.time, landmark=landmark,
-                            info={"measurements": st.measurements, "gated": st.gated,
-                                  "zero_jacobian": st.zero_jacobian, **info, "clock_fits": st.fits})
-        return Estimate(position=(st.x, st.y), covariance=((st.p00, st.p01), (st.p01, st.p11)), time=st.time,
-                        landmark=landmark,
-                        info={"measurements": st.measurements, "gated": st.gated,
-                              "zero_jacobian": st.zero_jacobian})
+            info = {"measurements": st.measurements, "gated": st.gated, "zero_jacobian": st.zero_jacobian, **info,
+                    "clock_fits": st.fits}
+        elif type(st) is _ScaledState:
+            P = st.P
+            position, cov = (st.s[0], st.s[1]), ((P[0][0], P[0][1]), (P[1][0], P[1][1]))
+            info = {"measurements": st.measurements, "gated": st.gated, "zero_jacobian": st.zero_jacobian,
+                    "range_calibration": scale_info(st.s[2], P[2][2])}
+        else:
+            position, cov = (st.x, st.y), ((st.p00, st.p01), (st.p01, st.p11))
+            info = {"measurements": st.measurements, "gated": st.gated, "zero_jacobian": st.zero_jacobian}
+        info["initialised"] = True
+        cov = self.monitor.report(landmark, cov, info)
+        return Estimate(position=position, covariance=cov, time=st.time, landmark=landmark, info=info)
 
     def estimate(self, landmark: LandmarkId = 0) -> Estimate:
-        """The current position (m) and covariance (m²) of ``landmark``; UnknownLandmarkError if never measured."""
+        """The current position (m) and covariance (m², inflated by the consistency check) of ``landmark``;
+        UnknownLandmarkError if never measured."""
         st = self._states.get(landmark)
         if st is None:
             raise unknown_landmark(landmark, self.landmarks())

@@ -73,10 +73,13 @@ pseudo-ranges by :func:`initialise_pseudoranges` (linear least squares over a pr
 Levenberg-Marquardt on the full model) once their sensor positions spread at least ``min_spread`` along
 both principal axes (:class:`backends.clock.SensorSpread`: a straight path leaves the mirror image as
 likely) and the polished solution converged with a condition number of at most ``max_condition``. The
-landmark variable then starts there and all its held-back factors enter the graph together with its
-prior (``initial_position``, ``initial_covariance``; ``prior: true``), the calibration (with its first
-ranges) and its clock. Until then the estimate is the prior itself (``info["status"]`` ``waiting for
-geometry``, ``info["initialised"]`` false). A landmark located by ranges gets its clock fitted at its
+landmark variable then starts there and all its held-back factors enter the graph together with the
+calibration (with its first ranges) and its clock. No landmark prior is added unless ``prior: true`` asks
+for ``N(initial_position, initial_covariance)``: the multilateration both starts the landmark and makes the
+system determinate, and a prior at a guessed position (the paper's EKF starts at (1, 1) with σ = 1 m) would
+pull every landmark towards it, by metres for one tens of metres away. Until then the estimate is
+``initial_position`` with ``initial_covariance`` (``info["status"]`` ``waiting for geometry``,
+``info["initialised"]`` false). A landmark located by ranges gets its clock fitted at its
 current position (:func:`clock_from_position`) from its held-back or first pseudo-range; once its
 pseudo-ranges alone fix it, a clock in the wrong basin (ranges are far less precise) moves the landmark
 and clock to the pseudo-range solution, once (:meth:`FactorGraphBackend._check_clock`). Nothing is random.
@@ -84,7 +87,22 @@ and clock to the pseudo-range solution, once (:meth:`FactorGraphBackend._check_c
 Read-out: ``Estimate.info`` holds ``measurements`` and ``measurements_by_kind``, ``status``,
 ``initialised``, the ``calibration`` (when estimated) and, for a landmark with pseudo-ranges, ``clock``
 (:func:`backends.clock.clock_info`, sigmas from the marginals, ``latency_s`` and ``latency_sigma_s`` None
-without a latency; the prior while ``K(j)`` is not solved).
+without a latency; the prior while ``K(j)`` is not solved), and with the consistency check on
+``consistency`` (:mod:`backends.consistency`).
+
+Time order: with known poses the graph, and so the solution, does not depend on the order in which the
+measurements arrive (a pseudo-range's τ is taken from the landmark's first pseudo-range received, earlier
+ones get a negative τ), so any order is accepted (interleaved, unsorted logs). In range-only SLAM
+(``poses: odometry``) a measurement attaches to the latest pose, so times must not decrease there, and
+one earlier than the latest measurement or odometry is refused (``time went backwards``).
+
+Consistency (``consistency``, :mod:`backends.consistency`): with known poses each range that
+:meth:`update` fuses for an initialised landmark is first compared with the landmark's last estimate,
+``ν = z - (scale d̂ + offset)`` with ``S = scale² uᵀ Σ u + σ²`` (``Σ`` its marginal covariance, ``u`` the unit
+line of sight); the windowed test on ``ν² / S`` flags the landmark, and a rejected window's excess variance
+``b²`` inflates the reported covariance to ``Σ + b² I`` (the solution is unchanged). Only what :meth:`update`
+fuses is tested (:meth:`add` reads no estimate); pseudo-ranges and range-only SLAM (whose sensor
+positions are uncertain) are not.
 
 Pose attachment (``poses: odometry``): the first event (measurement or :meth:`add_odometry`) creates
 ``X(0)`` at ``initial_pose`` (or, when that is null, the first measurement's ``robot_pose``), with a prior
@@ -121,6 +139,7 @@ from mono_ssl.types import PSEUDORANGE, RANGE, Estimate, LandmarkId, RangeMeasur
 
 from .base import Backend
 from .clock import CLOCK_PARAMS, GEOMETRY_OK, SensorSpread, clock_info, drift_sigma
+from .consistency import CONSISTENCY_PARAMS, InnovationMonitor
 
 POSE_MODES = ("known", "odometry")
 ROBUST_MODES = ("none", "huber", "cauchy", "tukey")
@@ -153,11 +172,13 @@ def _optional_positive(value: Any) -> bool:
 GRAPH_PARAMS: dict[str, Param] = {
     "poses": Param("known", "str", "known: robot poses are constants (the paper); odometry: range-only SLAM "
                    "with pose variables linked by add_odometry()", choices=POSE_MODES),
-    "initial_position": Param((1.0, 1.0), "vector", "landmark prior mean (x, y), m; also the estimate "
-                              "before multilateration succeeds", length=2),
-    "initial_covariance": Param(((1.0, 0.0), (0.0, 1.0)), "matrix", "landmark prior covariance, m²",
+    "initial_position": Param((1.0, 1.0), "vector", "landmark prior mean (x, y), m, with prior: true; also the "
+                              "estimate reported before multilateration succeeds", length=2),
+    "initial_covariance": Param(((1.0, 0.0), (0.0, 1.0)), "matrix", "landmark prior covariance, m², with prior: "
+                                "true; also the covariance reported before multilateration succeeds",
                                 length=2, check=_spd_2x2, check_doc="symmetric positive definite"),
-    "prior": Param(True, "bool", "add the landmark prior as a factor (keeps the system determinate)"),
+    "prior": Param(False, "bool", "add the landmark prior N(initial_position, initial_covariance) as a factor; "
+                   "false: none, the landmark starts from its multilateration and only the measurements place it"),
     "robust": Param("none", "str", "robust noise model of the range factors (tukey ignores large residuals "
                     "outright, so it needs a good first guess)", choices=ROBUST_MODES),
     "robust_param": Param(None, "float", "m-estimator threshold k in sigmas; null: 1.345 (huber), "
@@ -179,6 +200,7 @@ GRAPH_PARAMS: dict[str, Param] = {
     "max_condition": Param(1e4, "float", "multilateration: largest condition number accepted",
                            check=positive, check_doc="> 0"),
     **CLOCK_PARAMS,
+    **CONSISTENCY_PARAMS,
 }
 
 
@@ -1115,6 +1137,7 @@ class LandmarkState:
     probation: list[tuple[float, float, float, float, float]] | None = None
     guess: tuple[np.ndarray, np.ndarray] | None = None  # the last pseudo-range attempt's (position, clock)
     last_estimate: Estimate | None = None  # the last estimate read from the solver (FactorGraphBackend._estimate)
+    checkable: bool = False  # last_estimate is the current one (no measurement added since): the consistency check
 
     @property
     def key(self) -> int:
@@ -1145,6 +1168,8 @@ class FactorGraphBackend(Backend):
     def __init__(self, **config: Any) -> None:
         super().__init__()
         self.config: dict[str, Any] = dict(config)
+        self.monitor = InnovationMonitor(config["consistency"], config["consistency_window"],
+                                         config["consistency_inflation"])
         _check_robust(config, self.type_name, "<config>")
         _check_clock(config, self.type_name, "<config>")
         self.poses_mode: str = config["poses"]
@@ -1211,19 +1236,47 @@ class FactorGraphBackend(Backend):
         """The landmark ids seen so far, in order of first appearance."""
         return list(self._landmarks)
 
+    def accepts_unsorted(self) -> bool:
+        """With known poses any time order is accepted (module docstring); in SLAM, non-decreasing times only."""
+        return self.poses_mode == "known"
+
     def add(self, measurement: RangeMeasurement) -> None:
         """Queue a measurement without solving; the next :meth:`update` or :meth:`estimate` solves.
 
         Same checks as :meth:`update`; use it to load many measurements into ``batch`` cheaply.
         """
         self._check(measurement)
+        state = self._landmarks.get(measurement.landmark)
+        if state is not None:
+            state.checkable = False  # its last estimate will be out of date
         self._ingest(measurement)
-        self._last_time = measurement.time
+        self._last_time = max(self._last_time, measurement.time)
 
     def _update(self, measurement: RangeMeasurement) -> Estimate:
+        self._observe(measurement)
         self._ingest(measurement)
         self._flush()
         return self._estimate(self._landmarks[measurement.landmark])
+
+    def _observe(self, m: RangeMeasurement) -> None:
+        """The consistency check of a known-pose range against its landmark's last estimate (module docstring)."""
+        state = self._landmarks.get(m.landmark)
+        if (not self.monitor.enabled or self.poses_mode != "known" or m.kind != RANGE or state is None
+                or not state.checkable or state.last_estimate is None):
+            return
+        last = state.last_estimate
+        cal = last.info.get("calibration")
+        scale, offset = (1.0, 0.0) if cal is None else (cal["scale"], cal["offset"])
+        sx, sy = m.sensor_xy
+        dx, dy = float(last.position[0]) - sx, float(last.position[1]) - sy
+        d = math.hypot(dx, dy)
+        if d < _MIN_DISTANCE:
+            return
+        ux, uy = dx / d, dy / d
+        inflation = self.monitor.inflation(m.landmark)  # the marginal covariance is the reported one less b² I
+        (cxx, cxy), (_, cyy) = last.covariance.tolist()
+        spread = (cxx - inflation) * ux * ux + 2.0 * cxy * ux * uy + (cyy - inflation) * uy * uy
+        self.monitor.observe(m.landmark, m.range - (scale * d + offset), scale * scale * spread + m.sigma * m.sigma)
 
     def estimate(self, landmark: LandmarkId = 0) -> Estimate:
         """The current estimate of ``landmark`` (solving first if needed); UnknownLandmarkError if unseen."""
@@ -1381,8 +1434,8 @@ class FactorGraphBackend(Backend):
             state.ranges += 1
             self._range_sum += m.range
             self._range_count += 1
+        state.last_time = m.time if state.count == 0 else max(state.last_time, m.time)
         state.count += 1
-        state.last_time = m.time
         if state.in_graph or state.pending:
             if pseudo and not state.clock:  # the first pseudo-range of a landmark located by ranges
                 self._queue_clock(state, clock_from_position(self._current_point(state), [m.sensor_xy], [m.range],
@@ -1629,6 +1682,7 @@ class FactorGraphBackend(Backend):
             return Estimate(last.position, last.covariance, state.last_time, state.landmark, info)
         if state.in_graph:
             state.last_estimate = estimate
+            state.checkable = True
         return estimate
 
     def _read_estimate(self, state: LandmarkState) -> Estimate:
@@ -1648,6 +1702,8 @@ class FactorGraphBackend(Backend):
             info["calibration"] = self._calibration_info()
         if state.pseudoranges:
             info["clock"] = self._clock_info(state)
+        if state.in_graph:
+            covariance = self.monitor.report(state.landmark, covariance, info)
         return Estimate(position, covariance, state.last_time, state.landmark, info)
 
 

@@ -58,12 +58,15 @@ from mono_ssl.types import PSEUDORANGE, RANGE, Estimate, LandmarkId, RangeMeasur
 
 from .base import Backend
 from .clock import CLOCK_PARAMS, SPEED_OF_SOUND, SensorSpread, pseudorange_distance
+from .consistency import InnovationMonitor
 from .ekf import (
+    AUTO,
     BETA,
     FILTER_PARAMS,
     NO_VELOCITY,
     RANGE_OFFSET_SIGMA,
     RANGE_SCALE_SIGMA,
+    AutoStart,
     B,
     ClockFit,
     ClockSettings,
@@ -72,6 +75,7 @@ from .ekf import (
     clock_read_out,
     gate_threshold,
     pseudorange_offset,
+    scale_info,
     unknown_landmark,
 )
 
@@ -169,6 +173,11 @@ def _range(s: np.ndarray, sensor: tuple[float, float]) -> tuple[float]:
     return (math.hypot(s[0] - sensor[0], s[1] - sensor[1]),)
 
 
+def _scaled_range(s: np.ndarray, sensor: tuple[float, float]) -> tuple[float]:
+    """The range ``k d`` (m) of a state ``(x, y, k)`` (``calibration: scale``)."""
+    return (s[2] * math.hypot(s[0] - sensor[0], s[1] - sensor[1]),)
+
+
 def _calibrated_range(s: np.ndarray, sensor: tuple[float, float], cal: int) -> tuple[float]:
     """A clock landmark's range ``scale d + offset`` (m), the calibration at ``s[cal]``, ``s[cal + 1]``."""
     return (s[cal] * math.hypot(s[0] - sensor[0], s[1] - sensor[1]) + s[cal + 1],)
@@ -241,6 +250,15 @@ class UnscentedKalmanBackend(Backend):
     (:func:`backends.ekf.clock_read_out`) and adds ``clock``, ``measurements_by_kind``, ``geometry``,
     ``observable``, ``clock_settled`` and ``clock_fits`` (and ``range_calibration`` once it has one) to
     ``info``; ``x``, ``P`` and ``K`` stay the position parts, :meth:`filter` holds the whole state.
+
+    As in :class:`backends.ekf.ExtendedKalmanBackend`: ``calibration: scale`` makes a landmark's state
+    ``(x, y, k)`` with ranges ``k d`` (3-D Merwe points), ``initial_position: auto`` starts each landmark from the
+    fit of its first ranges that determine it (:class:`backends.ekf.AutoStart`; the paper's ``N((1, 1), I)``
+    is the wrong choice for a landmark several metres from (1, 1)), the consistency check
+    (:mod:`backends.consistency`) tests the innovations ``y`` with their variances ``S`` of every fused
+    measurement (of a landmark with a clock: once settled), reports ``info["consistency"]`` and inflates the
+    reported covariance, and measurements must come in time order: sort a log by time first (one earlier
+    than the previous is refused with a MeasurementError, the state unchanged).
     """
 
     type_name = "ukf"
@@ -258,19 +276,27 @@ class UnscentedKalmanBackend(Backend):
         **CLOCK_PARAMS,
     }
 
-    def __init__(self, initial_position: tuple[float, float] = (1.0, 1.0),
+    def __init__(self, initial_position: tuple[float, float] | str = (1.0, 1.0),
                  initial_covariance: tuple[tuple[float, float], tuple[float, float]] = ((1.0, 0.0), (0.0, 1.0)),
-                 process_noise: float = 0.0, gate: float | None = None, alpha: float = 1.0, beta: float = 0.0,
+                 calibration: str = "none", process_noise: float = 0.0, gate: float | None = None,
+                 alpha: float = 1.0, beta: float = 0.0,
                  kappa: float = 1.0, predicted_range: str = "central", clock_drift_sigma_ppm: float = 200.0,
                  clock_noise: float = 0.0, height_difference: float | None = None,
                  height_prior_sigma: float = 4.0, speed_of_sound: float = SPEED_OF_SOUND,
-                 latency_sigma: float = 0.1) -> None:
+                 latency_sigma: float = 0.1, consistency: float | None = 0.999, consistency_window: int = 50,
+                 consistency_inflation: bool = True) -> None:
         super().__init__()
         self.clock = ClockSettings.configure(self, clock_drift_sigma_ppm, clock_noise, height_difference,
                                              height_prior_sigma, speed_of_sound, process_noise, latency_sigma)
+        self.consistency, self.consistency_window = consistency, consistency_window
+        self.consistency_inflation = consistency_inflation
+        self.monitor = InnovationMonitor(consistency, consistency_window, consistency_inflation)
         self._points_nd: dict[int, MerweScaledSigmaPoints] = {}
-        self.initial_position = np.array(initial_position, dtype=float)
+        self.auto = initial_position == AUTO
+        #: the prior mean of a new landmark; NaN with ``auto``
+        self.initial_position = np.full(2, np.nan) if self.auto else np.array(initial_position, dtype=float)
         self.initial_covariance = np.array(initial_covariance, dtype=float)
+        self.calibration = calibration
         self.process_noise = float(process_noise)
         self.gate = gate
         self._gate_threshold = gate_threshold(gate)
@@ -278,15 +304,15 @@ class UnscentedKalmanBackend(Backend):
         self.predicted_range = predicted_range
         self._transform = central_transform if predicted_range == "central" else unscented_transform
         self.points = MerweScaledSigmaPoints(2, alpha=alpha, beta=beta, kappa=kappa, sqrt_method=cholesky_2x2_upper)
-        self._filters: dict[LandmarkId, _LandmarkFilter] = {}
+        self._filters: dict[LandmarkId, _LandmarkFilter | AutoStart] = {}
         self._last: _LandmarkFilter | None = None
 
     # -- filterpy-style inspection -------------------------------------------------------------
     def filter(self, landmark: LandmarkId = 0) -> UnscentedKalmanFilter:
         """The filterpy ``UnscentedKalmanFilter`` of ``landmark`` (for inspection)."""
         lf = self._filters.get(landmark)
-        if lf is None:
-            raise unknown_landmark(landmark, self.landmarks())
+        if lf is None or type(lf) is AutoStart:
+            raise unknown_landmark(landmark, [k for k, v in self._filters.items() if type(v) is not AutoStart])
         return lf.ukf
 
     @property
@@ -315,27 +341,39 @@ class UnscentedKalmanBackend(Backend):
         return np.zeros(2) if self._last is None else self._last.ukf.K[:2, 0].copy()
 
     # -- Backend interface ----------------------------------------------------------------------
-    def _new_filter(self, time: float) -> _LandmarkFilter:
-        ukf = UnscentedKalmanFilter(dim_x=2, dim_z=1, dt=0.0, hx=_range, fx=_identity, points=self.points)
-        ukf.x = self.initial_position.copy()
-        ukf.P = self.initial_covariance.copy()
-        ukf.Q = np.zeros((2, 2))
+    def _new_filter(self, time: float, mean: np.ndarray | None = None, cov: np.ndarray | None = None
+                    ) -> _LandmarkFilter:
+        """A landmark's filter at ``mean`` and ``cov`` (the prior when None; with ``calibration: scale`` the
+        state is ``(x, y, k)``, the prior's scale ``k ~ N(1, RANGE_SCALE_SIGMA²)`` independent of the position)."""
+        x = np.array(self.initial_position if mean is None else mean, dtype=float)
+        P = np.array(self.initial_covariance if cov is None else cov, dtype=float)
+        if self.calibration == "scale" and len(x) == 2:
+            x = np.append(x, 1.0)
+            P = np.pad(P, ((0, 1), (0, 1)))
+            P[2, 2] = RANGE_SCALE_SIGMA ** 2
+        n = len(x)
+        ukf = UnscentedKalmanFilter(dim_x=n, dim_z=1, dt=0.0, hx=_range if n == 2 else _scaled_range, fx=_identity,
+                                    points=self.points if n == 2 else self._points_for(n))
+        ukf.x, ukf.P = x, P
+        ukf.Q = np.zeros((n, n))
         return _LandmarkFilter(ukf, time)
 
     def _draw_sigmas(self, lf: _LandmarkFilter) -> None:
         """The end of filterpy's predict(): sigma points of (x, P), repairing P if Cholesky fails."""
         ukf = lf.ukf
-        points = self.points if lf.clock is None else ukf.points_fn
+        points = ukf.points_fn
         try:
             ukf.sigmas_f = points.sigma_points(ukf.x, ukf.P)
         except np.linalg.LinAlgError:
-            ukf.P, _ = repair_covariance(ukf.P) if lf.clock is None else repair_covariance_nd(ukf.P)
+            ukf.P, _ = repair_covariance(ukf.P) if len(ukf.x) == 2 else repair_covariance_nd(ukf.P)
             lf.repairs += 1
             ukf.sigmas_f = points.sigma_points(ukf.x, ukf.P)
 
     def _update(self, measurement: RangeMeasurement) -> Estimate:
         m = measurement
         lf = self._filters.get(m.landmark)
+        if self.auto and (lf is None or type(lf) is AutoStart):
+            return self._auto_start(m)
         if m.kind != RANGE or (lf is not None and lf.clock is not None):
             return self._update_clock(m, lf)
         new = lf is None
@@ -343,8 +381,10 @@ class UnscentedKalmanBackend(Backend):
             lf = self._new_filter(m.time)
         ukf = lf.ukf
         x_before, P_before, repairs_before = ukf.x.copy(), ukf.P.copy(), lf.repairs
-        if self.process_noise > 0.0:  # prediction (eq. 6) with an optional random walk
-            ukf.P = ukf.P + (self.process_noise * (m.time - lf.time)) * np.eye(2)
+        if self.process_noise > 0.0:  # prediction (eq. 6) with an optional random walk of the position
+            ukf.P = ukf.P.copy()
+            ukf.P[0, 0] += self.process_noise * (m.time - lf.time)
+            ukf.P[1, 1] += self.process_noise * (m.time - lf.time)
         px, py, th = m.robot_pose
         ox, oy = m.sensor_offset
         c, s = math.cos(th), math.sin(th)
@@ -353,12 +393,15 @@ class UnscentedKalmanBackend(Backend):
             self._draw_sigmas(lf)
             x_prior, P_prior = ukf.x, ukf.P
             ukf.update(m.range, R=m.sigma * m.sigma, UT=self._transform, sensor=sensor)
-            self._settle(ukf, lf, m, x_prior, P_prior, True, repair_covariance)
+            gated = self._settle(ukf, lf, m, x_prior, P_prior, True,
+                                 repair_covariance if len(ukf.x) == 2 else repair_covariance_nd)
         except (MeasurementError, np.linalg.LinAlgError) as exc:
             ukf.x, ukf.P, lf.repairs = x_before, P_before, repairs_before
             if isinstance(exc, MeasurementError):
                 raise
             raise _not_fused(m, exc) from exc
+        if not gated:  # the consistency check
+            self.monitor.observe(m.landmark, float(ukf.y[0]), float(ukf.S[0, 0]))
         return self._kept(m, lf, new)
 
     def _kept(self, m: RangeMeasurement, lf: _LandmarkFilter, new: bool) -> Estimate:
@@ -368,6 +411,22 @@ class UnscentedKalmanBackend(Backend):
         if new:
             self._filters[m.landmark] = lf
         self._last = lf
+        return self._estimate(m.landmark, lf)
+
+    def _auto_start(self, m: RangeMeasurement) -> Estimate:
+        """``initial_position: auto``: hold ``m`` until the landmark's ranges determine it
+        (:class:`backends.ekf.AutoStart`), then start its filter from their fit and fuse the pseudo-ranges held
+        meanwhile."""
+        scaled = self.calibration == "scale"
+        waiting, fit = AutoStart.hold(self._filters, m, self.process_noise, scaled)
+        if fit is None:
+            return waiting.estimate(m.landmark)
+        mean = np.append(fit.position, fit.scale) if scaled else fit.position
+        lf = self._filters[m.landmark] = self._last = self._new_filter(waiting.time, mean, fit.covariance)
+        lf.measurements = waiting.ranges
+        for held in waiting.pseudoranges():
+            self._update_clock(held, lf)
+        lf.time = waiting.time
         return self._estimate(m.landmark, lf)
 
     # -- pseudo-ranges ---------------------------------------------------------------------------
@@ -482,6 +541,8 @@ class UnscentedKalmanBackend(Backend):
         else:
             clock.ranges += 1
         if not gated:
+            if clock.fit is None:  # the consistency check, once the clock has settled
+                self.monitor.observe(m.landmark, float(ukf.y[0]), float(ukf.S[0, 0]))
             clock.spread.add(*sensor)
             self._refit(lf, m, pseudo)
         self._last = lf
@@ -499,20 +560,27 @@ class UnscentedKalmanBackend(Backend):
         if settled:
             clock.fit = None
 
-    def _estimate(self, landmark: LandmarkId, lf: _LandmarkFilter) -> Estimate:
+    def _estimate(self, landmark: LandmarkId, lf: _LandmarkFilter | AutoStart) -> Estimate:
+        if type(lf) is AutoStart:
+            return lf.estimate(landmark)
         clock = lf.clock
+        info: dict[str, Any] = {"measurements": lf.measurements, "gated": lf.gated, "repairs": lf.repairs}
         if clock is not None:
-            position, cov, info = clock_read_out(lf.ukf.x, lf.ukf.P, self.clock, clock.t0, clock.ranges,
-                                                 clock.pseudoranges, clock.spread, self.initial_covariance,
-                                                 clock.fit is None, clock.cal)
-            return Estimate(position=position, covariance=cov, time=lf.time, landmark=landmark,
-                            info={"measurements": lf.measurements, "gated": lf.gated, "repairs": lf.repairs,
-                                  **info, "clock_fits": clock.fits})
-        return Estimate(position=lf.ukf.x, covariance=lf.ukf.P, time=lf.time, landmark=landmark,
-                        info={"measurements": lf.measurements, "gated": lf.gated, "repairs": lf.repairs})
+            position, cov, clock_entries = clock_read_out(lf.ukf.x, lf.ukf.P, self.clock, clock.t0, clock.ranges,
+                                                          clock.pseudoranges, clock.spread, self.initial_covariance,
+                                                          clock.fit is None, clock.cal)
+            info.update(clock_entries, clock_fits=clock.fits)
+        else:
+            position, cov = lf.ukf.x[:2], lf.ukf.P[:2, :2]
+            if len(lf.ukf.x) == 3:
+                info["range_calibration"] = scale_info(lf.ukf.x[2], lf.ukf.P[2, 2])
+        info["initialised"] = True
+        cov = self.monitor.report(landmark, cov, info)
+        return Estimate(position=position, covariance=cov, time=lf.time, landmark=landmark, info=info)
 
     def estimate(self, landmark: LandmarkId = 0) -> Estimate:
-        """The current position (m) and covariance (m²) of ``landmark``; UnknownLandmarkError if never measured."""
+        """The current position (m) and covariance (m², inflated by the consistency check) of ``landmark``;
+        UnknownLandmarkError if never measured."""
         lf = self._filters.get(landmark)
         if lf is None:
             raise unknown_landmark(landmark, self.landmarks())

@@ -40,7 +40,8 @@ backends:
   isam2: {type: isam2, frontends: [neural]}
   batch: {type: batch, frontends: [neural]}
   # iSAM2 that also estimates a range scale shared by all ranges: a learned distance estimator in a room it
-  # has not heard makes distance-proportional errors, which a filter cannot absorb and a smoother can.
+  # has not heard makes distance-proportional errors, which a shared scale absorbs (the filters have one per
+  # landmark: calibration: scale).
   isam2-scale: {type: isam2, calibration: scale, frontends: [neural]}
   # On pseudo-ranges every backend estimates the loudspeaker's clock offset and drift and the height
   # difference next to the position.
@@ -50,6 +51,8 @@ backends:
   toa-batch: {type: batch, frontends: [toa]}
   # Both: the neural ranges (with their own scale) and the pseudo-ranges (with their clock).
   fused-ekf: {type: ekf, frontends: [neural, toa]}
-  fused-isam2: {type: isam2, calibration: scale, frontends: [neural, toa]}
+  # prior: true keeps the paper's landmark prior at (1, 1) m (the smoothers add none by default): on this
+  # scene, near (1, 1), it converges sooner with it.
+  fused-isam2: {type: isam2, calibration: scale, prior: true, frontends: [neural, toa]}
 scoring:
   radius: 0.5                   # converged = error stays within this many metres, m

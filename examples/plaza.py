@@ -136,7 +136,7 @@ def odometry_sigmas(delta: np.ndarray) -> tuple[float, float, float]:
 def smoother_config(name: str, slam: bool, calibration: str, data: PlazaData) -> dict:
     """The ``isam2`` / ``batch`` config used here (see the module docstring for each choice)."""
     config = {"type": name, "calibration": calibration,
-              # No landmark prior: the backends' default prior (1, 1) ± 1 m is the paper's room, not a plaza.
+              # No landmark prior (the default; a prior at a guessed position would pull the beacons towards it).
               "prior": False,
               # Initialise a beacon by multilateration only once its sensor positions spread INIT_SPREAD m.
               "min_spread": INIT_SPREAD}

@@ -107,3 +107,83 @@ def multilaterate(sensors: np.ndarray, ranges: np.ndarray, weights: np.ndarray |
         return Multilateration(np.full(2, np.nan), False, np.inf, spread)
     ok = bool(np.all(np.isfinite(sol)) and spread >= min_spread and cond <= max_condition)
     return Multilateration(sol, ok, cond, spread)
+
+
+class PositionFit(NamedTuple):
+    """A weighted nonlinear least-squares position from ranges (:func:`fit_position`).
+
+    ``position`` (2,) m and ``scale`` (1 when not estimated); ``covariance`` over ``(x, y)`` (2, 2), or over
+    ``(x, y, scale)`` (3, 3) when the scale is estimated, in m² (and m, 1): the inverse Gauss-Newton information
+    at the optimum scaled by ``max(1, chi2 / dof)``; ``chi2`` the sum of squared whitened residuals;
+    ``converged`` whether the last Gauss-Newton step was below the tolerance.
+    """
+
+    position: np.ndarray
+    covariance: np.ndarray
+    chi2: float
+    converged: bool
+    scale: float = 1.0
+
+
+def fit_position(sensors: np.ndarray, ranges: np.ndarray, sigmas: np.ndarray, start: np.ndarray,
+                 scale_sigma: float | None = None, iterations: int = 50, tolerance: float = 1e-9) -> PositionFit:
+    """Minimise ``sum(((k |s - m_i| - r_i) / sigma_i)²) + ((k - 1) / scale_sigma)²`` by Gauss-Newton from ``start``.
+
+    Over the position s (m) with ``k = 1`` when ``scale_sigma`` is None, else over ``(s, k)``: a range scale
+    shared by the ranges, with the prior ``k ~ N(1, scale_sigma²)``. Each step ``(Jᵀ W J + Π)⁻¹ (Jᵀ W r - Π
+    (θ - θ₀))`` (rows of ``J``: ``(k u_i, |s - m_i|)``, ``u_i`` the unit vector from the sensor, ``W = diag(1 /
+    sigma²)``, ``Π`` the prior information, ``r`` the residuals) is halved until the cost decreases. The
+    covariance is ``(Jᵀ W J + Π)⁻¹`` at the optimum (the Laplace approximation; flat in s), scaled by the
+    reduced chi-square ``chi2 / (n - 2)`` (``n - 3`` with the scale) where that exceeds 1: the spread the
+    residuals show where it is larger than the sigmas claim. ``n >= 3`` sensors (4 with the scale).
+    """
+    m = np.asarray(sensors, dtype=float).reshape(-1, 2)
+    r = np.asarray(ranges, dtype=float).reshape(-1)
+    w = 1.0 / np.asarray(sigmas, dtype=float).reshape(-1) ** 2
+    dim = 2 if scale_sigma is None else 3
+    theta = np.ones(dim)
+    theta[:2] = np.asarray(start, dtype=float).reshape(2)
+    prior = np.zeros((dim, dim))
+    if dim == 3:
+        prior[2, 2] = 1.0 / float(scale_sigma) ** 2
+
+    def terms(point: np.ndarray) -> tuple[np.ndarray, np.ndarray, float, float]:
+        """(Jacobian (n, dim), residuals, data cost, prior cost) at ``point``."""
+        delta = point[:2] - m
+        d = np.maximum(np.hypot(delta[:, 0], delta[:, 1]), 1e-12)
+        k = point[2] if dim == 3 else 1.0
+        residual = r - k * d
+        jacobian = k * delta / d[:, None] if dim == 2 else np.column_stack([k * delta / d[:, None], d])
+        shift = point - 1.0
+        return jacobian, residual, float(w @ (residual * residual)), float(shift[2:] @ prior[2:, 2:] @ shift[2:])
+
+    jacobian, residual, data_cost, prior_cost = terms(theta)
+    converged = False
+    for _ in range(iterations):
+        weighted = (jacobian * w[:, None]).T
+        gradient = weighted @ residual
+        if dim == 3:
+            gradient[2] -= prior[2, 2] * (theta[2] - 1.0)
+        try:
+            step = np.linalg.solve(weighted @ jacobian + prior, gradient)
+        except np.linalg.LinAlgError:
+            break
+        if float(np.linalg.norm(step)) <= tolerance:
+            converged = True
+            break
+        for _ in range(30):
+            trial = terms(theta + step)
+            if trial[2] + trial[3] <= data_cost + prior_cost:
+                theta = theta + step
+                jacobian, residual, data_cost, prior_cost = trial
+                break
+            step = 0.5 * step
+        else:
+            converged = True  # no decrease along the step: at the minimum to rounding
+            break
+    try:
+        covariance = np.linalg.inv((jacobian * w[:, None]).T @ jacobian + prior)
+    except np.linalg.LinAlgError:
+        covariance = np.full((dim, dim), np.inf)
+    covariance = 0.5 * (covariance + covariance.T) * max(1.0, data_cost / max(len(r) - dim, 1))
+    return PositionFit(theta[:2].copy(), covariance, data_cost, converged, float(theta[2]) if dim == 3 else 1.0)

@@ -13,6 +13,11 @@ import numpy as np
 
 from .errors import MeasurementError
 
+#: A run is ``consistent`` when its final NEES is within the chi-square quantile at this probability (2 dof).
+NEES_PROBABILITY = 0.99
+#: That quantile: for 2 degrees of freedom the chi-square quantile at p is exactly ``-2 ln(1 - p)`` (9.21).
+NEES_BOUND = -2.0 * math.log(1.0 - NEES_PROBABILITY)
+
 
 @dataclass(frozen=True)
 class RunScore:
@@ -23,7 +28,10 @@ class RunScore:
     after which the error stays within ``radius_m`` until the end (None if the last estimate is outside);
     ``update_cost_us``: mean wall time of one backend update (µs; None when not measured);
     ``final_nees``: the final error's squared Mahalanobis distance under the final covariance (2 dof:
-    below 5.99 in 95 % of consistent runs; None without a covariance or truth).
+    below 5.99 in 95 % of consistent runs; None without a covariance or truth); ``consistent``: whether it is
+    within :data:`NEES_BOUND` (the 99 % quantile, 9.21), False meaning the reported covariance is too small for
+    the error ("inconsistent"; None without a NEES). The backend's own, truth-free verdict is in its
+    ``Estimate.info["consistency"]`` (:mod:`backends.consistency`).
     """
 
     final_error_m: float
@@ -36,6 +44,7 @@ class RunScore:
     final_nees: float | None
     update_cost_us: float | None
     updates: int
+    consistent: bool | None = None
 
     def as_dict(self) -> dict[str, Any]:
         return asdict(self)
@@ -106,6 +115,7 @@ def score_run(times: Any, positions: Any, truth: Any, covariances: Any = None, u
         final_nees=nees,
         update_cost_us=cost,
         updates=len(t),
+        consistent=None if nees is None else bool(nees <= NEES_BOUND),
     )
 
 

@@ -32,11 +32,8 @@ N_NOISY = 300
 
 
 def make_backend(name: str, **keys):
-    """``build_backend({"type": name, **keys})``, skipping while a smoother's module is still missing."""
-    try:
-        return build_backend({"type": name, **keys})
-    except (ImportError, AttributeError) as exc:  # pragma: no cover - only while isam2/batch are being written
-        pytest.skip(f"backend {name!r} is not importable yet: {exc}")
+    """``build_backend({"type": name, **keys})``; any error while building it fails the test."""
+    return build_backend({"type": name, **keys})
 
 
 def feed(backend, measurements):
@@ -133,23 +130,29 @@ def test_several_landmarks_are_independent(name, paper_circle, simulate_ranges):
         alone = feed(make_backend(name), measurements)
         together = backend.estimate(lm)
         assert together.landmark == lm
-        np.testing.assert_allclose(together.position, alone.position, atol=1e-9 if name in FILTERS else 1e-4)
+        # isam2: within its summarize_error (2 mm), the bound of its fixed linearisation against the full solution
+        atol = {"isam2": 2e-3, "batch": 1e-4}.get(name, 1e-9)
+        np.testing.assert_allclose(together.position, alone.position, atol=atol)
         assert together.error_to(LANDMARKS[lm]) < 0.3
 
 
 # -- bad input --------------------------------------------------------------------------------------------
 
-@pytest.mark.parametrize("name", BACKENDS)
+@pytest.mark.parametrize("name", FILTERS)
 def test_time_going_backwards_is_rejected_and_state_unchanged(name, paper_circle, simulate_ranges):
     measurements = simulate_ranges(paper_circle, PAPER_SOURCE, n=40, seed=3)
     backend = make_backend(name)
+    assert not backend.accepts_unsorted()
     feed(backend, measurements[:20])
     before = backend.estimate()
     late = measurements[19]
     for landmark in (0, "new-one"):
         stale = RangeMeasurement(late.time - 1.0, late.robot_pose, late.range, late.sigma, late.sensor_offset, landmark)
-        with pytest.raises(MeasurementError, match="time went backwards"):
+        message = (f"time went backwards: measurement at t={late.time - 1.0:.6f} s after t={late.time:.6f} s; "
+                   f"the state is unchanged")
+        with pytest.raises(MeasurementError) as info:
             backend.update(stale)
+        assert str(info.value) == message
     after = backend.estimate()
     np.testing.assert_array_equal(after.position, before.position)
     np.testing.assert_array_equal(after.covariance, before.covariance)
@@ -300,7 +303,9 @@ def test_ekf_zero_jacobian_skips_the_correction_and_counts_it():
     # The prediction still runs: 5 s of random walk at 0.01 m²/s adds 0.05 m² (eq. 6 plus process noise).
     later = backend.update(RangeMeasurement(5.0, (1.0, 1.0, 0.0), 2.0, 0.1))
     np.testing.assert_allclose(later.covariance, 1.05 * np.eye(2), rtol=1e-12)
-    assert later.info == {"measurements": 2, "gated": 0, "zero_jacobian": 2}
+    assert later.info["consistency"]["windows"] == 0  # a skipped correction has no innovation to test
+    later.info.pop("consistency")
+    assert later.info == {"measurements": 2, "gated": 0, "zero_jacobian": 2, "initialised": True}
 
 
 # -- gate (ekf, ukf) ---------------------------------------------------------------------------------------------
@@ -389,3 +394,159 @@ def test_ukf_default_beta_is_closer_to_the_exact_linear_mmse_step():
     step = {beta: build_backend({"type": "ukf", "beta": beta, "predicted_range": "weighted"}).update(m).position
             for beta in (0.0, 2.0)}
     assert np.linalg.norm(step[0.0] - exact) < 0.75 * np.linalg.norm(step[2.0] - exact)  # 0.25 m vs 0.44 m
+
+
+# -- time order ---------------------------------------------------------------------------------------------------
+
+@pytest.mark.parametrize("name", SMOOTHERS)
+def test_smoothers_with_known_poses_accept_unsorted_measurements(name, paper_circle, simulate_ranges):
+    landmarks = {0: PAPER_SOURCE, "b": (-1.5, 2.0)}
+    measurements = [m for i, (lm, src) in enumerate(landmarks.items())
+                    for m in simulate_ranges(paper_circle, src, sigma=0.1, n=200, seed=10 + i, landmark=lm)]
+    shuffled = [measurements[i] for i in np.random.default_rng(0).permutation(len(measurements))]
+    assert any(b.time < a.time for a, b in zip(shuffled, shuffled[1:]))
+    in_order = make_backend(name)
+    feed(in_order, sorted(measurements, key=lambda m: m.time))
+    unsorted = make_backend(name)
+    assert unsorted.accepts_unsorted()
+    for m in shuffled:
+        unsorted.update(m)
+    for lm, src in landmarks.items():
+        a, b = in_order.estimate(lm), unsorted.estimate(lm)
+        assert b.error_to(src) < 0.05
+        # isam2: within its summarize_error (2 mm) of the full solution, either order
+        np.testing.assert_allclose(b.position, a.position, atol=2e-3 if name == "isam2" else 1e-6)
+        assert b.time == max(m.time for m in measurements if m.landmark == lm)  # the latest, not the last fed
+
+
+@pytest.mark.parametrize("name", SMOOTHERS)
+def test_smoothers_in_range_only_slam_refuse_time_going_backwards(name):
+    slam = make_backend(name, poses="odometry")
+    assert not slam.accepts_unsorted()
+    slam.update(RangeMeasurement(2.0, (0.0, 0.0, 0.0), 3.0, 0.1))
+    with pytest.raises(MeasurementError) as info:
+        slam.update(RangeMeasurement(1.5, (0.0, 0.0, 0.0), 3.0, 0.1))
+    assert str(info.value) == ("time went backwards: measurement at t=1.500000 s after t=2.000000 s; "
+                               "the state is unchanged")
+
+
+# -- initial_position: auto (ekf, ukf) ----------------------------------------------------------------------------
+
+#: A source tens of metres from the paper's prior mean (1, 1), seen from a 20 m square driven at 1 m/s.
+FAR_SOURCE = (35.0, -22.0)
+
+
+def _far_square(simulate_ranges, sigma=0.5, seed=0, **keys):
+    square = through_waypoints(np.array([[0.0, 0.0], [20.0, 0.0], [20.0, 20.0], [0.0, 20.0], [0.0, 0.0]]),
+                               speed=1.0, rate=2.0)
+    return simulate_ranges(square, FAR_SOURCE, sigma=sigma, seed=seed, offset=(0.0, 0.0), **keys)
+
+
+@pytest.mark.parametrize("name", FILTERS)
+def test_auto_start_locates_a_far_landmark_the_papers_prior_does_not(name, simulate_ranges):
+    measurements = _far_square(simulate_ranges)
+    paper = feed(make_backend(name, consistency=None), measurements)
+    assert paper.error_to(FAR_SOURCE) > 5.0  # linearised about (1, 1), 40 m away: a wrong basin
+    backend = make_backend(name, initial_position="auto")
+    first = backend.update(measurements[0])
+    assert first.info == {"measurements": 1, "initialised": False, "status": "waiting for geometry"}
+    np.testing.assert_allclose(first.position, measurements[0].sensor_position)  # the sensors' mean
+    assert first.covariance[0, 0] == pytest.approx(measurements[0].range ** 2)  # r̄² I: the range's circle
+    started = None
+    for k, m in enumerate(measurements[1:], start=2):
+        est = backend.update(m)
+        if started is None and est.info["initialised"]:
+            started = k
+            assert est.info["measurements"] == k  # the held ranges were used, once
+    assert started is not None and started < len(measurements) / 2
+    final = backend.estimate()
+    assert final.error_to(FAR_SOURCE) < 0.6  # measured 0.36 (sigma 0.5 m, 160 ranges)
+    assert nees(final, FAR_SOURCE) < 9.21
+
+
+def test_auto_start_holds_pseudoranges_until_the_ranges_determine_the_landmark(simulate_ranges):
+    from mono_ssl import PSEUDORANGE
+
+    ranges = _far_square(simulate_ranges)
+    clocked = [RangeMeasurement(m.time + 0.25, m.robot_pose, m.range + 3.0, 0.01, m.sensor_offset, kind=PSEUDORANGE)
+               for m in ranges[::4]]
+    backend = make_backend("ekf", initial_position="auto")
+    held = [c for c in clocked if c.time < ranges[79].time]
+    for m in sorted(ranges[:80] + held, key=lambda m: m.time):  # round the first corner: 2-D geometry
+        est = backend.update(m)
+    assert est.info["initialised"]
+    assert est.info["measurements_by_kind"] == {"range": 80, "pseudorange": len(held)}  # every one fused, once
+    only_clocked = make_backend("ekf", initial_position="auto")
+    est = feed(only_clocked, clocked[:30])
+    assert est.info["initialised"] is False  # auto needs ranges
+
+
+@pytest.mark.parametrize(("key", "value", "message"), [
+    ("initial_position", "automatic", "key 'initial_position' of type 'ekf' must be a list of 2 numbers or 'auto', "
+                                      "got 'automatic' (str)"),
+    ("calibration", "offset", "key 'calibration' of type 'ekf' must be one of 'none', 'scale'; got 'offset'"),
+    ("consistency", 1.0, "key 'consistency' of type 'ekf' must be a probability strictly between 0 and 1, or null, "
+                         "got 1.0"),
+    ("consistency_window", 1, "key 'consistency_window' of type 'ekf' must be >= 2, got 1"),
+])
+def test_new_filter_keys_are_checked(key, value, message):
+    with pytest.raises(ConfigError) as info:
+        build_backend({"type": "ekf", key: value})
+    assert str(info.value) == f"<config>: {message}"
+
+
+# -- calibration: scale (ekf, ukf) --------------------------------------------------------------------------------
+
+@pytest.mark.parametrize("name", FILTERS)
+def test_filter_scale_calibration_removes_a_distance_proportional_bias(name, simulate_ranges):
+    long = [RangeMeasurement(m.time, m.robot_pose, 1.07 * m.range, m.sigma, m.sensor_offset)
+            for m in _far_square(simulate_ranges, sigma=0.3, seed=2)]
+    plain = feed(make_backend(name, initial_position="auto"), long)
+    scaled = feed(make_backend(name, initial_position="auto", calibration="scale"), long)
+    assert plain.error_to(FAR_SOURCE) > 1.5  # 7 % of ~45 m pushes it outwards
+    assert scaled.error_to(FAR_SOURCE) < 0.3
+    assert scaled.info["range_calibration"]["scale"] == pytest.approx(1.07, abs=0.005)
+    assert scaled.info["range_calibration"]["offset_m"] == 0.0
+
+
+# -- consistency check --------------------------------------------------------------------------------------------
+
+def _scaled_ranges(simulate_ranges, paper_circle, factor, seed=1):
+    return [RangeMeasurement(m.time, m.robot_pose, factor * m.range, m.sigma, m.sensor_offset)
+            for m in simulate_ranges(paper_circle, PAPER_SOURCE, sigma=0.1, n=600, seed=seed)]
+
+
+@pytest.mark.parametrize("name", BACKENDS)
+def test_consistency_check_flags_biased_ranges_and_inflates_the_covariance_to_the_error(name, paper_circle,
+                                                                                       simulate_ranges):
+    short = _scaled_ranges(simulate_ranges, paper_circle, 0.9)  # 10 % short: an error the model does not have
+    off = feed(make_backend(name, consistency=None), short)
+    on = feed(make_backend(name), short)
+    np.testing.assert_array_equal(on.position, off.position)  # only the report changes
+    assert "consistency" not in off.info
+    assert nees(off, PAPER_SOURCE) > 1000.0  # measured 3500-4200: a 0.28 m error with millimetre sigmas
+    check = on.info["consistency"]
+    assert check["consistent"] is False and check["rejected"] >= 1 and check["inflation_m2"] > 0.01
+    np.testing.assert_allclose(on.covariance - off.covariance, check["inflation_m2"] * np.eye(2), atol=1e-12)
+    assert nees(on, PAPER_SOURCE) < 9.21  # measured 5.1-7.0
+
+
+@pytest.mark.parametrize("name", ("ukf", "isam2", "batch"))
+def test_consistency_check_rarely_flags_a_consistent_estimator(name, paper_circle, simulate_ranges):
+    flagged = [not feed(make_backend(name), simulate_ranges(paper_circle, PAPER_SOURCE, sigma=0.1, n=300, seed=s)
+                        ).info["consistency"]["consistent"] for s in range(20)]
+    assert sum(flagged) <= 1  # six windows of p = 0.999 per run: 0.12 false alarms expected in 20 runs
+
+
+def test_consistency_check_finds_the_ekfs_known_overconfidence(paper_circle, simulate_ranges):
+    # From the paper's 1 m prior the EKF's linearisation errors make it overconfident on this lap (see CONSISTENT)
+    runs = [feed(make_backend("ekf"), simulate_ranges(paper_circle, PAPER_SOURCE, sigma=0.1, n=300, seed=s))
+            for s in range(20)]
+    assert sum(not r.info["consistency"]["consistent"] for r in runs) >= 3  # measured 6 of 20
+
+
+@pytest.mark.parametrize(("p", "dof"), [(0.99, 10), (0.999, 25), (0.999, 50), (0.999, 200), (0.9, 25)])
+def test_chi2_quantile_approximation(p, dof):
+    from backends.consistency import chi2_quantile
+
+    assert chi2_quantile(p, dof) == pytest.approx(chi2.ppf(p, dof), rel=2.5e-3 if dof <= 25 else 1e-3)

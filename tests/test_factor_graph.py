@@ -320,7 +320,8 @@ def _lap_replay(range_of, sigma_of, config, n=1570, seed=0):
     traj = circle(laps=1.01)
     rng = np.random.default_rng(seed)
     ranges = np.maximum(range_of(true_ranges(traj, SOURCE)[:n], rng), 0.0)
-    isam = build_backend({"type": "isam2", **config})
+    # no consistency check: it inflates only what update() reports (isam2 here), not what add() feeds (batch)
+    isam = build_backend({"type": "isam2", "consistency": None, **config})
     batch = build_backend({"type": "batch"})
     largest = 0
     for t, p, r in zip(traj.times[:n], traj.poses[:n], ranges):
@@ -457,7 +458,8 @@ def test_batch_updates_equal_a_from_scratch_solve_with_varying_sigmas(ranges):
     measured = np.abs(noisy) if ranges == "noisy" else np.full(len(times), 0.3)
     ms = [RangeMeasurement(t, p, float(r), float(sg), OFFSET)
           for t, p, r, sg in zip(times, poses, measured, neural_sigma(measured))]
-    batch = build_backend({"type": "batch"})
+    # the landmark prior of _scratch_solve; no consistency check (the constant ranges would inflate the covariance)
+    batch = build_backend({"type": "batch", "prior": True, "consistency": None})
     for m in ms:
         est = batch.update(m)
     assert est.info["status"] == "ok" and batch.lm_iterations == 0  # the exact fit left LM nothing to do

@@ -530,6 +530,18 @@ def test_scoring_metrics():
         score_run([], np.zeros((0, 2)), SOURCE)
 
 
+def test_score_run_calls_a_run_inconsistent_beyond_the_nees_bound():
+    from mono_ssl.scoring import NEES_BOUND
+
+    assert NEES_BOUND == pytest.approx(-2.0 * math.log(0.01))  # the chi-square(2) 99 % quantile, 9.21
+    t, positions = np.array([0.0, 1.0]), np.array([[2.0, 2.5], [2.3, 2.5]])  # 0.3 m off at the end
+    honest = score_run(t, positions, SOURCE, covariances=np.tile(np.eye(2) * 0.01, (2, 1, 1)))
+    assert honest.final_nees == pytest.approx(9.0) and honest.consistent is True  # 9.0 <= 9.21
+    overconfident = score_run(t, positions, SOURCE, covariances=np.tile(np.eye(2) * 0.0097, (2, 1, 1)))
+    assert overconfident.final_nees > NEES_BOUND and overconfident.consistent is False
+    assert score_run(t, positions, SOURCE).consistent is None  # no covariance, no verdict
+
+
 def test_plots_write_pngs(tmp_path):
     from mono_ssl import plots
 

@@ -180,6 +180,66 @@ def test_plaza2_odometry_deltas_rebuild_dead_reckoning(plaza):
     assert all(b.time >= a.time for a, b in zip(ms, ms[1:]))
 
 
+def _beacon_errors(plaza, config, order="sorted"):
+    """Beacon errors (m) by id of ``build_backend(config)`` fed Plaza2's ranges with ground-truth poses (sigma
+    1.5 m) in time order or shuffled, ``batch`` by ``add`` and one solve, the others online; and the backend."""
+    from mono_ssl import build_backend
+
+    measurements = plaza.range_measurements("gt")
+    if order == "unsorted":
+        measurements = [measurements[i] for i in np.random.default_rng(0).permutation(len(measurements))]
+    backend = build_backend(config)
+    fuse = backend.add if config["type"] == "batch" else backend.update
+    for m in measurements:
+        fuse(m)
+    return {b: backend.estimate(b).error_to(plaza.beacons[b]) for b in plaza.beacon_ids}, backend
+
+
+@pytest.mark.data
+@needs_plaza
+@pytest.mark.parametrize("order", ["sorted", "unsorted"])
+@pytest.mark.parametrize("name", ["batch", "isam2"])
+def test_plaza2_default_smoothers_with_a_range_scale_locate_the_beacons(plaza, name, order):
+    # the defaults: no landmark prior, each beacon started by multilateration; Plaza's log interleaves beacons
+    errors, backend = _beacon_errors(plaza, {"type": name, "calibration": "scale"}, order)
+    assert np.mean(list(errors.values())) <= 0.1, errors  # measured 0.050 either order
+    assert max(errors.values()) < 0.15, errors
+    assert backend.calibration_estimate()["scale"] == pytest.approx(1.069, abs=0.005)
+    for b in plaza.beacon_ids:
+        assert backend.estimate(b).info["consistency"]["consistent"], b  # the scale leaves white innovations
+
+
+@pytest.mark.data
+@needs_plaza
+@pytest.mark.filterwarnings("ignore:isam2. solver step failed:RuntimeWarning")  # no offset prior: the first
+@pytest.mark.parametrize("name", ["batch", "isam2"])                          # steps are indeterminate, retried
+def test_plaza2_scale_offset_is_not_dragged_by_a_prior(plaza, name):
+    errors, backend = _beacon_errors(plaza, {"type": name, "calibration": "scale_offset"})
+    assert np.mean(list(errors.values())) <= 0.1, errors  # measured 0.053
+    free, _ = _beacon_errors(plaza, {"type": name, "calibration": "scale_offset", "offset_prior_sigma": None})
+    assert all(abs(errors[b] - free[b]) < 1e-3 for b in plaza.beacon_ids)  # the offset's 1 m prior: no pull
+    # asked for, the paper's landmark prior (1, 1) ± 1 m pulls every beacon (tens of metres away) by decimetres+
+    dragged, _ = _beacon_errors(plaza, {"type": name, "calibration": "scale_offset", "prior": True})
+    assert np.mean(list(dragged.values())) > 0.5, dragged  # measured 1.08
+
+
+@pytest.mark.data
+@needs_plaza
+@pytest.mark.parametrize("name", ["ekf", "ukf"])
+def test_plaza2_filters_start_from_the_ranges_with_initial_position_auto(plaza, name):
+    paper, _ = _beacon_errors(plaza, {"type": name})
+    assert np.mean(list(paper.values())) > 10.0, paper  # from (1, 1) with P = I: measured 20.3
+    plain, _ = _beacon_errors(plaza, {"type": name, "initial_position": "auto"})
+    assert 2.0 < np.mean(list(plain.values())) < 3.5, plain  # measured 2.85: the ranges' 7 % bias, as uncalibrated
+    errors, backend = _beacon_errors(plaza, {"type": name, "initial_position": "auto", "calibration": "scale"})
+    assert np.mean(list(errors.values())) <= 0.5, errors  # measured 0.042
+    for b in plaza.beacon_ids:
+        est = backend.estimate(b)
+        assert est.info["range_calibration"]["scale"] == pytest.approx(1.069, abs=0.01), b
+        e = np.asarray(est.position) - plaza.beacons[b]
+        assert e @ np.linalg.solve(est.covariance, e) < 9.21, b
+
+
 def _load_example():
     """examples/plaza.py as a module (examples/ is not a package); registered so that dataclasses work."""
     if "plaza_example" in sys.modules:

@@ -20,7 +20,9 @@ from conftest import SENSOR_OFFSET
 from backends.ekf import ClockFit, ClockSettings, second_order_variance
 from mono_ssl import PSEUDORANGE, MeasurementError, RangeMeasurement, build_backend
 from mono_ssl.geometry import sensor_positions
+from mono_ssl.scoring import NEES_BOUND
 from mono_ssl.trajectories import Trajectory, lawnmower, through_waypoints
+from mono_ssl.types import Estimate
 
 FILTERS = ("ekf", "ukf")
 LOCATIONS = {"A": (2.0, 2.5), "B": (2.5, 2.5), "C": (1.5, 2.5), "D": (2.0, 2.0)}
@@ -223,7 +225,9 @@ def test_latency_is_recovered_on_a_lawnmower_sweep(name, sweep_runs):
     source = LOCATIONS["A"]
     final = backend.estimate()
     clock = final.info["clock"]
-    without = feed(build_backend({"type": name, "latency_sigma": 0.0}), measurements[:-1])
+    unlagged = build_backend({"type": name, "latency_sigma": 0.0})
+    without = feed(unlagged, measurements[:-1])
+    raw = Estimate(without.position, unlagged.P, without.time)  # the filter's own covariance, not inflated
     print(f"\n{name}: error {final.error_to(source) * 1000:.2f} mm, NEES {nees(final, source):.2f}, latency "
           f"{clock['latency_s'] * 1000:.2f} ± {clock['latency_sigma_s'] * 1000:.2f} ms; without the latency: error "
           f"{without.error_to(source) * 1000:.2f} mm, NEES {nees(without, source):.0f}")
@@ -233,7 +237,12 @@ def test_latency_is_recovered_on_a_lawnmower_sweep(name, sweep_runs):
     assert final.info["clock_settled"] is True
     assert clock["drift_ppm"] == pytest.approx(60.0, abs=1.0)
     assert without.info["clock"]["latency_s"] is None
-    assert nees(without, source) > 100.0 > nees(final, source)
+    assert nees(raw, source) > 100.0 > nees(final, source)  # the model without a latency is wrong ...
+    assert without.info["consistency"]["consistent"] is False  # ... its innovations say so ...
+    assert nees(without, source) < NEES_BOUND  # ... and the reported covariance is inflated to match the error
+    # with it, the lane ends (where ṁ turns faster than the lagged model follows) still flag a few windows, whose
+    # inflation keeps the reported sigma at millimetres
+    assert math.sqrt(np.linalg.eigvalsh(final.covariance)[-1]) < 0.01
 
 
 @pytest.mark.parametrize("name", FILTERS)

@@ -257,7 +257,8 @@ def test_a_landmark_located_by_ranges_first_moves_to_its_pseudorange_solution(ki
     source = SOURCES["C"]
     ranges = neural_like_ranges(source, seed=1)
     late = pseudoranges(source, -60.0, noise=0.002, seed=1)[400:]
-    backend = build_backend({"type": kind, "calibration": "scale"})
+    # the paper's landmark prior at (1, 1) holds C in the range-based basin (without it isam2 leaves it unaided)
+    backend = build_backend({"type": kind, "calibration": "scale", "prior": True})
     for m in ranges[:400]:
         est = backend.update(m)
     assert est.info["initialised"] and "clock" not in est.info

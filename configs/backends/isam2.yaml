@@ -1,9 +1,10 @@
 # iSAM2 range-only smoother (backends/isam2.py). Units: metres, radians.
 type: isam2
-poses: known                  # known (the paper) | odometry (range-only SLAM, add_odometry())
-initial_position: [1.0, 1.0]  # landmark prior mean, m (the paper's EKF initial state)
-initial_covariance: [[1.0, 0.0], [0.0, 1.0]]  # landmark prior covariance, m^2
-prior: true                   # add the landmark prior as a factor
+poses: known                  # known (the paper; measurements in any time order) | odometry (range-only SLAM,
+                              # add_odometry(); non-decreasing times)
+initial_position: [1.0, 1.0]  # landmark prior mean with prior: true, and the estimate until multilateration, m
+initial_covariance: [[1.0, 0.0], [0.0, 1.0]]  # landmark prior covariance (idem), m^2
+prior: false                  # false: each landmark starts from its multilateration, no prior; true: add the prior
 robust: none                  # none | huber | cauchy | tukey
 robust_param: null            # m-estimator k in sigmas; null: 1.345 / 2.3849 / 4.6851
 calibration: none             # none | offset | scale | scale_offset (measured = scale * true + offset)
@@ -26,3 +27,7 @@ height_prior_sigma: 4.0       # prior sigma of the squared height difference aro
 speed_of_sound: 343.0         # m/s, to report the drift in ppm
 latency_sigma: 0.1            # prior sigma of the latency of the pseudo-ranges' time stamps against the poses, s
                               # (needs the sensor velocity); 0: no latency estimated
+consistency: 0.999            # probability of the windowed innovation-consistency test (known poses); null: off
+consistency_window: 50        # measurements per window of that test
+consistency_inflation: true   # a rejected window's excess innovation variance inflates the reported covariance
+                              # (the solution is unchanged); false: flag only

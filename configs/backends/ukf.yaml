@@ -1,11 +1,20 @@
 # Unscented Kalman filter (filterpy UnscentedKalmanFilter + MerweScaledSigmaPoints) for static
-# range-only landmarks; same model and defaults as ekf.yaml. Units: metres, seconds.
+# range-only landmarks; same model and defaults as ekf.yaml. Measurements must come in time order: sort a log
+# by time first (an earlier one is refused). Units: metres, seconds.
 type: ukf
-initial_position: [1.0, 1.0]          # prior mean (x, y) of each new landmark, m
+initial_position: [1.0, 1.0]          # prior mean (x, y) of each new landmark, m (the paper's room); auto: start
+                                      # each landmark from the fit of its first ranges that determine it. Use
+                                      # auto for landmarks more than about a prior sigma from this mean.
 initial_covariance: [[1.0, 0.0],      # prior covariance, m² (symmetric positive definite)
                      [0.0, 1.0]]
+calibration: none                     # none: ranges are distances (the paper); scale: each landmark's ranges
+                                      # are k times the distance, k estimated (prior N(1, 0.2²))
 process_noise: 0.0                    # random-walk rate, m²/s (0: static source, eq. 6)
 gate: null                            # chi-square probability of a causal innovation gate, e.g. 0.997; null = off
+consistency: 0.999                    # probability of the windowed innovation-consistency test; null: off
+consistency_window: 50                # measurements per window of that test
+consistency_inflation: true           # a rejected window's excess innovation variance inflates the reported
+                                      # covariance (the estimate is unchanged); false: flag only
 # Sigma points: n + kappa = 3 for the 2-D state (Gaussian fourth moment), all weights positive;
 # see backends/ukf.py for why not beta = 2 or filterpy's usual alpha = 1e-3.
 alpha: 1.0
