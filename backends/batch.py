@@ -47,9 +47,9 @@ from mono_ssl.config import Param, positive
 from mono_ssl.errors import EstimationError
 
 from .factor_graph import (
-    _MIN_DISTANCE,
     BLOCK_SIZE,
     GRAPH_PARAMS,
+    MIN_DISTANCE,
     FactorGraphBackend,
     PseudorangeArrays,
     PseudorangeBuffer,
@@ -156,10 +156,10 @@ def solve_ranges(start: np.ndarray, ranges: RangeArrays, prior_mean: np.ndarray 
         """Halved gradient (gx, gy) and exact Hessian (hxx, hxy, hyy) of the range rows lo.., and 1 / d."""
         nonlocal passes
         passes += lo == 0
-        if d.min() > _MIN_DISTANCE:
+        if d.min() > MIN_DISTANCE:
             inv = 1.0 / d
         else:  # zero Jacobian where the direction is undefined, as the factors do
-            inv = np.divide(1.0, d, out=np.zeros_like(d), where=d > _MIN_DISTANCE)
+            inv = np.divide(1.0, d, out=np.zeros_like(d), where=d > MIN_DISTANCE)
         q = wres * inv  # w r / d
         gx, gy = (delta @ q).tolist()
         # Exact Hessian: sum(w u u^T + w r / d (I - u u^T)) = sum(w m / d^3 delta delta^T) + sum(w r / d) I

@@ -152,7 +152,8 @@ DEFAULT_ROBUST_PARAM = {"huber": 1.345, "cauchy": 2.3849, "tukey": 4.6851}
 #: for Cholesky to stay well conditioned.
 ANCHOR_SIGMA = 1e-6
 
-_MIN_DISTANCE = 1e-9  # m; below this a range's direction is undefined and its Jacobian is set to zero
+#: Below this distance (m) a range's direction is undefined and its Jacobian is set to zero.
+MIN_DISTANCE = 1e-9
 
 
 def _spd_2x2(value: Any) -> bool:
@@ -164,7 +165,8 @@ def _positive_triple(value: Any) -> bool:
     return all(v > 0 for v in value)
 
 
-def _optional_positive(value: Any) -> bool:
+def optional_positive(value: Any) -> bool:
+    """A ``Param`` check: None (unset) or a number > 0."""
     return value is None or value > 0
 
 
@@ -182,14 +184,14 @@ GRAPH_PARAMS: dict[str, Param] = {
     "robust": Param("none", "str", "robust noise model of the range factors (tukey ignores large residuals "
                     "outright, so it needs a good first guess)", choices=ROBUST_MODES),
     "robust_param": Param(None, "float", "m-estimator threshold k in sigmas; null: 1.345 (huber), "
-                          "2.3849 (cauchy), 4.6851 (tukey)", nullable=True, check=_optional_positive,
+                          "2.3849 (cauchy), 4.6851 (tukey)", nullable=True, check=optional_positive,
                           check_doc="> 0"),
     "calibration": Param("none", "str", "unknown range scale and/or offset shared by all measurements",
                          choices=CALIBRATION_MODES),
     "scale_prior_sigma": Param(0.2, "float", "sigma of the scale prior around 1; null: no prior",
-                               nullable=True, check=_optional_positive, check_doc="> 0"),
+                               nullable=True, check=optional_positive, check_doc="> 0"),
     "offset_prior_sigma": Param(1.0, "float", "sigma of the offset prior around 0, m; null: no prior",
-                                nullable=True, check=_optional_positive, check_doc="> 0"),
+                                nullable=True, check=optional_positive, check_doc="> 0"),
     "initial_pose": Param(None, "vector", "odometry mode: the start pose (x, y, theta), m and rad; null: the "
                           "first measurement's robot_pose, or (0, 0, 0) if odometry comes first",
                           length=3, nullable=True),
@@ -234,7 +236,7 @@ def robust_weights(robust: str, robust_param: float | None, whitened: np.ndarray
     return np.where(e <= k, inside * inside, 0.0)
 
 
-def _calibration_terms(mode: str, cal: np.ndarray) -> tuple[float, float]:
+def calibration_terms(mode: str, cal: np.ndarray) -> tuple[float, float]:
     """(scale, offset) from the calibration vector of ``mode``."""
     if mode == "scale":
         return float(cal[0]), 0.0
@@ -264,11 +266,11 @@ def calibrated_range_factor(landmark_key: int, calibration_key: int, calibration
 
     def error(this: gtsam.CustomFactor, values: gtsam.Values, jacobians: list | None) -> np.ndarray:
         lx, ly = values.atPoint2(landmark_key)
-        scale, offset = _calibration_terms(calibration, values.atVector(calibration_key))
+        scale, offset = calibration_terms(calibration, values.atVector(calibration_key))
         dx, dy = lx - mx, ly - my
         d = hypot(dx, dy)
         if jacobians is not None:
-            k = scale / d if d > _MIN_DISTANCE else 0.0
+            k = scale / d if d > MIN_DISTANCE else 0.0
             jacobians[0] = np.array([[k * dx, k * dy]])
             jacobians[1] = _calibration_jacobian(calibration, d)
         return np.array([scale * d + offset - measured])
@@ -293,13 +295,13 @@ def calibrated_pose_range_factor(pose_key: int, landmark_key: int, calibration_k
         pose = values.atPose2(pose_key)
         x, y, theta = pose.x(), pose.y(), pose.theta()
         lx, ly = values.atPoint2(landmark_key)
-        scale, offset = _calibration_terms(calibration, values.atVector(calibration_key))
+        scale, offset = calibration_terms(calibration, values.atVector(calibration_key))
         c, s = cos(theta), sin(theta)
         dx = lx - (x + c * px - s * py)
         dy = ly - (y + s * px + c * py)
         d = hypot(dx, dy)
         if jacobians is not None:
-            k = scale / d if d > _MIN_DISTANCE else 0.0
+            k = scale / d if d > MIN_DISTANCE else 0.0
             ux, uy = k * dx, k * dy  # scale * u
             bx, by = c * ux + s * uy, -s * ux + c * uy  # scale * R^T u, in the robot frame
             jacobians[0] = np.array([[-bx, -by, bx * py - by * px]])
@@ -353,12 +355,12 @@ def range_block_arrays(landmark_key: int, calibration_key: int | None, calibrati
     calibrated = calibration != "none"
 
     def error(this: gtsam.CustomFactor, values: gtsam.Values, jacobians: list | None) -> np.ndarray:
-        scale, offset = (_calibration_terms(calibration, values.atVector(calibration_key)) if calibrated
+        scale, offset = (calibration_terms(calibration, values.atVector(calibration_key)) if calibrated
                          else (1.0, 0.0))
         delta = np.asarray(values.atPoint2(landmark_key)) - sensors
         d = np.hypot(delta[:, 0], delta[:, 1])
         if jacobians is not None:
-            safe = np.where(d > _MIN_DISTANCE, d, np.inf)  # zero Jacobian where the direction is undefined
+            safe = np.where(d > MIN_DISTANCE, d, np.inf)  # zero Jacobian where the direction is undefined
             jacobians[0] = scale * delta / safe[:, None]
             if calibration == "scale":
                 jacobians[1] = d[:, None]
@@ -447,10 +449,10 @@ def _geometry(ranges: RangeArrays, point: np.ndarray, scale: float, offset: floa
     delta = np.array([[float(point[0])], [float(point[1])]]) - xy
     square = delta * delta
     distance = np.sqrt(square[0] + square[1])
-    if distance.min() > _MIN_DISTANCE:
+    if distance.min() > MIN_DISTANCE:
         inverse = 1.0 / distance
     else:  # 0: no direction, no Jacobian, no curvature
-        inverse = np.divide(1.0, distance, out=np.zeros_like(distance), where=distance > _MIN_DISTANCE)
+        inverse = np.divide(1.0, distance, out=np.zeros_like(distance), where=distance > MIN_DISTANCE)
     residual = distance - ranges.ranges if scale == 1.0 and offset == 0.0 else scale * distance + offset - ranges.ranges
     return delta * inverse, distance, inverse, residual, weight, residual * weight
 
@@ -465,7 +467,7 @@ def range_gaussian(ranges: RangeArrays, point: np.ndarray, calibration: str,
     linearising :func:`range_block_arrays`, without building a factor) and, from the same residuals, the
     residual curvature M of :func:`residual_curvature`.
     """
-    scale, offset = _calibration_terms(calibration, cal) if calibration != "none" else (1.0, 0.0)
+    scale, offset = calibration_terms(calibration, cal) if calibration != "none" else (1.0, 0.0)
     u, distance, inverse, residual, weight, weighted_residual = _geometry(ranges, point, scale, offset)
     extra = []  # the calibration's Jacobian columns
     if calibration in ("scale", "scale_offset"):
@@ -566,7 +568,7 @@ def pseudorange_factor(landmark_key: int, clock_key: int, sensor: Any, tau: floa
             dx, dy = dx + clock[-2] * vx, dy + clock[-2] * vy
         distance = sqrt(max(dx * dx + dy * dy + q, 1e-18))
         if jacobians is not None:
-            k = 1.0 / distance if distance > _MIN_DISTANCE else 0.0
+            k = 1.0 / distance if distance > MIN_DISTANCE else 0.0
             jacobians[0] = np.array([[k * dx, k * dy]])
             jacobians[1] = _clock_row(k, k * dx, k * dy, vx, vy, tau, fixed, latency)
         return np.array([distance + clock[0] + clock[-1] * tau - measured])
@@ -604,7 +606,7 @@ def pseudorange_pose_factor(pose_key: int, landmark_key: int, clock_key: int, se
             dx, dy = dx + clock[-2] * vx, dy + clock[-2] * vy
         distance = sqrt(max(dx * dx + dy * dy + q, 1e-18))
         if jacobians is not None:
-            k = 1.0 / distance if distance > _MIN_DISTANCE else 0.0
+            k = 1.0 / distance if distance > MIN_DISTANCE else 0.0
             ux, uy = k * dx, k * dy
             bx, by = c * ux + s * uy, -s * ux + c * uy  # R^T u, in the robot frame
             jacobians[0] = np.array([[-bx, -by, bx * py - by * px]])
@@ -678,10 +680,10 @@ def pseudorange_block_arrays(landmark_key: int, clock_key: int, height_q: float 
         square = dx * dx + dy * dy + q
         distance = np.sqrt(square if q >= 1e-18 else np.maximum(square, 1e-18))
         if jacobians is not None:
-            if distance.min() > _MIN_DISTANCE:
+            if distance.min() > MIN_DISTANCE:
                 inverse = 1.0 / distance
             else:  # zero Jacobian where the direction is undefined
-                inverse = np.divide(1.0, distance, out=np.zeros_like(distance), where=distance > _MIN_DISTANCE)
+                inverse = np.divide(1.0, distance, out=np.zeros_like(distance), where=distance > MIN_DISTANCE)
             landmark_jacobian = np.empty((n, 2))
             landmark_jacobian[:, 0] = dx * inverse
             landmark_jacobian[:, 1] = dy * inverse
@@ -773,10 +775,10 @@ def _pseudorange_geometry(arrays: PseudorangeArrays, point: Any, clock: np.ndarr
         delta = delta + float(clock[-2]) * arrays.velocity
     square = delta * delta
     distance = np.sqrt(np.maximum(square[0] + square[1] + _clock_q(clock, height_q), 1e-18))
-    if distance.min() > _MIN_DISTANCE:
+    if distance.min() > MIN_DISTANCE:
         inverse = 1.0 / distance
     else:
-        inverse = np.divide(1.0, distance, out=np.zeros_like(distance), where=distance > _MIN_DISTANCE)
+        inverse = np.divide(1.0, distance, out=np.zeros_like(distance), where=distance > MIN_DISTANCE)
     residual = distance + float(clock[0]) + float(clock[-1]) * arrays.taus - arrays.ranges
     return delta * inverse, inverse, residual, residual * arrays.weights
 
@@ -1270,7 +1272,7 @@ class FactorGraphBackend(Backend):
         sx, sy = m.sensor_xy
         dx, dy = float(last.position[0]) - sx, float(last.position[1]) - sy
         d = math.hypot(dx, dy)
-        if d < _MIN_DISTANCE:
+        if d < MIN_DISTANCE:
             return
         ux, uy = dx / d, dy / d
         inflation = self.monitor.inflation(m.landmark)  # the marginal covariance is the reported one less b² I

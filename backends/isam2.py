@@ -86,8 +86,8 @@ from .factor_graph import (
     RangeArrays,
     RangeBuffer,
     RangeSpec,
-    _calibration_terms,  # the calibration vector's layout, shared rather than copied
-    _optional_positive,
+    calibration_terms,  # the calibration vector's layout, shared rather than copied
+    optional_positive,
     pseudorange_block,
     pseudorange_curvature,
     pseudorange_gaussian,
@@ -130,7 +130,7 @@ class ISAM2Backend(FactorGraphBackend):
         "summarize_error": Param(2e-3, "float", "known poses: largest position error (m) of the fixed "
                                  "linearisation of summarised factors (see the module docstring); beyond it all "
                                  "are re-folded at the current estimate; null: the old rule (summarize_tolerance)",
-                                 nullable=True, check=_optional_positive, check_doc="> 0"),
+                                 nullable=True, check=optional_positive, check_doc="> 0"),
         "summarize_tolerance": Param(0.02, "float", "with summarize_error null only: summarise only once every "
                                      "landmark moved less than this since the previous check and its sigma is "
                                      "below it, m; never re-fold", check=positive, check_doc="> 0"),
@@ -537,7 +537,7 @@ class ISAM2Backend(FactorGraphBackend):
         """Add the residual curvature M at ``estimate`` of newly folded ranges and pseudo-ranges (per landmark
         key) to ``curvature``."""
         scale, offset = ((1.0, 0.0) if self._calibration_key is None or not estimate.exists(self._calibration_key)
-                         else _calibration_terms(self.calibration, estimate.atVector(self._calibration_key)))
+                         else calibration_terms(self.calibration, estimate.atVector(self._calibration_key)))
         for key, moved in rows.items():
             curvature[key] = curvature.get(key, 0.0) + residual_curvature(moved, estimate.atPoint2(key), scale,
                                                                           offset)

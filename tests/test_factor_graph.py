@@ -19,9 +19,9 @@ from backends.factor_graph import (
     RangeArrays,
     RangeBuffer,
     RangeSpec,
-    _calibration_terms,
     calibrated_pose_range_factor,
     calibrated_range_factor,
+    calibration_terms,
     range_block,
     range_block_arrays,
     robust_noise,
@@ -385,7 +385,7 @@ def test_isam2_refold_gaussian_equals_gtsam_linearisation_of_the_range_blocks(ca
         linear, curvature = isam._refold_linear(point)
         reference = gtsam.NonlinearFactorGraph(isam._folded_other)
         scale, offset = ((1.0, 0.0) if cal_key is None
-                         else _calibration_terms(calibration, point.atVector(cal_key)))
+                         else calibration_terms(calibration, point.atVector(cal_key)))
         for key, buffer in isam._folded_ranges.items():
             arrays = buffer.view([])
             reference.add(range_block_arrays(key, cal_key, calibration, arrays.sensors, arrays.ranges, arrays.sigmas))
@@ -405,7 +405,7 @@ def test_range_gaussian_and_residual_curvature_add_up_to_the_exact_hessian(calib
     sensors = rng.uniform(-1, 1, (300, 2))
     measured = np.abs(np.hypot(*(sensors - SOURCE).T) + 0.3 + 0.2 * rng.standard_normal(300))
     arrays = RangeArrays(sensors[:, 0].copy(), sensors[:, 1].copy(), measured, neural_sigma(measured))
-    scale, offset = (1.0, 0.0) if cal is None else _calibration_terms(calibration, cal)
+    scale, offset = (1.0, 0.0) if cal is None else calibration_terms(calibration, cal)
 
     def half_cost(point):
         r = scale * np.hypot(*(point - sensors).T) + offset - measured
