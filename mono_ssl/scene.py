@@ -332,14 +332,15 @@ def simulate(room: Mapping[str, Any], frame_origin: Sequence[float], source: Map
 
 #: The figures of a run that mean nothing while a backend's estimate is still its prior.
 UNINITIALISED_NONE = ("final_error_m", "mean_error_m", "median_error_m", "convergence_time_s", "final_nees",
-                      "final_sigma_m")
+                      "final_sigma_m", "consistent")
 
 
 def score_traces(result: Any, truth: Sequence[float] | None, radius: float, start_time: float = 0.0
                  ) -> dict[str, dict[str, Any]]:
     """Per backend: the run's score (with truth) or its truth-free summary, plus failure counts, the
     front-ends it took, ``initialised`` (False: its estimate is still its prior, and the error figures of
-    :data:`UNINITIALISED_NONE` are None) and its ``clock`` estimate where it has one."""
+    :data:`UNINITIALISED_NONE` are None), its ``clock`` estimate where it has one, and its own innovation
+    consistency check (``innovation_check``) where it makes one."""
     from .scoring import score_run, summarise_run
 
     out: dict[str, dict[str, Any]] = {}
@@ -365,6 +366,8 @@ def score_traces(result: Any, truth: Sequence[float] | None, radius: float, star
                     row[key] = None
         if "clock" in trace.final_info:
             row["clock"] = trace.final_info["clock"]
+        if "consistency" in trace.final_info:  # the backend's own, truth-free check of its innovations
+            row["innovation_check"] = trace.final_info["consistency"]
         row["update_cost_max_us"] = max(trace.update_seconds) * 1e6 if trace.update_seconds else None
         out[name] = row
     return out
@@ -375,10 +378,11 @@ def _fmt(value: Any, spec: str) -> str:
 
 
 def results_table(scores: Mapping[str, Mapping[str, Any]], radius: float, with_truth: bool = True) -> str:
-    """The printed table: one row per backend."""
+    """The printed table: one row per backend. With truth, the final NEES is marked ``inconsistent`` beyond
+    the chi-square(2) 99 % bound (``consistent`` False in the scores)."""
     if with_truth:
-        head = ["backend", "final error (m)", "mean error (m)", f"converged <= {radius:g} m (s)", "cost/update (us)",
-                "final estimate (m)"]
+        head = ["backend", "final error (m)", "mean error (m)", f"converged <= {radius:g} m (s)", "final NEES",
+                "cost/update (us)", "final estimate (m)"]
     else:
         head = ["backend", "final estimate (m)", "2-sigma (m)", "cost/update (us)", "updates"]
     rows = []
@@ -389,9 +393,10 @@ def results_table(scores: Mapping[str, Mapping[str, Any]], radius: float, with_t
             pos_txt = "not initialised"
         if with_truth:
             conv = s.get("convergence_time_s")
+            nees = _fmt(s.get("final_nees"), ".3g") + (" inconsistent" if s.get("consistent") is False else "")
             rows.append([name, _fmt(s.get("final_error_m"), ".3f"), _fmt(s.get("mean_error_m"), ".3f"),
                          "never" if conv is None and s.get("updates") and s.get("initialised", True)
-                         else _fmt(conv, ".1f"),
+                         else _fmt(conv, ".1f"), nees,
                          _fmt(s.get("update_cost_us"), ".1f"), pos_txt])
         else:
             sig = s.get("final_sigma_m")

@@ -499,3 +499,23 @@ def test_localize_reports_bad_input_before_building_the_neural_frontend(recordin
                           text=True, timeout=120)
     assert proc.stdout.split() == ["False", "1"], proc.stdout + proc.stderr
     assert proc.stderr.strip() == f"mono-ssl localize: error: {message}"
+
+
+def test_the_tables_report_nees_and_mark_an_inconsistent_run():
+    from mono_ssl.cli.compare import summary_table
+    from mono_ssl.scene import results_table
+
+    rows = {"honest": {"final_error_m": 0.3, "mean_error_m": 0.4, "convergence_time_s": 5.0, "final_nees": 2.0,
+                       "consistent": True, "update_cost_us": 10.0, "final_position": [2.3, 2.5], "updates": 9},
+            "overconfident": {"final_error_m": 2.8, "mean_error_m": 2.2, "convergence_time_s": None,
+                              "final_nees": 723.0, "consistent": False, "update_cost_us": 10.0,
+                              "final_position": [-0.8, 2.3], "updates": 9}}
+    lines = results_table(rows, 0.5).splitlines()
+    assert "final NEES" in lines[0]
+    assert " 2  " in lines[2] and "inconsistent" not in lines[2]
+    assert "723 inconsistent" in lines[3]
+    runs = [{"backend": "ekf", "window_s": 0.2, "final_error_m": e, "mean_error_m": e, "convergence_time_s": 1.0,
+             "final_nees": n} for e, n in ((0.1, 1.0), (0.2, 3.0), (0.3, 50.0))]
+    table = summary_table(runs, 0.5).splitlines()
+    assert table[0].endswith("| median final NEES | NEES <= 9.21 |")
+    assert table[2].endswith("| 3 | 2/3 |")

@@ -3,7 +3,7 @@
 Every combination of room, source location, trajectory and seed is simulated once; the front-end then
 runs over that recording once per window length, and every backend fuses the same ranges. Writes
 ``runs.csv`` (one row per run, backend and window), ``summary.md`` (backend x window: mean and median
-final error, mean time-averaged error, median convergence time) and ``boxes.png``. The paper's
+final error, mean time-averaged error, median convergence time, final NEES) and ``boxes.png``. The paper's
 experiments (Section V, Table IV): Locations A-D and windows 0.2 / 0.4 / 0.6 / 0.8 s.
 
 Work units run in ``--workers`` processes (spawn start method: safe on every platform).
@@ -235,8 +235,11 @@ def _num(v: Any) -> float:
 
 def summary_table(rows: list[dict[str, Any]], radius: float) -> str:
     """Markdown table, backend x window: runs, mean/median final error, mean time-averaged error, median
-    convergence time (runs that never converged count as not converged)."""
+    convergence time (runs that never converged count as not converged), median final NEES and the runs
+    whose final NEES is within the chi-square(2) 99 % bound (:data:`mono_ssl.scoring.NEES_BOUND`)."""
     import numpy as np
+
+    from mono_ssl.scoring import NEES_BOUND
 
     keys: list[tuple[str, float]] = []
     for row in rows:
@@ -245,8 +248,9 @@ def summary_table(rows: list[dict[str, Any]], radius: float) -> str:
             keys.append(k)
     keys.sort(key=lambda k: ([r["backend"] for r in rows].index(k[0]), k[1]))
     lines = [f"| backend | window (s) | runs | mean final error (m) | median final error (m) | "
-             f"mean time-avg error (m) | converged <= {radius:g} m | median convergence time (s) |",
-             "|---|---|---|---|---|---|---|---|"]
+             f"mean time-avg error (m) | converged <= {radius:g} m | median convergence time (s) | "
+             f"median final NEES | NEES <= {NEES_BOUND:.2f} |",
+             "|---|---|---|---|---|---|---|---|---|---|"]
     for backend, window in keys:
         sel = [r for r in rows if r["backend"] == backend and r["window_s"] == window]
         final = np.array([_num(r["final_error_m"]) for r in sel])
@@ -255,9 +259,12 @@ def summary_table(rows: list[dict[str, Any]], radius: float) -> str:
         ok = np.isfinite(conv)
         med_conv = f"{np.median(conv[ok]):.1f}" if ok.any() else "—"
         fin = final[np.isfinite(final)]
+        nees = np.array([_num(r["final_nees"]) for r in sel])
+        nees = nees[np.isfinite(nees)]
+        nees_txt = f"{np.median(nees):.3g} | {int((nees <= NEES_BOUND).sum())}/{len(nees)}" if len(nees) else "— | —"
         lines.append(f"| {backend} | {window:g} | {len(sel)} | {np.mean(fin):.3f} | {np.median(fin):.3f} | "
-                     f"{np.nanmean(mean):.3f} | {int(ok.sum())}/{len(sel)} | {med_conv} |" if len(fin) else
-                     f"| {backend} | {window:g} | {len(sel)} | — | — | — | 0/{len(sel)} | — |")
+                     f"{np.nanmean(mean):.3f} | {int(ok.sum())}/{len(sel)} | {med_conv} | {nees_txt} |" if len(fin)
+                     else f"| {backend} | {window:g} | {len(sel)} | — | — | — | 0/{len(sel)} | — | — | — |")
     return "\n".join(lines)
 
 
