@@ -90,7 +90,6 @@ from .base import Backend
 from .clock import (
     CLOCK_PARAMS,
     GEOMETRY_OK,
-    SPEED_OF_SOUND,
     SensorSpread,
     clock_info,
     drift_sigma,
@@ -878,14 +877,12 @@ class ExtendedKalmanBackend(Backend):
     type_name = "ekf"
     params = {**FILTER_PARAMS, **CLOCK_PARAMS}
 
-    def __init__(self, initial_position: tuple[float, float] | str = (1.0, 1.0),
-                 initial_covariance: tuple[tuple[float, float], tuple[float, float]] = ((1.0, 0.0), (0.0, 1.0)),
-                 calibration: str = "none", process_noise: float = 0.0, gate: float | None = None,
-                 clock_drift_sigma_ppm: float = 200.0,
-                 clock_noise: float = 0.0, height_difference: float | None = None,
-                 height_prior_sigma: float = 4.0, speed_of_sound: float = SPEED_OF_SOUND,
-                 latency_sigma: float = 0.1, consistency: float | None = 0.999, consistency_window: int = 50,
-                 consistency_inflation: bool = True) -> None:
+    def __init__(self, *, initial_position: tuple[float, float] | str,
+                 initial_covariance: tuple[tuple[float, float], tuple[float, float]], calibration: str,
+                 process_noise: float, gate: float | None, clock_drift_sigma_ppm: float, clock_noise: float,
+                 height_difference: float | None, height_prior_sigma: float, speed_of_sound: float,
+                 latency_sigma: float, consistency: float | None, consistency_window: int,
+                 consistency_inflation: bool) -> None:
         super().__init__()
         self.auto = initial_position == AUTO
         #: the prior mean of a new landmark; None with ``auto``

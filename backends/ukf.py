@@ -57,7 +57,7 @@ from mono_ssl.errors import MeasurementError
 from mono_ssl.types import PSEUDORANGE, RANGE, Estimate, LandmarkId, RangeMeasurement
 
 from .base import Backend
-from .clock import CLOCK_PARAMS, SPEED_OF_SOUND, SensorSpread, pseudorange_distance
+from .clock import CLOCK_PARAMS, SensorSpread, pseudorange_distance
 from .consistency import InnovationMonitor
 from .ekf import (
     AUTO,
@@ -276,15 +276,13 @@ class UnscentedKalmanBackend(Backend):
         **CLOCK_PARAMS,
     }
 
-    def __init__(self, initial_position: tuple[float, float] | str = (1.0, 1.0),
-                 initial_covariance: tuple[tuple[float, float], tuple[float, float]] = ((1.0, 0.0), (0.0, 1.0)),
-                 calibration: str = "none", process_noise: float = 0.0, gate: float | None = None,
-                 alpha: float = 1.0, beta: float = 0.0,
-                 kappa: float = 1.0, predicted_range: str = "central", clock_drift_sigma_ppm: float = 200.0,
-                 clock_noise: float = 0.0, height_difference: float | None = None,
-                 height_prior_sigma: float = 4.0, speed_of_sound: float = SPEED_OF_SOUND,
-                 latency_sigma: float = 0.1, consistency: float | None = 0.999, consistency_window: int = 50,
-                 consistency_inflation: bool = True) -> None:
+    def __init__(self, *, initial_position: tuple[float, float] | str,
+                 initial_covariance: tuple[tuple[float, float], tuple[float, float]], calibration: str,
+                 process_noise: float, gate: float | None, alpha: float, beta: float, kappa: float,
+                 predicted_range: str, clock_drift_sigma_ppm: float, clock_noise: float,
+                 height_difference: float | None, height_prior_sigma: float, speed_of_sound: float,
+                 latency_sigma: float, consistency: float | None, consistency_window: int,
+                 consistency_inflation: bool) -> None:
         super().__init__()
         self.clock = ClockSettings.configure(self, clock_drift_sigma_ppm, clock_noise, height_difference,
                                              height_prior_sigma, speed_of_sound, process_noise, latency_sigma)

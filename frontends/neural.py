@@ -231,10 +231,9 @@ class NeuralFrontend(_CheckpointFrontend):
                              check=lambda v: isinstance(v, bool) or v == "auto", check_doc="true, false or 'auto'"),
     }
 
-    def __init__(self, checkpoint: str | None = None, channel: int | None = None, device: str = "cpu",
-                 fallback_sigma: float = 1.0, silence_level: float = 1e-5, clip_fraction: float = 0.05,
-                 fused: bool = True, torchscript: bool = True, onnxruntime: bool | str = "auto",
-                 model: str | None = None) -> None:
+    def __init__(self, *, checkpoint: str | None, model: str | None, channel: int | None, device: str,
+                 fallback_sigma: float, silence_level: float, clip_fraction: float, fused: bool, torchscript: bool,
+                 onnxruntime: bool | str) -> None:
         if checkpoint is not None and model is not None:
             raise ConfigError(f"<config>: keys 'checkpoint' and 'model' of type {self.type_name!r} exclude each "
                               f"other; give one (got checkpoint {checkpoint!r} and model {model!r})")
@@ -269,6 +268,6 @@ class SeldNetFrontend(_CheckpointFrontend):
         **_COMMON_PARAMS,
     }
 
-    def __init__(self, checkpoint: str, channel: int | None = None, device: str = "cpu",
-                 fallback_sigma: float = 1.0, silence_level: float = 1e-5, clip_fraction: float = 0.05) -> None:
+    def __init__(self, *, checkpoint: str, channel: int | None, device: str, fallback_sigma: float,
+                 silence_level: float, clip_fraction: float) -> None:
         super().__init__(checkpoint, channel, device, fallback_sigma, silence_level, clip_fraction, fused=False)

@@ -48,9 +48,9 @@ class OracleFrontend(RangeFrontend):
         "seed": Param(None, "int", "seed of the noise generator (null: nondeterministic)", nullable=True),
     }
 
-    def __init__(self, source: tuple[float, float], noise_std: float = 0.05, bias: float = 0.0,
-                 scale_error: float = 0.0, outlier_rate: float = 0.0, outlier_range: tuple[float, float] = (0.0, 6.0),
-                 sigma: float | None = None, seed: int | None = None) -> None:
+    def __init__(self, *, source: tuple[float, float], noise_std: float, bias: float, scale_error: float,
+                 outlier_rate: float, outlier_range: tuple[float, float], sigma: float | None,
+                 seed: int | None) -> None:
         self.source = np.asarray(source, dtype=float)
         self.noise_std = float(noise_std)
         self.bias = float(bias)

@@ -169,13 +169,11 @@ class ToaFrontend(RangeFrontend):
                                "clipped", check=positive, check_doc="> 0"),
     }
 
-    def __init__(self, period: float = 0.1, f0: float = 0.0, f1: float = 8000.0, speed_of_sound: float = 343.0,
-                 periods: int = 4, threshold_db: float = 15.0, track_threshold_db: float = 10.0,
-                 peak_ratio_db: float = 10.0, search_ms: float = 20.0, far_search_ms: float = 50.0,
-                 far_threshold_db: float = 20.0,
-                 track_window: float = 2.0,
-                 max_misses: int = 3, reacquire_after: float = 1.0, sigma_floor: float = 0.005,
-                 doppler_correction: bool = True, silence_level: float = 1e-5, clip_fraction: float = 0.05) -> None:
+    def __init__(self, *, period: float, f0: float, f1: float, speed_of_sound: float, periods: int,
+                 threshold_db: float, track_threshold_db: float, peak_ratio_db: float, search_ms: float,
+                 far_search_ms: float, far_threshold_db: float, track_window: float, max_misses: int,
+                 reacquire_after: float, sigma_floor: float, doppler_correction: bool, silence_level: float,
+                 clip_fraction: float) -> None:
         n = period * MODEL_FS
         if abs(n - round(n)) > 1e-6 or round(n) < 16:
             raise ConfigError(f"<config>: key 'period' of type 'toa' must be a whole number (>= 16) of samples "

@@ -14,6 +14,7 @@ the same name would shadow them; :func:`lookup` detects that (each of ours carri
 from __future__ import annotations
 
 import importlib
+import inspect
 import sys
 from collections.abc import Callable, Mapping
 from importlib import metadata
@@ -118,12 +119,43 @@ def build(kind: str, config: Mapping[str, Any]) -> Any:
 
 
 class Configurable:
-    """Mixin: a component whose constructor takes exactly its declared ``params`` as keywords."""
+    """Mixin: a component whose constructor takes exactly its declared ``params`` as keywords.
+
+    The ``params`` table is the one source of a parameter's default. A class that defines both ``params``
+    and ``__init__`` writes each declared parameter in ``__init__`` as keyword-only *without* a default
+    (``def __init__(self, *, noise_std: float, ...)``); the defaults are filled in from the table when the
+    class is created, so ``Component()`` and ``build(..., {"type": ...})`` agree. A default written in
+    ``__init__`` for a declared parameter must equal the table's (else ``TypeError`` at class creation);
+    a declared parameter missing from ``__init__`` is a ``TypeError`` too. Classes whose ``__init__``
+    takes ``**config`` are left as they are.
+    """
 
     #: Parameter declarations: name -> Param(default, kind, doc, ...).
     params: dict[str, Param] = {}
     #: The registered name, set by subclasses (used in error messages).
     type_name: str = ""
+
+    def __init_subclass__(cls, **kwargs: Any) -> None:
+        super().__init_subclass__(**kwargs)
+        init, params = cls.__dict__.get("__init__"), cls.__dict__.get("params")
+        if init is None or params is None:
+            return
+        signature = inspect.signature(init)
+        if any(p.kind is inspect.Parameter.VAR_KEYWORD for p in signature.parameters.values()):
+            return
+        defaults = dict(init.__kwdefaults__ or {})
+        for name, declared in params.items():
+            parameter = signature.parameters.get(name)
+            if parameter is None:
+                raise TypeError(f"{cls.__name__}.__init__ lacks the declared parameter {name!r}")
+            written = parameter.default
+            if written is not inspect.Parameter.empty and (declared.required or written != declared.default):
+                table = "it is required" if declared.required else repr(declared.default)
+                raise TypeError(f"{cls.__name__}.__init__ gives {name!r} the default {written!r}, but "
+                                f"{cls.__name__}.params says {table}")
+            if parameter.kind is inspect.Parameter.KEYWORD_ONLY and not declared.required:
+                defaults[name] = declared.default
+        init.__kwdefaults__ = defaults
 
     @classmethod
     def from_config(cls, config: Mapping[str, Any]) -> Any:

@@ -151,7 +151,7 @@ def localize(audio, fs, times, poses, start_time, pieces=None):
     """Oracle ranges (seeded) into an EKF and an iSAM2 with a range scale."""
     backends = {"ekf": build_backend({"type": "ekf"}),
                 "isam2": build_backend({"type": "isam2", "calibration": "scale"})}
-    return localize_recording(OracleFrontend(SOURCE, noise_std=0.05, seed=0), backends, audio, fs, times, poses,
+    return localize_recording(OracleFrontend(source=SOURCE, noise_std=0.05, seed=0), backends, audio, fs, times, poses,
                               window=WINDOW, hop=HOP, start_time=start_time, pieces=pieces)
 
 

@@ -166,3 +166,26 @@ def test_a_foreign_package_that_takes_the_name_backends_is_explained(monkeypatch
     assert str(info.value) == ("the import name 'backends' belongs to another package "
                                "(/elsewhere/site-packages/backends/__init__.py), which hides mono-ssl's backends; "
                                "uninstall or rename that package, or put mono-ssl ahead of it on sys.path")
+
+
+def test_a_components_defaults_come_from_its_params_table_alone():
+    class Quiet(Configurable):
+        params = {"level": Param(0.5, "float"), "name": Param(kind="str")}
+
+        def __init__(self, *, level: float, name: str) -> None:
+            self.level, self.name = level, name
+
+    assert Quiet(name="q").level == 0.5  # the table's default, written nowhere else
+    with pytest.raises(TypeError, match=r"Loud.__init__ gives 'level' the default 0.7, but Loud.params says 0.5"):
+        class Loud(Configurable):
+            params = {"level": Param(0.5, "float")}
+
+            def __init__(self, level: float = 0.7) -> None:
+                self.level = level
+    with pytest.raises(TypeError, match=r"Mute.__init__ lacks the declared parameter 'level'"):
+        class Mute(Configurable):
+            params = {"level": Param(0.5, "float")}
+
+            def __init__(self) -> None:
+                pass
+
