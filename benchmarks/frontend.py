@@ -90,10 +90,10 @@ def main() -> None:
     calls: dict[str, Callable[[], object]] = {}
     deltas: dict[str, float] = {}
     try:
-        frontend = build_frontend({"type": "neural", "checkpoint": str(path), "onnxruntime": False})
+        frontend = build_frontend({"type": "neural", "checkpoint": str(path), "runner": "torchscript"})
         calls["estimate, TorchScript"] = lambda: frontend.estimate(audio, 16000)
         try:
-            ort_frontend = build_frontend({"type": "neural", "checkpoint": str(path), "onnxruntime": True})
+            ort_frontend = build_frontend({"type": "neural", "checkpoint": str(path), "runner": "onnxruntime"})
             runner = ort_frontend.small_batch_model  # the whole network, STFT included, in one onnxruntime graph
             calls["estimate, onnxruntime (default)"] = lambda: ort_frontend.estimate(audio, 16000)
             calls["onnxruntime graph (DFT STFT)"] = lambda: runner.run(one.numpy())

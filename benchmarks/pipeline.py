@@ -94,9 +94,9 @@ def main() -> None:
     parser.add_argument("--window", type=float, default=0.2, help="segment length, s")
     parser.add_argument("--threads", type=int, default=1, help="torch threads (default 1: one core)")
     parser.add_argument("--checkpoint", default=None, help="neural front-end checkpoint (default: the shipped model)")
-    parser.add_argument("--runner", choices=("auto", "onnxruntime", "torchscript"), default="auto",
-                        help="the neural front-end's batch-1 runner: its 'onnxruntime' key auto (the default: "
-                             "onnxruntime when installed), true, or false (TorchScript)")
+    parser.add_argument("--runner", choices=("auto", "onnxruntime", "torchscript", "folded", "eager"), default="auto",
+                        help="the neural front-end's small-batch runner (its 'runner' key; default auto: onnxruntime "
+                             "on the CPU)")
     parser.add_argument("--audio", choices=("demo", "chirp"), default="demo",
                         help="demo: the demo's simulated recording (default); chirp: a dry chirp train")
     args = parser.parse_args()
@@ -117,7 +117,7 @@ def main() -> None:
         if fe == "neural" and args.checkpoint:
             cfg["checkpoint"] = args.checkpoint
         if fe == "neural":
-            cfg["onnxruntime"] = {"auto": "auto", "onnxruntime": True, "torchscript": False}[args.runner]
+            cfg["runner"] = args.runner
         for backend in args.backends:
             try:
                 r = run_once(cfg, backend, args.window, data)

@@ -5,7 +5,8 @@ A checkpoint is a dict of plain types and tensors, loaded with ``torch.load(weig
     {"format": "mono-ssl-checkpoint", "version": 1,
      "model_class": "FilterAttentionNet" | "SeldNet", "model_args": {...}, "state_dict": {...},
      "sigma_calibration": {"kind": "affine", "intercept": a, "slope": b, "min": m} | None,
-     # optional: "optimizer", "epoch", "history", "versions", "train_config", "metrics"}
+     # optional: "optimizer", "epoch", "history", "versions", "train_config", "metrics", "licence",
+     #           "resume" (a training run's data position), "budget" (what the run has cost)}
 
 ``sigma_calibration`` maps a predicted range r (m) to its standard deviation
 ``max(min, intercept + slope * r)`` (m); ``licence`` (optional) is the licence notice of weights
@@ -42,7 +43,8 @@ from .seldnet import SeldNet
 FORMAT = "mono-ssl-checkpoint"
 VERSION = 1
 MODEL_CLASSES: dict[str, type[nn.Module]] = {"FilterAttentionNet": FilterAttentionNet, "SeldNet": SeldNet}
-OPTIONAL_KEYS = ("optimizer", "epoch", "history", "versions", "train_config", "metrics", "licence")
+OPTIONAL_KEYS = ("optimizer", "epoch", "history", "versions", "train_config", "metrics", "licence", "resume",
+                 "budget")
 _REQUIRED_KEYS = ("format", "version", "model_class", "model_args", "state_dict", "sigma_calibration")
 
 
@@ -103,8 +105,8 @@ def save_checkpoint(path: str | Path, model: nn.Module, *, extra: Mapping[str, A
     """Write ``model`` (class, constructor arguments, weights) plus ``extra`` keys atomically to ``path``.
 
     ``extra`` may hold ``sigma_calibration`` and any of the optional keys (``optimizer``, ``epoch``,
-    ``history``, ``versions``, ``train_config``, ``metrics``, ``licence``); ``versions`` defaults to
-    :func:`package_versions`. Returns the path written.
+    ``history``, ``versions``, ``train_config``, ``metrics``, ``licence``, ``resume``, ``budget``);
+    ``versions`` defaults to :func:`package_versions`. Returns the path written.
     """
     name = type(model).__name__
     if name not in MODEL_CLASSES:

@@ -352,3 +352,11 @@ def fuse(model: FilterAttentionNet) -> FusedFilterAttentionNet:
     if not isinstance(model, FilterAttentionNet):
         raise TypeError(f"fuse() folds a FilterAttentionNet, got {type(model).__name__}")
     return FusedFilterAttentionNet(model)
+
+
+def example_segments(batch: int, samples: int = 3200) -> torch.Tensor:
+    """A (batch, samples) tensor of sparse pulses (every 7th sample at 0.5): the input on which the folded
+    network is traced and warmed up (0.2 s at 16 kHz by default; any non-silent segment would do)."""
+    example = torch.zeros(batch, samples)
+    example[:, ::7] = 0.5
+    return example

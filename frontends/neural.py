@@ -27,10 +27,13 @@ from mono_ssl.types import RangeEstimate
 from .audio import MIN_SAMPLES, SegmentChecks, prepare_segment
 from .base import RangeFrontend, SegmentContext
 from .checkpoint import build_model, load_checkpoint
+from .fused import example_segments
 from .models import NAMED_MODELS, model_path
 
-#: Batches up to this size run the folded network when ``fused`` is on.
+#: Batches up to this size go to the small-batch ``runner``; larger ones to the eager training network.
 SMALL_BATCH = 4
+#: The ``runner`` choices of the neural front-end.
+RUNNERS = ("auto", "onnxruntime", "torchscript", "folded", "eager")
 #: The shipped Filter-Attention model (written by the training code; see frontends/models/).
 SHIPPED_CHECKPOINT = model_path("shipped")
 
@@ -69,19 +72,11 @@ def _frozen_script(model: torch.nn.Module, device: torch.device) -> torch.nn.Mod
             warnings.warn(f"TorchScript unavailable ({str(exc).splitlines()[0]}); running the eager folded network",
                           stacklevel=3)
             return model
-        example = torch.zeros(1, 3200, device=device)
-        example[0, ::7] = 0.5
+        example = example_segments(1).to(device)
         with torch.inference_mode():
             for _ in range(2):
                 scripted(example)
     return scripted
-
-
-def _onnxruntime_installed() -> bool:
-    """Whether the packages of the ``onnxruntime`` runner import (onnx writes its graph)."""
-    import importlib.util
-
-    return all(importlib.util.find_spec(name) is not None for name in ("onnxruntime", "onnx"))
 
 
 class _CheckpointFrontend(RangeFrontend):
@@ -90,8 +85,7 @@ class _CheckpointFrontend(RangeFrontend):
     model_class = ""
 
     def __init__(self, checkpoint: str | None, channel: int | None, device: str, fallback_sigma: float,
-                 silence_level: float, clip_fraction: float, fused: bool = False, torchscript: bool = False,
-                 onnxruntime: bool | str = False) -> None:
+                 silence_level: float, clip_fraction: float, runner: str = "eager") -> None:
         owner = f"type {self.type_name!r}"
         self.device = _device(device, owner)
         self.channel = channel
@@ -112,28 +106,30 @@ class _CheckpointFrontend(RangeFrontend):
         if not self.sigma_calibrated:
             warnings.warn(f"checkpoint {path} has no sigma calibration; the {self.type_name!r} front-end "
                           f"states the constant fallback sigma {self.fallback_sigma} m", stacklevel=3)
-        self.fused = bool(fused)
         self.model = model.to(self.device).eval()
+        self.runner = self._resolve_runner(runner, owner)
         # The folded network wins at small batches (op count dominates); beyond a few segments the
         # eager network's fused norms are faster on CPU. Both give the same ranges (< 1e-4 m).
         self.small_batch_model = self.model
-        self.onnxruntime = False  # the small-batch runner is an OnnxRunner: numpy in, numpy out
-        if self.fused:
+        if self.runner != "eager":
             from .fused import fuse
 
             self.small_batch_model = fuse(model).to(self.device)
-            if onnxruntime == "auto":
-                onnxruntime = self.device.type == "cpu" and _onnxruntime_installed()
-            if onnxruntime:
-                if self.device.type != "cpu":
-                    raise ConfigError(f"<config>: key 'onnxruntime' of {owner} runs on the CPU; set device: cpu "
-                                      f"or onnxruntime: false")
-                from .onnxrt import OnnxRunner
+        if self.runner == "onnxruntime":
+            from .onnxrt import OnnxRunner
 
-                self.small_batch_model = OnnxRunner(self.small_batch_model)
-                self.onnxruntime = True
-            elif torchscript:
-                self.small_batch_model = _frozen_script(self.small_batch_model, self.device)
+            self.small_batch_model = OnnxRunner(self.small_batch_model)
+        elif self.runner == "torchscript":
+            self.small_batch_model = _frozen_script(self.small_batch_model, self.device)
+
+    def _resolve_runner(self, runner: str, owner: str) -> str:
+        """``runner`` with ``auto`` resolved: onnxruntime on the CPU, TorchScript on another device."""
+        if runner == "auto":
+            return "onnxruntime" if self.device.type == "cpu" else "torchscript"
+        if runner == "onnxruntime" and self.device.type != "cpu":
+            raise ConfigError(f"<config>: key 'runner' of {owner} is 'onnxruntime', which runs on the CPU; set "
+                              f"device: cpu or another runner")
+        return runner
 
     def _default_checkpoint(self) -> Path:
         raise UserError(f"the {self.type_name!r} front-end needs a 'checkpoint' path")
@@ -152,7 +148,7 @@ class _CheckpointFrontend(RangeFrontend):
     def predict(self, segments: Sequence[np.ndarray]) -> np.ndarray:
         """Raw network output (m) for prepared 16 kHz segments, batched by equal length."""
         runner = self.small_batch_model
-        onnx = self.onnxruntime
+        onnx = self.runner == "onnxruntime"  # an OnnxRunner: numpy in, numpy out
         if len(segments) == 1 and onnx:  # the online case: no torch at all, no batching bookkeeping
             return runner.run(segments[0][None]).astype(np.float64)
         out = np.empty(len(segments))
@@ -191,7 +187,7 @@ class _CheckpointFrontend(RangeFrontend):
     def describe(self) -> dict[str, Any]:
         """What the front-end runs: checkpoint, model, sigma source and calibration."""
         return {"type": self.type_name, "checkpoint": str(self.checkpoint_path), "model_class": self.model_class,
-                "fused": self.fused, "small_batch_runner": type(self.small_batch_model).__name__,
+                "runner": self.runner, "small_batch_runner": type(self.small_batch_model).__name__,
                 "sigma": "calibrated" if self.sigma_calibrated else "fallback constant",
                 "sigma_calibration": self.calibration, "fallback_sigma": self.fallback_sigma,
                 "metrics": self.metrics}
@@ -203,12 +199,12 @@ class NeuralFrontend(_CheckpointFrontend):
     ``checkpoint: null`` loads a named model of ``frontends/models/`` (``model``: ``shipped``, the default,
     ``frontends/models/filter_attention.pt``; ``paper-room``, the paper authors' weights); a ``checkpoint``
     may be a mono-ssl checkpoint or the authors' released file (converted on loading, no sigma calibration);
-    ``fused: true`` runs the folded inference network (:mod:`frontends.fused`, same outputs, faster) for
-    batches of up to :data:`SMALL_BATCH` segments: on the CPU as one onnxruntime graph
-    (:mod:`frontends.onnxrt`, ``onnxruntime: auto``, the default), otherwise (or with ``onnxruntime: false``)
-    as frozen TorchScript when ``torchscript: true``. The onnxruntime graph's STFT is a DFT by matrix
-    products: its ranges equal torch's to < 1e-4 m on room audio, but on dry synthetic audio, whose frames
-    leave most bins at rounding level, the phase features of those bins differ (measured up to 8e-3 m).
+    ``runner`` chooses what runs batches of up to :data:`SMALL_BATCH` segments: the folded inference
+    network (:mod:`frontends.fused`, the same outputs) as one onnxruntime graph (:mod:`frontends.onnxrt`,
+    the CPU default), as frozen TorchScript, or eagerly, or the training network itself. The onnxruntime
+    graph's STFT is a DFT by matrix products: its ranges equal torch's to < 1e-4 m on room audio, but on dry
+    synthetic audio, whose frames leave most bins at rounding level, the phase features of those bins
+    differ by up to millimetres.
     """
 
     type_name = "neural"
@@ -220,20 +216,16 @@ class NeuralFrontend(_CheckpointFrontend):
                                     "project's, the default) or paper-room (the paper authors' weights)",
                        choices=tuple(NAMED_MODELS), nullable=True),
         **_COMMON_PARAMS,
-        "fused": Param(True, "bool", "run the folded inference network for batches of up to 4 segments "
-                                     "(same outputs, faster)"),
-        "torchscript": Param(True, "bool", "run the folded network as frozen TorchScript (about 2x faster at "
-                                           "batch 1; about 1 s of compilation when the front-end is built)"),
-        "onnxruntime": Param("auto", "any", "run the folded network (STFT included) in onnxruntime instead of "
-                                            "TorchScript: about 2x faster at batch 1 on CPU. auto: when the "
-                                            "device is the CPU and onnxruntime and onnx are installed (they "
-                                            "are dependencies); true: always (an error if they are missing)",
-                             check=lambda v: isinstance(v, bool) or v == "auto", check_doc="true, false or 'auto'"),
+        "runner": Param("auto", "str", "what runs batches of up to 4 segments (the online case): onnxruntime "
+                                       "(the folded network, STFT included, as one onnxruntime graph; CPU only), "
+                                       "torchscript (the folded network, frozen TorchScript), folded (the folded "
+                                       "network, eager torch) or eager (the training network); auto: onnxruntime "
+                                       "on the CPU, torchscript on another device",
+                        choices=RUNNERS),
     }
 
     def __init__(self, *, checkpoint: str | None, model: str | None, channel: int | None, device: str,
-                 fallback_sigma: float, silence_level: float, clip_fraction: float, fused: bool, torchscript: bool,
-                 onnxruntime: bool | str) -> None:
+                 fallback_sigma: float, silence_level: float, clip_fraction: float, runner: str) -> None:
         if checkpoint is not None and model is not None:
             raise ConfigError(f"<config>: keys 'checkpoint' and 'model' of type {self.type_name!r} exclude each "
                               f"other; give one (got checkpoint {checkpoint!r} and model {model!r})")
@@ -242,8 +234,7 @@ class NeuralFrontend(_CheckpointFrontend):
                               f"{', '.join(map(repr, NAMED_MODELS))}; got {model!r}")
         #: The named model loaded (None when a ``checkpoint`` path was given).
         self.model_name = (model or "shipped") if checkpoint is None else None
-        super().__init__(checkpoint, channel, device, fallback_sigma, silence_level, clip_fraction, fused,
-                         torchscript, onnxruntime if fused else False)
+        super().__init__(checkpoint, channel, device, fallback_sigma, silence_level, clip_fraction, runner)
 
     def _default_checkpoint(self) -> Path:
         name = self.model_name or "shipped"
@@ -270,4 +261,4 @@ class SeldNetFrontend(_CheckpointFrontend):
 
     def __init__(self, *, checkpoint: str, channel: int | None, device: str, fallback_sigma: float,
                  silence_level: float, clip_fraction: float) -> None:
-        super().__init__(checkpoint, channel, device, fallback_sigma, silence_level, clip_fraction, fused=False)
+        super().__init__(checkpoint, channel, device, fallback_sigma, silence_level, clip_fraction)

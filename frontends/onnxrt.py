@@ -25,14 +25,13 @@ import torch
 
 from mono_ssl.errors import UserError
 
-from .fused import AudioBody, FusedFilterAttentionNet
+from .fused import AudioBody, FusedFilterAttentionNet, example_segments
 
 
 def export_audio_graph(body: AudioBody, path: str) -> None:
     """Write ``body`` to ``path`` as an ONNX graph with input ``audio`` (batch, samples) and output
     ``distance`` (batch,), both sizes symbolic (traced on two 0.2 s segments). Needs the ``onnx`` package."""
-    example = torch.zeros(2, 3200)
-    example[:, ::7] = 0.5
+    example = example_segments(2)
     with warnings.catch_warnings(), torch.no_grad():
         warnings.simplefilter("ignore")
         # The TorchScript-based exporter keeps the GRU as one ONNX GRU node with symbolic shapes

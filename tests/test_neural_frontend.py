@@ -75,8 +75,8 @@ def test_estimate_gives_a_range_with_the_calibrated_sigma(frontend):
 
 
 def test_fused_and_eager_front_ends_agree(checkpoints):
-    eager = build_frontend({"type": "neural", "checkpoint": checkpoints["calibrated"], "fused": False})
-    scripted = build_frontend({"type": "neural", "checkpoint": checkpoints["calibrated"], "onnxruntime": False})
+    eager = build_frontend({"type": "neural", "checkpoint": checkpoints["calibrated"], "runner": "eager"})
+    scripted = build_frontend({"type": "neural", "checkpoint": checkpoints["calibrated"], "runner": "torchscript"})
     for seconds in (0.2, 0.5):
         assert abs(eager.estimate(chirp(seconds), 16000).range - scripted.estimate(chirp(seconds), 16000).range) < 1e-4
 
@@ -84,8 +84,8 @@ def test_fused_and_eager_front_ends_agree(checkpoints):
 def test_onnxruntime_front_end_agrees_with_eager_at_every_length_and_batch(checkpoints):
     pytest.importorskip("onnxruntime")
     pytest.importorskip("onnx")
-    eager = build_frontend({"type": "neural", "checkpoint": checkpoints["calibrated"], "fused": False})
-    ort = build_frontend({"type": "neural", "checkpoint": checkpoints["calibrated"], "onnxruntime": True})
+    eager = build_frontend({"type": "neural", "checkpoint": checkpoints["calibrated"], "runner": "eager"})
+    ort = build_frontend({"type": "neural", "checkpoint": checkpoints["calibrated"], "runner": "onnxruntime"})
     assert ort.describe()["small_batch_runner"] == "OnnxRunner"
     # The graph's STFT is a DFT convolution: the same values as torch's FFT to float rounding wherever a
     # bin holds signal, as in every frame of the system's 0-8 kHz chirp in a room.
@@ -102,7 +102,7 @@ def test_onnxruntime_front_end_agrees_with_eager_at_every_length_and_batch(check
         assert abs(eager.estimate(audio, 16000).range - ort.estimate(audio, 16000).range) < 1e-2
 
 
-def test_onnxruntime_true_without_the_package_names_it_and_auto_falls_back(checkpoints, monkeypatch):
+def test_the_onnxruntime_runner_without_the_package_names_it(checkpoints, monkeypatch):
     import importlib.util
 
     monkeypatch.setitem(__import__("sys").modules, "onnxruntime", None)
@@ -110,15 +110,14 @@ def test_onnxruntime_true_without_the_package_names_it_and_auto_falls_back(check
     monkeypatch.setattr(importlib.util, "find_spec",
                         lambda name, *a: None if name == "onnxruntime" else real_find_spec(name, *a))
     with pytest.raises(UserError, match=r"needs the 'onnxruntime' package.*pip install onnxruntime onnx"):
-        build_frontend({"type": "neural", "checkpoint": checkpoints["calibrated"], "onnxruntime": True})
-    fallback = build_frontend({"type": "neural", "checkpoint": checkpoints["calibrated"]})  # onnxruntime: auto
-    assert fallback.describe()["small_batch_runner"] == "RecursiveScriptModule"
+        build_frontend({"type": "neural", "checkpoint": checkpoints["calibrated"], "runner": "onnxruntime"})
 
 
-@pytest.mark.parametrize("value", [1, "yes", None])
-def test_onnxruntime_key_takes_true_false_or_auto(checkpoints, value):
-    with pytest.raises(ConfigError, match=r"key 'onnxruntime' of type 'neural' must be true, false or 'auto'"):
-        build_frontend({"type": "neural", "checkpoint": checkpoints["calibrated"], "onnxruntime": value})
+@pytest.mark.parametrize("value", ["yes", "onnx", "fused"])
+def test_the_runner_is_one_of_its_choices(checkpoints, value):
+    with pytest.raises(ConfigError, match=r"key 'runner' of type 'neural' must be one of 'auto', 'onnxruntime', "
+                                          r"'torchscript', 'folded', 'eager'; got '" + value + "'"):
+        build_frontend({"type": "neural", "checkpoint": checkpoints["calibrated"], "runner": value})
 
 
 @pytest.mark.parametrize(
@@ -245,14 +244,13 @@ def test_large_batches_run_the_eager_network_with_the_same_ranges(checkpoints, f
     segments = [chirp(0.2, amplitude=a) * np.cos(np.arange(3200) * a) for a in np.linspace(0.1, 0.9, 6)]
     assert len(segments) > 4  # beyond SMALL_BATCH: the eager network runs
     batch = frontend.estimate_batch(segments, 16000)
-    eager = build_frontend({"type": "neural", "checkpoint": checkpoints["calibrated"], "fused": False})
+    eager = build_frontend({"type": "neural", "checkpoint": checkpoints["calibrated"], "runner": "eager"})
     for seg, est in zip(segments, batch):
         assert abs(est.range - eager.estimate(seg, 16000).range) < 1e-4
     assert frontend.describe()["small_batch_runner"] == "OnnxRunner"  # onnxruntime: auto, and it is installed
-    scripted = build_frontend({"type": "neural", "checkpoint": checkpoints["calibrated"], "onnxruntime": False})
+    scripted = build_frontend({"type": "neural", "checkpoint": checkpoints["calibrated"], "runner": "torchscript"})
     assert scripted.describe()["small_batch_runner"] == "RecursiveScriptModule"
     assert abs(scripted.estimate(segments[0], 16000).range - batch[0].range) < 1e-4
-    plain = build_frontend({"type": "neural", "checkpoint": checkpoints["calibrated"], "torchscript": False,
-                            "onnxruntime": False})
+    plain = build_frontend({"type": "neural", "checkpoint": checkpoints["calibrated"], "runner": "folded"})
     assert plain.describe()["small_batch_runner"] == "FusedFilterAttentionNet"
     assert abs(plain.estimate(segments[0], 16000).range - batch[0].range) < 1e-4

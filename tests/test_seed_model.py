@@ -119,7 +119,7 @@ def test_paper_room_is_their_weights_with_a_calibrated_sigma_and_their_licence()
 def test_paper_room_is_chosen_by_name_and_excludes_a_checkpoint():
     if not model_path("paper-room").is_file():
         pytest.skip("the paper-room model is not installed")
-    frontend = build_frontend({"type": "neural", "model": "paper-room", "fused": False})
+    frontend = build_frontend({"type": "neural", "model": "paper-room", "runner": "eager"})
     assert frontend.checkpoint_path == model_path("paper-room") and frontend.describe()["model"] == "paper-room"
     cal = frontend.calibration
     assert frontend.sigma_calibrated and frontend.sigma_for(2.0) == pytest.approx(cal["intercept"] + 2 * cal["slope"])

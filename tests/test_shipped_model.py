@@ -64,9 +64,9 @@ def test_onnxruntime_and_torchscript_runners_give_the_eager_ranges_on_room_audio
     audio, _ = sim1_test
     long = DistanceDataset("sim1", "test", length=3, segment_seconds=0.8)
     segments = audio[:12] + [long.item(i)[0] for i in range(3)]
-    eager = build_frontend({"type": "neural", "fused": False})
-    ort = build_frontend({"type": "neural", "onnxruntime": True})
-    scripted = build_frontend({"type": "neural", "onnxruntime": False})
+    eager = build_frontend({"type": "neural", "runner": "eager"})
+    ort = build_frontend({"type": "neural", "runner": "onnxruntime"})
+    scripted = build_frontend({"type": "neural", "runner": "torchscript"})
     assert ort.describe()["small_batch_runner"] == "OnnxRunner"
     expected = np.array([eager.estimate(a, 16000).range for a in segments])
     for runner in (ort, scripted):
