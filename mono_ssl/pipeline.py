@@ -22,7 +22,7 @@ import math
 import time as _time
 from collections import deque
 from collections.abc import Iterator, Mapping, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Any
 
 import numpy as np
@@ -596,17 +596,29 @@ class MultiStream:
         return pairs
 
 
+def _sigma_scale(backend: str, route: Mapping[str, Any], label: str) -> float:
+    factor = route[label]
+    if isinstance(factor, bool) or not isinstance(factor, (int, float)) or not (math.isfinite(factor) and factor > 0):
+        raise MeasurementError(f"route of backend {backend!r}: the sigma factor of front-end {label!r} must be a "
+                               f"finite number > 0, got {factor!r}")
+    return float(factor)
+
+
 def localize_recording(frontend: Any, backends: Mapping[str, Any], audio: np.ndarray, fs: int,
                        pose_times: np.ndarray, poses: np.ndarray, window: float = 0.2, hop: float = 0.1,
                        sensor_offset: Sequence[float] = (0.0, 0.0), landmark: LandmarkId = 0,
                        start_time: float = 0.0, chunk_seconds: float | None = None,
-                       routes: Mapping[str, Sequence[str]] | None = None,
+                       routes: Mapping[str, Sequence[str] | Mapping[str, float]] | None = None,
                        pieces: Sequence[tuple[int, float]] | None = None) -> RecordingResult:
     """Run the front-end(s) once over a recording, online, and feed every backend its measurements.
 
     ``frontend`` is one front-end or a mapping label -> front-end (several run side by side on the same
     segments); ``routes`` maps a backend label to the front-end labels whose measurements it takes (a
-    backend not named takes every front-end's). The backends see their measurement sequences side by
+    backend not named takes every front-end's), as a sequence, or as a mapping label -> sigma factor: that
+    backend then receives those measurements with their sigma multiplied by the factor. A factor
+    ``sqrt(tau / hop)`` states errors correlated over ``tau`` seconds (a learned range's room-dependent
+    bias) as the independent ones a backend assumes: ``n`` measurements then carry the information of the
+    ``n hop / tau`` independent ones they are worth. The backends see their measurement sequences side by
     side, as each would online; a backend that raises a mono-ssl error on a measurement keeps its state,
     the failure is counted in its trace and the run goes on. ``pieces`` places a recording with gaps
     (see :func:`replay`); the streams then take every piece boundary with a positive gap as a gap (time
@@ -620,6 +632,8 @@ def localize_recording(frontend: Any, backends: Mapping[str, Any], audio: np.nda
             raise MeasurementError(f"route of backend {name!r}: {list(wanted)!r} must name one or more of the "
                                    f"front-ends {', '.join(map(repr, frontends))}, for a backend in the run")
     takes = {name: tuple(routes.get(name, tuple(frontends))) for name in backends}
+    scales = {name: {label: _sigma_scale(name, route, label) for label in route}
+              for name, route in routes.items() if isinstance(route, Mapping)}
     exact = {} if pieces is None else {"time_tolerance": 0.0}
     stream = MultiStream(frontends, fs=fs, window=window, hop=hop, sensor_offset=sensor_offset, landmark=landmark,
                          **exact)
@@ -632,7 +646,8 @@ def localize_recording(frontend: Any, backends: Mapping[str, Any], audio: np.nda
                              pieces=pieces):
         measurements.append(m)
         sources.append(label)
-        for _, backend, trace in listeners[label]:
-            trace.record(backend, m)
+        for name, backend, trace in listeners[label]:
+            factor = scales.get(name, {}).get(label, 1.0)
+            trace.record(backend, m if factor == 1.0 else replace(m, sigma=m.sigma * factor))
     reports = stream.close()
     return RecordingResult(traces, measurements, next(iter(reports.values())), len(audio) / fs, reports, sources)

@@ -198,16 +198,21 @@ def frontend_configs(config: Mapping[str, Any], owner: str, truth: Sequence[floa
 
 
 def split_routes(configs: Mapping[str, Mapping[str, Any]], frontends: Sequence[str]
-                 ) -> tuple[dict[str, Mapping[str, Any]], dict[str, list[str]]]:
-    """Backend configs without their ``frontends:`` key, and label -> the front-end labels it named (a
-    backend that names none takes every front-end's measurements)."""
+                 ) -> tuple[dict[str, Mapping[str, Any]], dict[str, Any]]:
+    """Backend configs without their routing keys, and label -> its route: the front-end labels it named in
+    ``frontends:`` (a backend that names none takes every front-end's measurements), as a list, or, when
+    it also gives ``sigma_scale: {front-end label: factor}``, as a mapping label -> factor (1 where not
+    given) that :func:`mono_ssl.pipeline.localize_recording` applies to those measurements' sigmas."""
     from .config import where
     from .errors import ConfigError
 
     out: dict[str, Mapping[str, Any]] = {}
-    routes: dict[str, list[str]] = {}
+    routes: dict[str, Any] = {}
     for label, cfg in configs.items():
         if "frontends" not in cfg:
+            if "sigma_scale" in cfg:
+                raise ConfigError(f"{where(cfg, 'sigma_scale')}: key 'sigma_scale' of backend {label!r} needs "
+                                  f"'frontends' (the front-ends whose sigmas it scales)")
             out[label] = cfg
             continue
         wanted = cfg["frontends"]
@@ -218,7 +223,16 @@ def split_routes(configs: Mapping[str, Mapping[str, Any]], frontends: Sequence[s
             raise ConfigError(f"{where(cfg, 'frontends')}: key 'frontends' of backend {label!r} must list front-end "
                               f"labels from {', '.join(map(repr, frontends))}; got {cfg['frontends']!r}")
         routes[label] = list(wanted)
-        out[label] = {k: v for k, v in cfg.items() if k != "frontends"}
+        if "sigma_scale" in cfg:
+            scales = cfg["sigma_scale"]
+            if (not isinstance(scales, Mapping) or any(k not in wanted for k in scales)
+                    or any(isinstance(v, bool) or not isinstance(v, (int, float)) or not v > 0
+                           for v in scales.values())):
+                raise ConfigError(f"{where(cfg, 'sigma_scale')}: key 'sigma_scale' of backend {label!r} must map "
+                                  f"some of its front-ends {', '.join(map(repr, wanted))} to factors > 0; got "
+                                  f"{scales!r}")
+            routes[label] = {w: float(scales.get(w, 1.0)) for w in wanted}
+        out[label] = {k: v for k, v in cfg.items() if k not in ("frontends", "sigma_scale")}
     return out, routes
 
 

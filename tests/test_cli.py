@@ -519,3 +519,22 @@ def test_the_tables_report_nees_and_mark_an_inconsistent_run():
     table = summary_table(runs, 0.5).splitlines()
     assert table[0].endswith("| median final NEES | NEES <= 9.21 |")
     assert table[2].endswith("| 3 | 2/3 |")
+
+
+def test_a_backend_config_scales_the_sigmas_of_the_frontends_it_names():
+    from mono_ssl.config import parse_config_text
+    from mono_ssl.errors import ConfigError
+    from mono_ssl.scene import split_routes
+
+    configs = {"fused": {"type": "isam2", "frontends": ["neural", "toa"], "sigma_scale": {"neural": 10}},
+               "toa": {"type": "isam2", "frontends": ["toa"]}, "all": {"type": "ekf"}}
+    cleaned, routes = split_routes(configs, ["neural", "toa"])
+    assert routes == {"fused": {"neural": 10.0, "toa": 1.0}, "toa": ["toa"]}
+    assert cleaned["fused"] == {"type": "isam2"} and cleaned["all"] == {"type": "ekf"}
+    for text, message in (("b: {type: ekf, sigma_scale: {neural: 2}}", "key 'sigma_scale' of backend 'b' needs "
+                                                                         "'frontends'"),
+                          ("b: {type: ekf, frontends: [toa], sigma_scale: {neural: 2}}",
+                           "key 'sigma_scale' of backend 'b' must map some of its front-ends 'toa' to factors > 0"),
+                          ("b: {type: ekf, frontends: [toa], sigma_scale: {toa: -1}}", "to factors > 0; got")):
+        with pytest.raises(ConfigError, match=message):
+            split_routes(parse_config_text(text, "x.yaml"), ["neural", "toa"])

@@ -95,6 +95,24 @@ def test_several_frontends_run_side_by_side_and_each_backend_takes_the_ones_it_n
                            routes={"near-only": ["nope"]})
 
 
+def test_a_route_with_sigma_factors_scales_the_sigmas_its_backend_receives():
+    traj = circle(speed=0.4, laps=0.5)
+    frontends = {"near": oracle(noise_std=0.01, sigma=0.2), "far": oracle(noise_std=0.01, sigma=0.05)}
+    backends = {"plain": RecordingBackend(), "scaled": RecordingBackend()}
+    result = localize_recording(frontends, backends, noise_audio(traj.duration), FS, traj.times, traj.poses,
+                                routes={"scaled": {"near": 10.0, "far": 1.0}})
+    plain, scaled = backends["plain"].measurements, backends["scaled"].measurements
+    assert len(plain) == len(scaled) == len(result.measurements) == 156
+    for a, b, label in zip(plain, scaled, result.sources):
+        assert b.sigma == pytest.approx(a.sigma * (10.0 if label == "near" else 1.0))
+        assert (b.time, b.range, b.robot_pose) == (a.time, a.range, a.robot_pose)
+    assert result.traces["scaled"].frontends == ("near", "far")
+    with pytest.raises(MeasurementError, match=r"route of backend 'scaled': the sigma factor of front-end 'near' "
+                                               r"must be a finite number > 0, got 0.0"):
+        localize_recording(frontends, backends, noise_audio(1.0), FS, traj.times, traj.poses,
+                           routes={"scaled": {"near": 0.0}})
+
+
 def test_measurements_carry_the_sensor_velocity_from_the_poses():
     # the paper's circle at 0.4 m/s with the microphone 0.1 m ahead of the robot: the sensor moves on a
     # circle of radius sqrt(1 + 0.1²) at angular rate 0.4 rad/s, tangentially
