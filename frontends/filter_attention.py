@@ -134,7 +134,7 @@ def _same_padding(kernel: Sequence[int]) -> tuple[int, int]:
 # The fast path keeps activations time-major, (B, T, F, C) contiguous: 1x1 convs are then plain
 # matrix products over the last dim, the norms are torch's fused layer/group norms, and the same
 # memory seen as (B, C, T, F) is a channels-last NCHW tensor, which is what makes mkldnn's
-# depth-wise convolution and batch norm fast on CPU (about 50x faster than NCHW for 7x15 here).
+# depth-wise convolution and batch norm fast on CPU (its NCHW kernels for 7x15 are far slower).
 def _as_nchw(h: Tensor) -> Tensor:
     """(B, T, F, C) contiguous -> the same memory viewed as a channels-last (B, C, T, F) tensor."""
     return h.permute(0, 3, 1, 2)
@@ -174,11 +174,11 @@ class _LastDimPReLU(torch.autograd.Function):
 class _DepthwiseConv(torch.autograd.Function):
     """Depth-wise "same" convolution of a channels-last (B, C, T, F) view with a hand-written backward.
 
-    torch's (mkldnn's) weight gradient for this 7x15 depth-wise conv takes 10x the forward (17 ms of
-    a 430 ms step, four times per step). Here it is the correlation of each (segment, channel) plane
-    with its output gradient, run as one forward depth-wise conv with B * C channels (the gradient
-    plane as the kernel), then summed over the batch: 4.5 ms, most of it two channel-major copies.
-    The input gradient is the forward conv with the kernel flipped.
+    torch's (mkldnn's) weight gradient for this 7x15 depth-wise conv costs many times its forward. Here
+    it is the correlation of each (segment, channel) plane with its output gradient, run as one forward
+    depth-wise conv with B * C channels (the gradient plane as the kernel), then summed over the batch
+    (``benchmarks/training.py`` times both). The input gradient is the forward conv with the kernel
+    flipped.
     """
 
     @staticmethod

@@ -288,7 +288,7 @@ class FusedFilterAttentionNet(nn.Module):
         for i in range(self.n_blocks):
             # Filter Process: 1x1 conv + BN, PReLU, folded depth-wise + fusion + BN, PReLU, residual.
             y = F.leaky_relu_(torch.addmm(self.pw_b[i], h, self.pw_wt[i]), self.pw_a[i])
-            # The activation right on the conv's output: onnxruntime fuses the two (4 us a block).
+            # The activation right on the conv's output, so that onnxruntime fuses the two.
             z = F.leaky_relu_(F.conv2d(y.view(b, t, f, c).permute(0, 3, 1, 2), self.dw_w[i], self.dw_b[i],
                                        padding=(self.pad_t, self.pad_f), groups=c), self.dw_a[i])
             h = h + z.permute(0, 2, 3, 1).reshape(rows, c)

@@ -69,9 +69,8 @@ class OnnxRunner:
     :meth:`run` the same on numpy arrays."""
 
     def __init__(self, fused: FusedFilterAttentionNet, threads: int = 1) -> None:
-        # One intra-op thread by default: at up to a few segments a second thread costs more than it saves
-        # (measured on 2 cores: 0.95 vs 1.10 ms at batch 1, 3.3 vs 3.6 ms at batch 4). The peak normalisation
-        # is in the graph too: cheaper there than as numpy calls around it (measured).
+        # One intra-op thread by default: at up to a few segments a second thread costs more in
+        # synchronisation than it saves. The peak normalisation is in the graph too, not numpy calls around it.
         self.session = _session(AudioBody(fused.eval()), threads)
 
     def run(self, audio: np.ndarray) -> np.ndarray:
