@@ -39,6 +39,6 @@ backends:                       # `frontends:` names the front-ends a backend ta
   isam2-scale: {type: isam2, calibration: scale, frontends: [neural]}   # + a shared range scale
   toa-ekf: {type: ekf, frontends: [toa]}
   toa-isam2: {type: isam2, frontends: [toa]}
-  fused-isam2: {type: isam2, calibration: scale, frontends: [neural, toa]}
+  fused-isam2: {type: isam2, calibration: scale, frontends: [neural, toa], sigma_scale: {neural: 20}}
 scoring:
   radius: 0.5

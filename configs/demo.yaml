@@ -30,7 +30,9 @@ pipeline:
   hop: 0.1                      # a new segment every 0.1 s (the robot publishes 0.1 s of audio)
   chunk: null                   # audio chunk size fed to the pipeline, s; null: the hop
 frontends:                      # label: front-end; each runs on every segment
-  neural: {type: neural}        # the shipped Filter-Attention model: a range from the reverberation
+  # The paper authors' Filter-Attention weights, fine-tuned in the paper's real room (this scene): a range
+  # from the reverberation. model: shipped is the project's own, trained on simulated rooms only.
+  neural: {type: neural, model: paper-room}
   toa: {type: toa}              # the chirp's arrival time: a pseudo-range (distance + clock offset + drift)
 # label: a shipped configs/backends/<name>.yaml, a YAML path, or {type: ..., ...}; `frontends:` names the
 # front-ends whose measurements the backend takes (all of them when absent).
@@ -49,10 +51,11 @@ backends:
   toa-ukf: {type: ukf, frontends: [toa]}
   toa-isam2: {type: isam2, frontends: [toa]}
   toa-batch: {type: batch, frontends: [toa]}
-  # Both: the neural ranges (with their own scale) and the pseudo-ranges (with their clock).
-  fused-ekf: {type: ekf, frontends: [neural, toa]}
-  # prior: true keeps the paper's landmark prior at (1, 1) m (the smoothers add none by default): on this
-  # scene, near (1, 1), it converges sooner with it.
-  fused-isam2: {type: isam2, calibration: scale, prior: true, frontends: [neural, toa]}
+  # Both: the neural ranges (with their own scale) and the pseudo-ranges (with their clock). A learned
+  # range's error is a room- and position-dependent bias that changes slowly: over a lap its 1,570 ranges
+  # carry about as much information as 3-5 independent ones, so the fused backends take them with their
+  # sigma scaled by 20 (sqrt(1570 / 4)); as if independent, they would outweigh the pseudo-ranges' geometry.
+  fused-ekf: {type: ekf, frontends: [neural, toa], sigma_scale: {neural: 20}}
+  fused-isam2: {type: isam2, calibration: scale, frontends: [neural, toa], sigma_scale: {neural: 20}}
 scoring:
   radius: 0.5                   # converged = error stays within this many metres, m

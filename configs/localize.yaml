@@ -17,7 +17,9 @@ backends:                       # swap the estimator here: one line per backend;
   ekf: {type: ekf, frontends: [neural]}                              # the paper's EKF on neural ranges
   isam2-scale: {type: isam2, calibration: scale, frontends: [neural]}  # neural ranges, a shared range scale
   toa-isam2: {type: isam2, frontends: [toa]}                         # pseudo-ranges: mm-level where measured
-  fused-isam2: {type: isam2, calibration: scale, frontends: [neural, toa]}
+  # both: the pseudo-ranges' precision, the neural ranges' absolute distance (their sigma scaled by 20, as
+  # a learned range's slowly varying bias makes them worth a few independent ones per lap)
+  fused-isam2: {type: isam2, calibration: scale, frontends: [neural, toa], sigma_scale: {neural: 20}}
 truth: null                     # the true source (x, y), m, if known: errors are then reported
 scoring:
   radius: 0.5                   # m
