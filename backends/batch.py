@@ -1,7 +1,7 @@
 """``batch``: the range-only factor graph solved from scratch by Levenberg–Marquardt.
 
 The offline reference the online backends are compared with: the same graph as ``isam2``
-(:mod:`backends.factor_graph`), never summarised, optimised over ALL measurements so far. Solving is
+(:mod:`backends.smoother`), never summarised, optimised over ALL measurements so far. Solving is
 lazy: :meth:`add` only queues a measurement, and the solve happens when :meth:`update` returns or
 :meth:`estimate` is called with something new queued. Each solve is warm-started from the previous
 solution and costs O(n) in the number n of measurements, so a loop of ``update`` calls costs O(n²) in
@@ -16,14 +16,13 @@ Two things keep the constant small, neither changing the cost function:
 - With known poses, Gaussian noise and no calibration (``exact_fit``), the landmarks are independent 2-D
   least-squares problems, solved in numpy by Newton's method with the exact Hessian
   (:func:`solve_ranges`, safeguarded by Gauss-Newton steps and backtracking). LM, a Gauss-Newton method,
-  converges only linearly when the residuals are large, as with biased ranges (about 30 iterations per
-  update, often the 100-iteration limit, on the neural front-end's ranges); Newton converges
+  converges only linearly when the residuals are large, as with biased ranges; Newton converges
   quadratically. Each solve is warm-started from the last: that fit's Hessian plus the new rows' sums
-  give the first step without a pass over the old rows, and three numpy passes over all of them (the cost
-  at the step's end, the sums there, the information) usually finish it, against five cold. The
-  covariance is the inverse of the Gauss-Newton information there, what gtsam's marginals give. When a
-  fit does not converge or its information is near singular, LM and gtsam's marginals solve the whole
-  graph instead (``gtsam_solves``), so a rank-deficient system is still caught as before.
+  give the first step without a pass over the old rows, then the passes over all of them check the
+  step's cost and take the sums and the information there. The covariance is the inverse of the
+  Gauss-Newton information there, what gtsam's marginals give. When a fit does not converge or its
+  information is near singular, LM and gtsam's marginals solve the whole graph instead
+  (``gtsam_solves``), so a rank-deficient system is still caught as before.
 
 Pseudo-ranges: ``exact_fit`` holds only while no pseudo-range is in the graph. When the first ones enter
 (held back until their landmark is initialised), the backend switches for good to LM over blocks: the
@@ -31,44 +30,30 @@ committed landmarks become LM's starting values and each landmark's committed ra
 graph the numpy path solved. A landmark's known-pose Gaussian pseudo-ranges form one
 :func:`pseudorange_block_arrays` factor on ``[L(j), K(j)]``, rebuilt whenever it gets new ones (no single
 factors); the clocks' marginals come from gtsam's with the rest. With a latency (``latency_sigma`` > 0)
-the blocks carry the sensor velocities and ``K(j)`` its δ (:mod:`backends.factor_graph`).
+the blocks carry the sensor velocities and ``K(j)`` its δ (:mod:`backends.smoother`).
 """
 
 from __future__ import annotations
 
 import math
+from collections.abc import Iterator
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, NamedTuple
 
 import gtsam
 import numpy as np
 
-from mono_ssl.config import Param, positive
-from mono_ssl.errors import EstimationError
+from mono_ssl.config import Param, at_least_one, positive
 
-from .factor_graph import (
-    BLOCK_SIZE,
-    GRAPH_PARAMS,
-    MIN_DISTANCE,
-    FactorGraphBackend,
-    PseudorangeArrays,
-    PseudorangeBuffer,
-    PseudorangeSpec,
-    RangeArrays,
-    RangeBuffer,
-    RangeSpec,
-    pseudorange_block_arrays,
-    range_block_arrays,
-)
+from .factors import BLOCK_SIZE, MIN_DISTANCE, PseudorangeSpec, RangeSpec, pseudorange_block_arrays, range_block_arrays
+from .graph_params import GRAPH_PARAMS
+from .range_arrays import PseudorangeArrays, PseudorangeBuffer, RangeArrays, RangeBuffer
+from .smoother import FactorGraphBackend
 
 #: Newton iterations of :func:`solve_ranges` per solve, and its tolerance (m) on the last step, or on the
 #: next one predicted from quadratic convergence; where it does not converge, LM finishes the solve.
 FIT_ITERATIONS = 50
 FIT_STEP_TOLERANCE = 1e-9
-
-
-def _at_least_one(x: Any) -> bool:
-    return x >= 1
 
 
 @dataclass(frozen=True)
@@ -92,25 +77,185 @@ class RangeFit:
     passes: int = 0  # numpy passes over all the rows (cost, sums or information): what a solve costs
 
 
-def fit_ranges(start: np.ndarray, ranges: RangeArrays, prior_mean: np.ndarray | None = None,
-               prior_information: np.ndarray | None = None, max_iterations: int = FIT_ITERATIONS,
-               step_tolerance: float = FIT_STEP_TOLERANCE) -> tuple[np.ndarray, bool]:
-    """Minimise ``sum(((|l - s_i| - r_i) / sigma_i)^2) + (l - m)^T P (l - m)`` over the landmark l (m).
+#: :func:`solve_ranges`' line search: at most this many halvings of a step; within ``NEAR_MINIMUM`` (m) of
+#: the minimum, where a large-residual cost's decrease drowns in rounding, a step that raises the cost by
+#: at most ``ROUNDING_SLACK`` of it counts as no worse (Newton's steps then shrink quadratically).
+LINE_SEARCH_HALVINGS = 20
+NEAR_MINIMUM = 1e-6
+ROUNDING_SLACK = 1e-13
 
-    The cost of the range factors and the landmark prior (mean m, information P, optional) of the
-    graph. Newton's method from ``start`` with the exact Hessian when it is positive definite, else the
-    Gauss-Newton step, each halved until the cost decreases. Returns the point and whether the last
-    step was below ``step_tolerance`` (m); on a degenerate system it stops early and returns the best
-    point so far, unconverged. :func:`solve_ranges` is the same with its sums and a warm start.
-    """
-    fit = solve_ranges(start, ranges, prior_mean, prior_information, None, max_iterations, step_tolerance)
-    return fit.point, fit.converged
+
+class _Rows(NamedTuple):
+    """Range rows evaluated at a landmark point: offsets ``delta`` (2, k) from the sensors, distances ``d``
+    (m), weighted residuals ``wres`` (w (d - z), 1/m) and the range cost ``sum(w (d - z)²)``."""
+
+    delta: np.ndarray
+    d: np.ndarray
+    wres: np.ndarray
+    cost: float
+
+
+class _RangeProblem:
+    """The cost of :func:`solve_ranges`, ``sum(w_i (|l - s_i| - z_i)²) + (l - m)ᵀ P (l - m)``, and its sums
+    over the rows from ``lo`` on; ``passes`` counts the passes over all of them."""
+
+    __slots__ = ("xy", "weights", "measured", "mx", "my", "pxx", "pxy", "pyy", "passes")
+
+    def __init__(self, ranges: RangeArrays, prior_mean: np.ndarray | None,
+                 prior_information: np.ndarray | None) -> None:
+        self.xy, self.weights = ranges.stacked()
+        self.measured = ranges.ranges
+        if prior_mean is None or prior_information is None:
+            self.mx, self.my, self.pxx, self.pxy, self.pyy = 0.0, 0.0, 0.0, 0.0, 0.0
+        else:
+            self.mx, self.my = (float(v) for v in prior_mean)
+            info = np.asarray(prior_information, dtype=float)
+            self.pxx, self.pxy, self.pyy = float(info[0, 0]), float(info[0, 1]), float(info[1, 1])
+        self.passes = 0
+
+    def prior_cost(self, px: float, py: float) -> float:
+        ex, ey = px - self.mx, py - self.my
+        return self.pxx * ex * ex + 2.0 * self.pxy * ex * ey + self.pyy * ey * ey
+
+    def evaluate(self, px: float, py: float, lo: int = 0) -> _Rows:
+        """The rows lo.. at (px, py)."""
+        self.passes += lo == 0
+        delta = np.array([[px], [py]]) - self.xy[:, lo:]
+        square = delta * delta
+        d = np.sqrt(square[0] + square[1])  # no range comes near overflow: np.hypot's guard is not needed
+        measured = self.measured[lo:]
+        wres = self.weights[lo:] * (d - measured)
+        return _Rows(delta, d, wres, float(wres @ (d - measured)))
+
+    def total(self, px: float, py: float) -> tuple[_Rows, float]:
+        """The rows at (px, py) and the whole cost there, the prior's included."""
+        rows = self.evaluate(px, py)
+        return rows, rows.cost + self.prior_cost(px, py)
+
+    def sums(self, rows: _Rows, lo: int = 0) -> tuple[float, float, float, float, float, np.ndarray]:
+        """Halved gradient (gx, gy) and exact Hessian (hxx, hxy, hyy) of the range rows lo.., and 1 / d."""
+        self.passes += lo == 0
+        delta, d = rows.delta, rows.d
+        if d.min() > MIN_DISTANCE:
+            inv = 1.0 / d
+        else:  # zero Jacobian where the direction is undefined, as the factors do
+            inv = np.divide(1.0, d, out=np.zeros_like(d), where=d > MIN_DISTANCE)
+        q = rows.wres * inv  # w r / d
+        gx, gy = (delta @ q).tolist()
+        # Exact Hessian: sum(w u u^T + w r / d (I - u u^T)) = sum(w m / d^3 delta delta^T) + sum(w r / d) I
+        # (r = d - m the residual, m the measured range); Gauss-Newton drops the second term of the first form.
+        k = self.weights[lo:] * self.measured[lo:] * (inv * inv * inv)
+        (hxx, hxy), (_, hyy) = ((delta * k) @ delta.T).tolist()
+        curv = float(q.sum())
+        return gx, gy, hxx + curv, hxy, hyy + curv, inv
+
+    def information(self, delta: np.ndarray, inv: np.ndarray, lo: int = 0) -> tuple[float, float, float]:
+        """The Gauss-Newton information ``sum(w u uᵀ)`` (xx, xy, yy) of the range rows lo.."""
+        self.passes += lo == 0
+        (ixx, ixy), (_, iyy) = ((delta * (self.weights[lo:] * inv * inv)) @ delta.T).tolist()
+        return ixx, ixy, iyy
+
+    def newton_system(self, rows: _Rows, px: float, py: float) -> _System:
+        """The Newton system of every row at (px, py), where ``rows`` were evaluated."""
+        gx, gy, hxx, hxy, hyy, inv = self.sums(rows)
+        ex, ey = px - self.mx, py - self.my
+        gradient = (gx + self.pxx * ex + self.pxy * ey, gy + self.pxy * ex + self.pyy * ey)
+        return _System(self, gradient, (hxx + self.pxx, hxy + self.pxy, hyy + self.pyy), rows, inv)
+
+    def warm_system(self, warm: RangeFit | None, px: float, py: float) -> tuple[_System, float] | None:
+        """The first Newton system at (px, py) from ``warm``, the converged fit of the first ``warm.count``
+        rows evaluated there, with the sums of the new rows alone, and the cost there; None unless ``warm``
+        is such a fit. The old rows' gradient at the evaluated point is -H s, s the last Newton step
+        (``warm.point - warm.evaluated``)."""
+        if not (warm is not None and warm.converged and warm.hessian is not None and warm.information is not None
+                and 0 < warm.count <= len(self.measured) and float(warm.evaluated[0]) == px
+                and float(warm.evaluated[1]) == py):
+            return None
+        lo = warm.count
+        rows = self.evaluate(px, py, lo)
+        gx, gy, hxx, hxy, hyy, inv = self.sums(rows, lo)
+        ixx, ixy, iyy = self.information(rows.delta, inv, lo)
+        h0, i0 = warm.hessian, warm.information
+        sx, sy = float(warm.point[0]) - px, float(warm.point[1]) - py
+        gradient = (gx - (h0[0] * sx + h0[1] * sy), gy - (h0[1] * sx + h0[2] * sy))
+        system = _System(self, gradient, (h0[0] + hxx, h0[1] + hxy, h0[2] + hyy), None, None,
+                         (i0[0] + ixx, i0[1] + ixy, i0[2] + iyy))
+        return system, warm.cost + rows.cost
+
+    def line_search(self, px: float, py: float, step_x: float, step_y: float, f: float,
+                    length: float) -> tuple[float, float, _Rows, float, bool] | None:
+        """The step from (px, py) halved until the cost ``f`` there decreases (to rounding, near the
+        minimum): the new point, its rows and cost and whether the step was taken whole; None if none does."""
+        slack = ROUNDING_SLACK * abs(f) if length < NEAR_MINIMUM else 0.0
+        t = 1.0
+        for _ in range(LINE_SEARCH_HALVINGS):
+            tx, ty = px + t * step_x, py + t * step_y
+            rows, f_trial = self.total(tx, ty)
+            if f_trial < f or f_trial <= f + slack:
+                return tx, ty, rows, f_trial, t == 1.0
+            t *= 0.5
+        return None
+
+
+class _System:
+    """The Newton system at a point: the halved ``gradient`` (gx, gy) and the exact ``hessian`` (xx, xy, yy),
+    priors included, and the Gauss-Newton information, taken from the ``rows`` when first needed (a warm
+    start's system has it already, and no rows over every measurement)."""
+
+    __slots__ = ("problem", "gradient", "hessian", "rows", "inv", "_information")
+
+    def __init__(self, problem: _RangeProblem, gradient: tuple[float, float], hessian: tuple[float, float, float],
+                 rows: _Rows | None, inv: np.ndarray | None,
+                 information: tuple[float, float, float] | None = None) -> None:
+        self.problem, self.gradient, self.hessian = problem, gradient, hessian
+        self.rows, self.inv, self._information = rows, inv, information
+
+    def information(self) -> tuple[float, float, float]:
+        if self._information is None:
+            assert self.rows is not None and self.inv is not None
+            p = self.problem
+            ixx, ixy, iyy = p.information(self.rows.delta, self.inv)
+            self._information = (ixx + p.pxx, ixy + p.pxy, iyy + p.pyy)
+        return self._information
+
+    def matrices(self) -> Iterator[tuple[float, float, float]]:
+        """The matrices to step with, in turn: the exact Hessian where it is positive definite (Newton), then
+        the Gauss-Newton information (not for a warm start's system: it needs the sums over every row)."""
+        h = self.hessian
+        if h[0] > 0 and h[0] * h[2] - h[1] ** 2 > 0:
+            yield h
+        if self.rows is not None:
+            yield self.information()
+
+    def step(self, matrix: tuple[float, float, float]) -> tuple[float, float, float] | None:
+        """The step ``-matrix⁻¹ gradient`` (x, y) and its length (m), or None where ``matrix`` is singular or
+        the step not finite."""
+        hxx, hxy, hyy = matrix
+        det = hxx * hyy - hxy * hxy
+        if not det > 0:
+            return None
+        gx, gy = self.gradient
+        step_x, step_y = (hxy * gy - hyy * gx) / det, (hxy * gx - hxx * gy) / det
+        length = math.hypot(step_x, step_y)
+        return (step_x, step_y, length) if math.isfinite(length) else None
+
+
+def _converged(length: float, previous: float | None, newton: bool, step_tolerance: float) -> bool:
+    """Converged: the step is below the tolerance, or Newton's steps contract quadratically (the previous one
+    taken whole, ``previous`` its length) and so the next one, ~ length³ / previous², would be below it."""
+    return length <= step_tolerance or (newton and previous is not None and length <= 0.1 * previous
+                                        and length**3 <= step_tolerance * previous**2)
 
 
 def solve_ranges(start: np.ndarray, ranges: RangeArrays, prior_mean: np.ndarray | None = None,
                  prior_information: np.ndarray | None = None, warm: RangeFit | None = None,
                  max_iterations: int = FIT_ITERATIONS, step_tolerance: float = FIT_STEP_TOLERANCE) -> RangeFit:
-    """:func:`fit_ranges`, returning the :class:`RangeFit` with its cost, Hessian and information.
+    """Minimise ``sum(((|l - s_i| - r_i) / sigma_i)^2) + (l - m)^T P (l - m)`` over the landmark l (m).
+
+    The cost of the range factors and the landmark prior (mean m, information P, optional) of the
+    graph. Newton's method from ``start`` with the exact Hessian when it is positive definite, else the
+    Gauss-Newton step, each halved until the cost decreases. Returns the :class:`RangeFit` with its cost,
+    Hessian and information; on a degenerate system it stops early with the best point so far, unconverged.
 
     ``warm``: the converged fit of the first ``warm.count`` rows of ``ranges`` (the same prior), whose
     ``evaluated`` point is ``start``. There the old rows' gradient is -H s (H their Hessian, s the Newton
@@ -122,138 +267,51 @@ def solve_ranges(start: np.ndarray, ranges: RangeArrays, prior_mean: np.ndarray 
     tenth of, with ``length³ / previous² <= step_tolerance`` (quadratic convergence: the next step, and so
     the returned point's distance from the minimum, is about that small).
     """
-    # Written out rather than built on factor_graph.range_gaussian (whose G + M is the same exact Hessian):
-    # the line search needs the cost alone, the warm start the sums of the new rows alone, and this runs
-    # on every update.
-    xy, weights = ranges.stacked()
-    measured = ranges.ranges
-    n = len(measured)
-    if prior_mean is None or prior_information is None:
-        mx, my, pxx, pxy, pyy = 0.0, 0.0, 0.0, 0.0, 0.0
-    else:
-        mx, my = (float(v) for v in prior_mean)
-        info = np.asarray(prior_information, dtype=float)
-        pxx, pxy, pyy = float(info[0, 0]), float(info[0, 1]), float(info[1, 1])
-
-    def prior_cost(px: float, py: float) -> float:
-        ex, ey = px - mx, py - my
-        return pxx * ex * ex + 2.0 * pxy * ex * ey + pyy * ey * ey
-
-    passes = 0  # over all the rows
-
-    def evaluate(px: float, py: float, lo: int = 0) -> tuple[np.ndarray, np.ndarray, np.ndarray, float]:
-        """(delta (2, k), distances, weighted residuals, range cost) of rows lo.. at (px, py)."""
-        nonlocal passes
-        passes += lo == 0
-        delta = np.array([[px], [py]]) - xy[:, lo:]
-        square = delta * delta
-        d = np.sqrt(square[0] + square[1])  # np.hypot is twice as slow, and no range comes near overflow
-        wres = weights[lo:] * (d - measured[lo:])
-        return delta, d, wres, float(wres @ (d - measured[lo:]))
-
-    def sums(delta: np.ndarray, d: np.ndarray, wres: np.ndarray,
-             lo: int = 0) -> tuple[float, float, float, float, float, np.ndarray]:
-        """Halved gradient (gx, gy) and exact Hessian (hxx, hxy, hyy) of the range rows lo.., and 1 / d."""
-        nonlocal passes
-        passes += lo == 0
-        if d.min() > MIN_DISTANCE:
-            inv = 1.0 / d
-        else:  # zero Jacobian where the direction is undefined, as the factors do
-            inv = np.divide(1.0, d, out=np.zeros_like(d), where=d > MIN_DISTANCE)
-        q = wres * inv  # w r / d
-        gx, gy = (delta @ q).tolist()
-        # Exact Hessian: sum(w u u^T + w r / d (I - u u^T)) = sum(w m / d^3 delta delta^T) + sum(w r / d) I
-        # (r = d - m the residual, m the measured range); Gauss-Newton drops the second term of the first form.
-        k = weights[lo:] * measured[lo:] * (inv * inv * inv)
-        (hxx, hxy), (_, hyy) = ((delta * k) @ delta.T).tolist()
-        curv = float(q.sum())
-        return gx, gy, hxx + curv, hxy, hyy + curv, inv
-
-    def information(delta: np.ndarray, inv: np.ndarray, lo: int = 0) -> tuple[float, float, float]:
-        nonlocal passes
-        passes += lo == 0
-        (ixx, ixy), (_, iyy) = ((delta * (weights[lo:] * inv * inv)) @ delta.T).tolist()
-        return ixx, ixy, iyy
-
+    # Written out rather than built on range_arrays.range_gaussian (whose G + M is the same exact Hessian):
+    # the line search needs the cost alone and the warm start the sums of the new rows alone.
+    problem = _RangeProblem(ranges, prior_mean, prior_information)
+    n = len(ranges.ranges)
     px, py = float(start[0]), float(start[1])
-    predicted = None  # (gradient, exact Hessian, information) of a warm start: no sums over the old rows yet
-    if (warm is not None and warm.converged and warm.hessian is not None and warm.information is not None
-            and 0 < warm.count <= n and float(warm.evaluated[0]) == px and float(warm.evaluated[1]) == py):
-        lo = warm.count
-        delta, d, wres, f_new = evaluate(px, py, lo)
-        gx, gy, hxx, hxy, hyy, inv = sums(delta, d, wres, lo)
-        ixx, ixy, iyy = information(delta, inv, lo)
-        h0, i0 = warm.hessian, warm.information
-        # The old rows' gradient at the evaluated point is -H s, s the last Newton step (point - evaluated)
-        sx, sy = float(warm.point[0]) - px, float(warm.point[1]) - py
-        gx, gy = gx - (h0[0] * sx + h0[1] * sy), gy - (h0[1] * sx + h0[2] * sy)
-        predicted = ((gx, gy), (h0[0] + hxx, h0[1] + hxy, h0[2] + hyy), (i0[0] + ixx, i0[1] + ixy, i0[2] + iyy))
-        f = warm.cost + f_new
+    warm_start = problem.warm_system(warm, px, py)
+    predicted: _System | None = None  # a warm start's first system, without the sums over the old rows
+    rows: _Rows | None = None
+    if warm_start is not None:
+        predicted, f = warm_start
     else:
-        delta, d, wres, f = evaluate(px, py)
-        f += prior_cost(px, py)
+        rows, f = problem.total(px, py)
     hessian_at: tuple[float, float, float] | None = None
     previous: float | None = None  # length of the last step if it was a whole Newton step, m
     for _ in range(max_iterations):
         if predicted is not None:
-            (gx, gy), full, info_at = predicted
+            system = predicted
         else:
-            gx, gy, hxx, hxy, hyy, inv = sums(delta, d, wres)
-            ex, ey = px - mx, py - my
-            gx, gy = gx + pxx * ex + pxy * ey, gy + pxy * ex + pyy * ey
-            full = (hxx + pxx, hxy + pxy, hyy + pyy)
-            info_at = None
-        hessian_at = full
-        newton = full[0] > 0 and full[0] * full[2] - full[1] ** 2 > 0
+            assert rows is not None
+            system = problem.newton_system(rows, px, py)
+        hessian_at = system.hessian
         moved = False
-        for matrix in (full, None) if newton else (None,):  # None: the Gauss-Newton matrix
-            if matrix is None:
-                if predicted is not None:  # needs the sums over every row: take them and start again
-                    break
-                ixx, ixy, iyy = information(delta, inv)
-                matrix = info_at = (ixx + pxx, ixy + pxy, iyy + pyy)
-            hxx, hxy, hyy = matrix
-            det = hxx * hyy - hxy * hxy
-            if not det > 0:
+        for matrix in system.matrices():
+            step = system.step(matrix)
+            if step is None:
                 continue
-            step_x, step_y = (hxy * gy - hyy * gx) / det, (hxy * gx - hxx * gy) / det  # -H^-1 g
-            length = math.hypot(step_x, step_y)
-            if not math.isfinite(length):
-                continue
-            # Converged: the step is below the tolerance, or Newton's steps contract quadratically (the
-            # previous one taken whole) and so the next one, ~ length³ / previous², would be below it.
-            quadratic = (matrix is full and previous is not None and length <= 0.1 * previous
-                         and length**3 <= step_tolerance * previous**2)
-            if length <= step_tolerance or quadratic:
-                if info_at is None:
-                    ixx, ixy, iyy = information(delta, inv)
-                    info_at = (ixx + pxx, ixy + pxy, iyy + pyy)
-                return RangeFit(np.array([px + step_x, py + step_y]), True, n, np.array([px, py]), f, full, info_at,
-                                passes)
-            # Within a micrometre of the minimum, the decrease of a large-residual cost drowns in
-            # rounding: accept a step no worse to rounding (Newton's steps then shrink quadratically).
-            slack = 1e-13 * abs(f) if length < 1e-6 else 0.0
-            t = 1.0
-            for _ in range(20):
-                tx, ty = px + t * step_x, py + t * step_y
-                t_delta, t_d, t_wres, f_trial = evaluate(tx, ty)
-                f_trial += prior_cost(tx, ty)
-                if f_trial < f or f_trial <= f + slack:
-                    px, py, delta, d, wres, f, moved = tx, ty, t_delta, t_d, t_wres, f_trial, True
-                    previous = length if (t == 1.0 and matrix is full) else None
-                    break
-                t *= 0.5
-            if moved:
+            step_x, step_y, length = step
+            newton = matrix is system.hessian
+            if _converged(length, previous, newton, step_tolerance):
+                return RangeFit(np.array([px + step_x, py + step_y]), True, n, np.array([px, py]), f, system.hessian,
+                                system.information(), problem.passes)
+            found = problem.line_search(px, py, step_x, step_y, f, length)
+            if found is not None:
+                px, py, rows, f, whole = found
+                previous = length if (whole and newton) else None
+                moved = True
                 break
         if predicted is not None:
             predicted = None
             if not moved:  # the warm step failed: the usual iteration from the same point, with every row
-                delta, d, wres, f = evaluate(px, py)
-                f += prior_cost(px, py)
+                rows, f = problem.total(px, py)
             continue
         if not moved:  # no descent along either step: at the minimum to rounding, or degenerate
-            return RangeFit(np.array([px, py]), False, n, np.array([px, py]), f, hessian_at, None, passes)
-    return RangeFit(np.array([px, py]), False, n, np.array([px, py]), f, hessian_at, None, passes)
+            break
+    return RangeFit(np.array([px, py]), False, n, np.array([px, py]), f, hessian_at, None, problem.passes)
 
 
 class BatchBackend(FactorGraphBackend):
@@ -262,7 +320,7 @@ class BatchBackend(FactorGraphBackend):
     type_name = "batch"
     params = {
         **GRAPH_PARAMS,
-        "max_iterations": Param(100, "int", "LM iteration limit per solve", check=_at_least_one, check_doc=">= 1"),
+        "max_iterations": Param(100, "int", "LM iteration limit per solve", check=at_least_one, check_doc=">= 1"),
         "relative_tolerance": Param(1e-10, "float", "LM stops when the error decreases by less than this "
                                     "fraction", check=positive, check_doc="> 0"),
         "absolute_tolerance": Param(1e-12, "float", "LM stops when the error decreases by less than this",
@@ -332,11 +390,11 @@ class BatchBackend(FactorGraphBackend):
         return views
 
     def _commit(self, factors: gtsam.NonlinearFactorGraph, specs: list[RangeSpec | PseudorangeSpec | None],
-                values: gtsam.Values) -> None:
+                values: gtsam.Values, landmark_keys: set[int]) -> None:
         if self.exact_fit and any(type(spec) is PseudorangeSpec for spec in specs):
             self._leave_exact_fit()
         if self.exact_fit:
-            self._commit_exact(factors, specs, values)
+            self._commit_exact(factors, specs, values, landmark_keys)
             return
         others, singles, new, new_pseudo = self._split(factors, specs)
         ranges = self._views(new)
@@ -398,14 +456,14 @@ class BatchBackend(FactorGraphBackend):
         self._points, self._fits = {}, {}
 
     def _commit_exact(self, factors: gtsam.NonlinearFactorGraph, specs: list[RangeSpec | PseudorangeSpec | None],
-                      values: gtsam.Values) -> None:
+                      values: gtsam.Values, landmark_keys: set[int]) -> None:
         """Known poses, Gaussian noise, no calibration: each landmark that received ranges is solved by
         :func:`solve_ranges` (warm-started from its last fit) and its covariance is the inverse of the
         Gauss-Newton information there, what gtsam's marginals give. If a fit did not converge or its
         information is near singular, LM and gtsam's marginals decide on the whole graph, as before."""
         others, _, new, _ = self._split(factors, specs)
         ranges = self._views(new, every=False)
-        anchors = [key for key in values.keys() if gtsam.Symbol(key).chr() != ord("l")]
+        anchors = [key for key in values.keys() if key not in landmark_keys]  # the anchor, if new
         fits: dict[int, RangeFit] = {}
         well_posed = True
         for key in new:
@@ -463,34 +521,23 @@ class BatchBackend(FactorGraphBackend):
         for key, value in values.items():
             self._result.update(key, value)
 
+    def _solution_reader(self, kind: str) -> Any:
+        """The last solution's value of one variable, or its marginal covariance."""
+        if kind == "covariance":
+            assert self._marginals is not None  # a committed variable implies a successful solve
+            return self._marginals.marginalCovariance
+        return {"point": self._result.atPoint2, "vector": self._result.atVector, "pose": self._result.atPose2}[kind]
+
     def _point(self, key: int) -> np.ndarray:
         if self.exact_fit:
             return self._points[key]
-        return np.asarray(_read(self._result.atPoint2, key), dtype=float)
-
-    def _vector(self, key: int) -> np.ndarray:
-        return np.asarray(_read(self._result.atVector, key), dtype=float)
-
-    def _pose(self, key: int) -> np.ndarray:
-        pose = _read(self._result.atPose2, key)
-        return np.array([pose.x(), pose.y(), pose.theta()])
+        return super()._point(key)
 
     def _marginal_covariance(self, key: int) -> np.ndarray:
         cov = self._covariances.get(key)
         if cov is None:
-            assert self._marginals is not None  # a committed variable implies a successful solve
-            cov = self._covariances[key] = np.asarray(_read(self._marginals.marginalCovariance, key), dtype=float)
+            cov = self._covariances[key] = super()._marginal_covariance(key)
         return cov
-
-
-def _read(read: Any, key: int) -> Any:
-    """``read(key)`` of the last solution or its marginals, gtsam's IndexError or RuntimeError as an
-    EstimationError."""
-    try:
-        return read(key)
-    except (IndexError, RuntimeError) as exc:
-        raise EstimationError(f"batch: cannot read {gtsam.Symbol(key).string()} from the solution: "
-                              f"{str(exc).strip() or type(exc).__name__}") from exc
 
 
 def _well_posed(information: tuple[float, float, float] | None) -> bool:

@@ -4,8 +4,7 @@ extension to pseudo-ranges.
 State per landmark: its position ``s = (x, y)`` (m) and covariance ``P`` (m²). Every measurement is a
 range ``z`` (m) from the sensor at ``m_k = R(theta) p_M + p`` (eq. 2) with standard deviation ``sigma``.
 
-The 2-D algebra is written out in plain floats: numpy's per-call overhead on 2x2 arrays costs more
-than the arithmetic itself, and the per-update budget is a few microseconds.
+The 2-D algebra is written out in plain floats rather than on numpy 2x2 arrays.
 
 Pseudo-ranges (:data:`~mono_ssl.types.PSEUDORANGE`, model in :mod:`backends.clock`): at its first
 pseudo-range a landmark's state grows to ``s = (x, y, b, β, q)`` (``(x, y, b, β)`` with a fixed
@@ -76,17 +75,18 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
+from dataclasses import replace
 from operator import mul
 from typing import Any
 
 import numpy as np
 
 from mono_ssl.config import Param, non_negative
-from mono_ssl.errors import MeasurementError, UnknownLandmarkError
+from mono_ssl.errors import MeasurementError
 from mono_ssl.geometry import PositionFit, fit_position, multilaterate
 from mono_ssl.types import PSEUDORANGE, RANGE, Estimate, LandmarkId, RangeMeasurement
 
-from .base import Backend
+from .base import LANDMARK_PRIOR_PARAMS, Backend
 from .clock import (
     CLOCK_PARAMS,
     GEOMETRY_OK,
@@ -103,15 +103,6 @@ from .consistency import CONSISTENCY_PARAMS, InnovationMonitor
 MIN_JACOBIAN_DISTANCE = 1e-9
 
 
-def _is_spd_2x2(m: Any) -> bool:
-    """True for a finite, symmetric, positive definite 2x2 matrix (tuple of tuples)."""
-    (a, b), (c, d) = m
-    if not all(math.isfinite(v) for v in (a, b, c, d)):
-        return False
-    symmetric = abs(b - c) <= 1e-9 * max(abs(a), abs(d), 1e-300)
-    return symmetric and a > 0.0 and a * d - b * c > 0.0
-
-
 def _is_probability(p: float) -> bool:
     return 0.0 < p < 1.0
 
@@ -123,18 +114,18 @@ AUTO = "auto"
 AUTO_MIN_SPREAD = 0.05
 AUTO_MAX_CONDITION = 1e4
 
-#: Parameters shared by the Kalman-type backends (ekf, ukf); the defaults are the paper's (Sec. IV-A:
-#: "initialized with the sound source at (1,1) and the covariance matrix as the identity matrix"), and the
+_PRIOR_MEAN, _PRIOR_COVARIANCE = LANDMARK_PRIOR_PARAMS["initial_position"], LANDMARK_PRIOR_PARAMS["initial_covariance"]
+
+#: Parameters shared by the Kalman-type backends (ekf, ukf): the landmark prior of
+#: :data:`backends.base.LANDMARK_PRIOR_PARAMS` (``initial_position`` also takes ``auto``) and the
 #: innovation-consistency check of :mod:`backends.consistency`.
 FILTER_PARAMS: dict[str, Param] = {
-    "initial_position": Param((1.0, 1.0), "vector", "prior mean (x, y) of a new landmark, m (the paper's room); "
-                              "auto: each landmark starts from the least-squares fit of its first ranges that "
-                              "determine it, with the fit's covariance (use it unless the landmarks lie within "
-                              "about a prior sigma of the given mean)", length=2, keywords=(AUTO,)),
-    "initial_covariance": Param(((1.0, 0.0), (0.0, 1.0)), "matrix", "prior covariance of a new landmark, m² "
-                                "(with auto: the position covariance at a landmark's first pseudo-range)",
-                                length=2, check=_is_spd_2x2,
-                                check_doc="a finite symmetric positive definite 2x2 matrix"),
+    "initial_position": replace(_PRIOR_MEAN, keywords=(AUTO,), doc=f"{_PRIOR_MEAN.doc}; auto: each landmark "
+                                "starts from the least-squares fit of its first ranges that determine it, with the "
+                                "fit's covariance (use it unless the landmarks lie within about a prior sigma of "
+                                "the given mean)"),
+    "initial_covariance": replace(_PRIOR_COVARIANCE, doc=f"{_PRIOR_COVARIANCE.doc} (with auto: the position "
+                                  "covariance at a landmark's first pseudo-range)"),
     "calibration": Param("none", "str", "none: ranges are the distance (the paper); scale: each landmark's ranges "
                          "are k times the distance, k estimated with it (prior N(1, 0.2²)), for a front-end whose "
                          "errors grow with the distance", choices=("none", "scale")),
@@ -154,12 +145,6 @@ def gate_threshold(gate: float | None) -> float:
     from scipy.stats import chi2  # only when a gate is configured: scipy.stats is slow to import
 
     return float(chi2.ppf(gate, df=1))
-
-
-def unknown_landmark(landmark: Any, known: list[LandmarkId]) -> UnknownLandmarkError:
-    """The error for ``estimate()`` of a landmark that was never measured."""
-    seen = ", ".join(repr(k) for k in known) or "(none yet)"
-    return UnknownLandmarkError(f"unknown landmark {landmark!r}; landmarks seen so far: {seen}")
 
 
 # -- pseudo-ranges: the clock state, shared with backends.ukf -----------------------------------------------
@@ -308,10 +293,8 @@ def second_order_variance(P: Sequence[Sequence[float]], dx: float, dy: float, q:
     ``(e, q)``, linear in ``(x, y, δ, q)``: ``P_g`` is then the covariance of ``(e, q)``,
     ``T P Tᵀ`` with ``e = (x, y) + δ ṁ``, which makes the term exact in ``δ`` too (``ṁ = velocity``).
 
-    Iterating the update on top (Gauss-Newton relinearisation at the updated mean, the iterated EKF) was
-    measured too: between clock fits it leaves the filter more often overconfident (median position NEES
-    5.3 against 2.5 with this term alone, 72 iterated without it, 49 with neither; sources A-D, 2 mm
-    noise), so it is not used.
+    Iterating the update on top (Gauss-Newton relinearisation at the updated mean, the iterated EKF) is
+    not done: between clock fits it leaves the filter more often overconfident than this term alone.
     """
     r3 = r * r * r
     m00, m01, m11 = (dy * dy + q) / r3, -dx * dy / r3, (dx * dx + q) / r3
@@ -876,6 +859,7 @@ class ExtendedKalmanBackend(Backend):
 
     type_name = "ekf"
     params = {**FILTER_PARAMS, **CLOCK_PARAMS}
+    _states: dict[LandmarkId, _LandmarkState | _ScaledState | _ClockState | AutoStart]
 
     def __init__(self, *, initial_position: tuple[float, float] | str,
                  initial_covariance: tuple[tuple[float, float], tuple[float, float]], calibration: str,
@@ -897,7 +881,6 @@ class ExtendedKalmanBackend(Backend):
         self.consistency, self.consistency_window = consistency, consistency_window
         self.consistency_inflation = consistency_inflation
         self.monitor = InnovationMonitor(consistency, consistency_window, consistency_inflation)
-        self._states: dict[LandmarkId, _LandmarkState | _ScaledState | _ClockState | AutoStart] = {}
         self._last: _LandmarkState | None = None
         self.y = 0.0
         self.S = 0.0
@@ -933,9 +916,7 @@ class ExtendedKalmanBackend(Backend):
     def state(self, landmark: LandmarkId = 0) -> tuple[np.ndarray, np.ndarray]:
         """The full mean and covariance of ``landmark``: (x, y), (x, y, k) with ``calibration: scale``, or
         (x, y, b, β[, q][, δ]) in m, m/s, m² and s (then the range calibration once it has one)."""
-        st = self._states.get(landmark)
-        if st is None:
-            raise unknown_landmark(landmark, self.landmarks())
+        st = self._state(landmark)
         if type(st) is AutoStart:
             estimate = st.estimate(landmark)
             return np.asarray(estimate.position), np.asarray(estimate.covariance)
@@ -1202,15 +1183,3 @@ class ExtendedKalmanBackend(Backend):
         info["initialised"] = True
         cov = self.monitor.report(landmark, cov, info)
         return Estimate(position=position, covariance=cov, time=st.time, landmark=landmark, info=info)
-
-    def estimate(self, landmark: LandmarkId = 0) -> Estimate:
-        """The current position (m) and covariance (m², inflated by the consistency check) of ``landmark``;
-        UnknownLandmarkError if never measured."""
-        st = self._states.get(landmark)
-        if st is None:
-            raise unknown_landmark(landmark, self.landmarks())
-        return self._estimate(landmark, st)
-
-    def landmarks(self) -> list[LandmarkId]:
-        """Landmark ids in order of first measurement."""
-        return list(self._states)

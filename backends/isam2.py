@@ -1,6 +1,6 @@
 """``isam2``: the gtsam iSAM2 range-only smoother with a flat per-update cost.
 
-The factor graph is built by :mod:`backends.factor_graph`. Plain iSAM2 slows down linearly here: every
+The factor graph is built by :mod:`backends.smoother`. Plain iSAM2 slows down linearly here: every
 range factor touches the one landmark variable, so each update re-eliminates a clique holding all of
 them. With known poses this backend therefore SUMMARISES: every ``summarize_every`` factors it
 linearises the active graph at the current estimate, folds it into one dense Gaussian
@@ -18,9 +18,9 @@ by at most), the summary's gradient is off by two terms, each read as a position
 
 - ``S D`` with ``S = |Sigma M|``: ``M = sum_i r_i / sigma_i² d²h_i/dl²`` is the residual-curvature
   term of the Hessian that Gauss-Newton leaves out (:func:`residual_curvature`), Sigma the landmark's
-  marginal covariance. It is first order in D and dominates with biased ranges (S is 0.15-0.4 for the
-  neural front-end's, ~1e-3 for unbiased ones: the residuals' signs then cancel); it is also how far one
-  Gauss-Newton step falls short of the optimum, which is where iSAM2 stops.
+  marginal covariance. It is first order in D and dominates with biased ranges (with unbiased ones the
+  residuals' signs cancel and S is small); it is also how far one Gauss-Newton step falls short of the
+  optimum, which is where iSAM2 stops.
 - ``D² / (2 d)``: the range's curvature, 1 / d across the line of sight at distance d from the nearest
   sensor position (a pseudo-range's, ``(I - u uᵀ) / sqrt(d² + q)``, is no larger).
 
@@ -34,21 +34,15 @@ Once this estimate exceeds ``summarize_error`` the backend RE-FOLDS: it linearis
 factors (kept in memory; the Gaussian known-pose ranges and pseudo-ranges as arrays, whose Hessian,
 information vector and residual curvature :func:`range_gaussian` and :func:`pseudorange_gaussian` build
 in one numpy pass per landmark, without a gtsam factor) at the current estimate into a fresh summary.
-A re-fold is one
-Gauss-Newton step on the whole problem, so successive re-folds follow the nonlinear solution, even
-across a change of basin, and the error stays near ``summarize_error`` (measured: 1.4e-3 m from
-``batch`` with the default 2e-3 on a lap of neural-like ranges, 2e-5 m with unbiased ones). A re-fold
-costs O(n), so its frequency sets the cost: once per D_max = the displacement at
-which the estimate reaches the bound, about ``summarize_error / S``. The marginal sigma plays no part:
-the old rule below waited for it to drop below 0.02 m, which neural ranges (sigmas 0.2-0.8 m) never
-reach within a lap, and then nothing was summarised at all. A landmark that keeps moving (biased
-ranges drift it ~4 mm per update) is re-folded every few updates; one on the trajectory (d ~ 0) is
-re-folded on every update, costing about what plain iSAM2 costs.
+A re-fold is one Gauss-Newton step on the whole problem, so successive re-folds follow the nonlinear
+solution, even across a change of basin, and the error stays near ``summarize_error``. A re-fold costs
+O(n), so its frequency sets the cost: once per D_max = the displacement at which the estimate reaches
+the bound, about ``summarize_error / S``. The marginal sigma plays no part. A landmark that keeps moving
+(as biased ranges drift it) is re-folded every few updates; one on the trajectory (d ~ 0) is re-folded
+on every update, as plain iSAM2 relinearises everything.
 
-``summarize_error: null`` restores the old rule: summarise only once every landmark moved less than
-``summarize_tolerance`` (m) since the previous check and its marginal sigma is below that too, and never
-re-fold. The robust weights of summarised factors are frozen between re-folds. In SLAM mode
-(``poses: odometry``) nothing is summarised.
+The robust weights of summarised factors are frozen between re-folds. In SLAM mode (``poses: odometry``)
+nothing is summarised.
 
 A landmark moved to its pseudo-range solution (:meth:`FactorGraphBackend._check_clock`) is re-folded there
 (rebuilt from there in SLAM mode or with ``summarize_every: 0``).
@@ -59,59 +53,50 @@ landmarks and their clocks) is therefore copied before every update and the copy
 a failed step changes nothing. A larger one (range-only SLAM) is updated in place and, on failure,
 rebuilt from the committed graph where the failed update left the committed variables, else at their
 initial values; if gtsam refuses both, the solver is empty until the next commit rebuilds it, and the
-estimates meanwhile are the last ones read, marked ``indeterminate`` (:mod:`backends.factor_graph`).
+estimates meanwhile are the last ones read, marked ``indeterminate`` (:mod:`backends.smoother`).
 """
 
 from __future__ import annotations
 
 import math
 import warnings
-from typing import Any
+from typing import Any, TypeVar
 
 import gtsam
 import numpy as np
 
-from mono_ssl.config import Param, positive
+from mono_ssl.config import Param, at_least_one, non_negative, positive
 from mono_ssl.errors import EstimationError
-from mono_ssl.types import RangeMeasurement
+from mono_ssl.types import PSEUDORANGE, RangeMeasurement
 
-from .factor_graph import (
-    BLOCK_SIZE,
-    GRAPH_PARAMS,
-    FactorGraphBackend,
-    LandmarkState,
+from .factors import BLOCK_SIZE, PseudorangeSpec, RangeSpec, calibration_terms, pseudorange_block, range_block
+from .graph_params import GRAPH_PARAMS
+from .range_arrays import (
     PseudorangeArrays,
     PseudorangeBuffer,
-    PseudorangeSpec,
     RangeArrays,
     RangeBuffer,
-    RangeSpec,
-    calibration_terms,  # the calibration vector's layout, shared rather than copied
-    optional_positive,
-    pseudorange_block,
     pseudorange_curvature,
     pseudorange_gaussian,
-    range_block,
     range_gaussian,
     residual_curvature,
 )
+from .smoother import FactorGraphBackend, LandmarkState
 
 #: Forced relinearisations after a landmark enters the graph: iSAM2 takes one Gauss-Newton step per
 #: update, and the multilateration guess can be decimetres off with noisy ranges.
 INIT_ITERATIONS = 3
 
 #: A solver of at most this many variables is copied before each update and restored from the copy if
-#: the update fails (a copy costs about 1.5 µs per variable); a larger one (range-only SLAM, whose poses
-#: accumulate) is updated in place and, on failure, rebuilt from the committed graph.
+#: the update fails (a copy costs O(variables)); a larger one (range-only SLAM, whose poses accumulate) is
+#: updated in place and, on failure, rebuilt from the committed graph.
 COPY_LIMIT = 100
 
+Spec = TypeVar("Spec", RangeSpec, PseudorangeSpec)
 
-def _non_negative_int(x: Any) -> bool:
-    return x >= 0
-
-
-def _at_least_one(x: Any) -> bool:
-    return x >= 1
+#: :class:`_NearestSensor` recomputes its exact distance once the point moved more than this fraction of it
+#: from where it was computed, so that its bound stays within (1 - this) of the exact distance.
+NEAREST_RECOMPUTE_FRACTION = 0.25
 
 
 class ISAM2Backend(FactorGraphBackend):
@@ -123,28 +108,23 @@ class ISAM2Backend(FactorGraphBackend):
         "relinearize_threshold": Param(0.001, "float", "ISAM2Params relinearisation threshold (tangent units: "
                                        "m, rad)", check=positive, check_doc="> 0"),
         "relinearize_skip": Param(1, "int", "ISAM2Params relinearizeSkip: check relinearisation every n updates",
-                                  check=_at_least_one, check_doc=">= 1"),
+                                  check=at_least_one, check_doc=">= 1"),
         "summarize_every": Param(50, "int", "known poses: try to summarise the active graph every n factors; "
-                                 "0 disables (plain iSAM2, cost grows with n)", check=_non_negative_int,
+                                 "0 disables (plain iSAM2, cost grows with n)", check=non_negative,
                                  check_doc=">= 0"),
         "summarize_error": Param(2e-3, "float", "known poses: largest position error (m) of the fixed "
                                  "linearisation of summarised factors (see the module docstring); beyond it all "
-                                 "are re-folded at the current estimate; null: the old rule (summarize_tolerance)",
-                                 nullable=True, check=optional_positive, check_doc="> 0"),
-        "summarize_tolerance": Param(0.02, "float", "with summarize_error null only: summarise only once every "
-                                     "landmark moved less than this since the previous check and its sigma is "
-                                     "below it, m; never re-fold", check=positive, check_doc="> 0"),
+                                 "are re-folded at the current estimate", check=positive, check_doc="> 0"),
     }
 
     def __init__(self, relinearize_threshold: float, relinearize_skip: int, summarize_every: int,
-                 summarize_error: float | None, summarize_tolerance: float, **graph: Any) -> None:
+                 summarize_error: float, **graph: Any) -> None:
         super().__init__(**graph)
         self._isam_params = gtsam.ISAM2Params()
         self._isam_params.setRelinearizeThreshold(relinearize_threshold)
         self._isam_params.relinearizeSkip = relinearize_skip
         self.summarize_every = summarize_every
         self.summarize_error = summarize_error
-        self.summarize_tolerance = summarize_tolerance
         self._isam = gtsam.ISAM2(self._isam_params)
         self._factors: dict[int, gtsam.NonlinearFactor] = {}  # iSAM2 factor index -> factor (rebuilds, summaries)
         self._singles: list[tuple[int, RangeSpec]] = []  # committed single factors that may be merged into blocks
@@ -154,7 +134,6 @@ class ISAM2Backend(FactorGraphBackend):
         self._theta = gtsam.Values()  # a value for every variable in it (initial guesses or a summary point)
         self._active = 0  # range and prior factors since the last summary
         self._next_check = summarize_every
-        self._check_positions: dict[int, np.ndarray] | None = None
         # The original factors, for re-folds: known-pose Gaussian ranges as arrays per landmark (re-folded
         # as one numpy Gaussian each, range_gaussian, much cheaper than linearising factors), others as
         # factors; "unfolded" ones are committed but still active.
@@ -186,10 +165,9 @@ class ISAM2Backend(FactorGraphBackend):
 
     # ------------------------------------------------------------------ solver
     def _commit(self, factors: gtsam.NonlinearFactorGraph, specs: list[RangeSpec | PseudorangeSpec | None],
-                values: gtsam.Values) -> None:
+                values: gtsam.Values, landmark_keys: set[int]) -> None:
         if self._broken is not None:  # first: a rebuild renumbers the factors
             self._restore()  # EstimationError, a RuntimeError: still broken, the factors stay pending
-        new_landmark = any(gtsam.Symbol(k).chr() in (ord("l"), ord("k")) for k in values.keys())
         pseudo = [spec for spec in specs if type(spec) is PseudorangeSpec]
         graph, removed, tails = (self._with_tails(factors, specs, pseudo) if pseudo and self.robust == "none"
                                  else (factors, [], {}))
@@ -199,7 +177,7 @@ class ISAM2Backend(FactorGraphBackend):
         backup = gtsam.ISAM2(self._isam) if self._theta.size() <= COPY_LIMIT else None
         try:
             result = self._isam.update(graph, values, removed)
-            for _ in range(INIT_ITERATIONS if new_landmark else 0):
+            for _ in range(INIT_ITERATIONS if landmark_keys else 0):
                 self._isam.update(gtsam.NonlinearFactorGraph(), gtsam.Values(), [], None, None, None, True)
         except (RuntimeError, IndexError):
             if backup is not None:
@@ -231,12 +209,8 @@ class ISAM2Backend(FactorGraphBackend):
         self._active += factors.size()
         if len(self._singles) >= BLOCK_SIZE:
             self._merge_singles()
-        if self.poses_mode != "known" or self.summarize_every == 0:
-            return
-        if self.summarize_error is not None:
+        if self.poses_mode == "known" and self.summarize_every > 0:
             self._fold_or_refold()
-        elif self._active >= self._next_check:
-            self._maybe_summarise()
 
     def _with_tails(self, factors: gtsam.NonlinearFactorGraph, specs: list[RangeSpec | PseudorangeSpec | None],
                     pseudo: list[PseudorangeSpec]) -> tuple[gtsam.NonlinearFactorGraph, list[int],
@@ -249,11 +223,8 @@ class ISAM2Backend(FactorGraphBackend):
         for i, spec in enumerate(specs):
             if type(spec) is not PseudorangeSpec:
                 graph.add(factors.at(i))
-        by_landmark: dict[int, list[PseudorangeSpec]] = {}
-        for spec in pseudo:
-            by_landmark.setdefault(spec.landmark_key, []).append(spec)
         removed, tails = [], {}
-        for key, group in by_landmark.items():
+        for key, group in _by_landmark(pseudo).items():
             old = self._tails.get(key)
             if old is not None and len(old[1]) < BLOCK_SIZE:
                 removed.append(old[0])
@@ -268,30 +239,27 @@ class ISAM2Backend(FactorGraphBackend):
             graph.add(self._factors[index])
         return graph
 
-    def _range_factor(self, m: RangeMeasurement, landmark_key: int) -> tuple[gtsam.NonlinearFactor, RangeSpec | None]:
-        if self.poses_mode == "known":  # the re-fold threshold needs the distance to the nearest sensor
-            self._nearest.setdefault(landmark_key, _NearestSensor()).add(m.sensor_xy)
-            self._ranged.add(landmark_key)
-        return super()._range_factor(m, landmark_key)
-
-    def _pseudorange_factor(self, m: RangeMeasurement, state: LandmarkState
-                            ) -> tuple[gtsam.NonlinearFactor, PseudorangeSpec | None]:
-        if self.poses_mode == "known":
-            self._nearest.setdefault(state.key, _NearestSensor()).add(m.sensor_xy)
+    def _record(self, m: RangeMeasurement, state: LandmarkState) -> None:
+        """Known poses: what the bound on the summary's linearisation error (:meth:`_linearisation_error`)
+        needs of each measurement: the sensor position (the distance to the nearest one), the landmarks
+        with ranges (the calibration moves them) and, with pseudo-ranges, the clock key and the fastest
+        sensor speed (the latency moves them)."""
+        if self.poses_mode != "known":
+            return
+        self._nearest.setdefault(state.key, _NearestSensor()).add(m.sensor_xy)
+        if m.kind == PSEUDORANGE:
             self._clock_keys[state.key] = state.clock_key
             if self.latency and m.sensor_velocity is not None:
                 speed = math.hypot(*m.sensor_velocity)
                 if speed > self._speeds.get(state.key, 0.0):
                     self._speeds[state.key] = speed
-        return super()._pseudorange_factor(m, state)
+        else:
+            self._ranged.add(state.key)
 
     def _merge_singles(self) -> None:
         """Replace the committed single calibrated range factors by one block factor per landmark."""
-        by_landmark: dict[int, list[RangeSpec]] = {}
-        for _, spec in self._singles:
-            by_landmark.setdefault(spec.landmark_key, []).append(spec)
         blocks = gtsam.NonlinearFactorGraph()
-        for group in by_landmark.values():
+        for group in _by_landmark([spec for _, spec in self._singles]).values():
             blocks.add(range_block(self._calibration_key, self.calibration, group))
         removed = [index for index, _ in self._singles]
         backup = gtsam.ISAM2(self._isam) if self._theta.size() <= COPY_LIMIT else None  # as in _commit
@@ -322,14 +290,15 @@ class ISAM2Backend(FactorGraphBackend):
         left them), or ``_theta`` where it cannot tell."""
         try:
             point = self._isam.getLinearizationPoint()
-            out = gtsam.Values()
-            for key in self._theta.keys():
-                kind = chr(gtsam.Symbol(key).chr())
-                out.insert(key, point.atPoint2(key) if kind == "l" else point.atPose2(key) if kind in "ax"
-                           else point.atVector(key))
-            return out
         except (RuntimeError, IndexError):
             return self._theta
+        if not all(point.exists(key) for key in self._theta.keys()):
+            return self._theta
+        out = gtsam.Values(point)
+        for key in point.keys():
+            if not self._theta.exists(key):  # a variable of the failed update
+                out.erase(key)
+        return out
 
     def _restore(self, first: gtsam.Values | None = None) -> None:
         """After a failed in-place update: rebuild the solver on the committed graph at ``first`` (the
@@ -373,37 +342,9 @@ class ISAM2Backend(FactorGraphBackend):
         self._singles = [(renumber[i], spec) for i, spec in self._singles]
         self._tails = {key: (renumber[i], tail) for key, (i, tail) in self._tails.items()}
 
-    def _maybe_summarise(self) -> None:
-        estimate = self._isam.calculateEstimate()
-        tol = self.summarize_tolerance
-        # Stable linearisation, in range units (m): every landmark moved less than the tolerance since the
-        # previous check AND its marginal sigma is below it, so a range Jacobian's direction is off by
-        # about sigma / distance; likewise the calibration, its scale weighted by the mean range (the
-        # Jacobian of a range with respect to the landmark is proportional to the scale).
-        state: dict[int, np.ndarray] = {}
-        sigmas: list[float] = []
-        for landmark in self._landmarks.values():
-            if landmark.in_graph or landmark.pending:
-                state[landmark.key] = np.asarray(estimate.atPoint2(landmark.key))
-                sigmas.append(float(np.sqrt(np.linalg.eigvalsh(self._isam.marginalCovariance(landmark.key))[-1])))
-        key = self._calibration_key
-        if key is not None and estimate.exists(key):
-            weights = self._calibration_range_weights()
-            state[key] = np.asarray(estimate.atVector(key)) * weights
-            sigmas.extend(np.sqrt(np.maximum(np.diag(self._isam.marginalCovariance(key)), 0.0)) * weights)
-        previous = self._check_positions
-        self._check_positions = state
-        stable = (previous is not None and max(sigmas, default=0.0) < tol
-                  and all(k in previous and float(np.max(np.abs(v - previous[k]))) < tol for k, v in state.items()))
-        if not stable:
-            self._next_check = self._active + max(1, self.summarize_every // 2)
-            return
-        if not self._fold(estimate, refold=False):  # keep the full graph; try again later
-            self._next_check = self._active + self.summarize_every
-
     def _fold_or_refold(self) -> None:
-        """``summarize_error`` set: re-fold everything if the summary's linearisation is too far from the
-        estimate, else fold the active factors into the summary every ``summarize_every`` factors."""
+        """Re-fold everything if the summary's linearisation is too far from the estimate (beyond
+        ``summarize_error``), else fold the active factors into the summary every ``summarize_every`` factors."""
         summarised = bool(self._linearised_at)
         if not summarised and self._active < self._next_check:
             return
@@ -419,7 +360,7 @@ class ISAM2Backend(FactorGraphBackend):
     def _tangent_state(self, estimate: gtsam.Values) -> dict[int, np.ndarray]:
         """The landmarks (m), the calibration (in range units, m) and the clocks' q (m²; b and β enter the
         model linearly, so their linearisation point does not matter) of ``estimate``."""
-        state = {landmark.key: np.asarray(estimate.atPoint2(landmark.key)) for landmark in self._landmarks.values()
+        state = {landmark.key: np.asarray(estimate.atPoint2(landmark.key)) for landmark in self._states.values()
                  if estimate.exists(landmark.key)}
         key = self._calibration_key
         if key is not None and estimate.exists(key):
@@ -515,18 +456,10 @@ class ISAM2Backend(FactorGraphBackend):
     def _fold_originals(self) -> tuple[dict[int, RangeArrays], dict[int, PseudorangeArrays]]:
         """Move the committed active factors to the folded originals (a fold keeps them either way); the
         ranges and the pseudo-ranges moved, per landmark key."""
-        by_landmark: dict[int, list[RangeSpec]] = {}
-        for spec in self._unfolded_ranges:
-            by_landmark.setdefault(spec.landmark_key, []).append(spec)
-        moved = {}
-        for key, group in by_landmark.items():
-            moved[key] = self._folded_ranges.setdefault(key, RangeBuffer()).append(group)
-        pseudo_by_landmark: dict[int, list[PseudorangeSpec]] = {}
-        for pseudo_spec in self._unfolded_pseudoranges:
-            pseudo_by_landmark.setdefault(pseudo_spec.landmark_key, []).append(pseudo_spec)
-        moved_pseudo = {}
-        for key, pseudo_group in pseudo_by_landmark.items():
-            moved_pseudo[key] = self._folded_pseudoranges.setdefault(key, PseudorangeBuffer()).append(pseudo_group)
+        moved = {key: self._folded_ranges.setdefault(key, RangeBuffer()).append(group)
+                 for key, group in _by_landmark(self._unfolded_ranges).items()}
+        moved_pseudo = {key: self._folded_pseudoranges.setdefault(key, PseudorangeBuffer()).append(group)
+                        for key, group in _by_landmark(self._unfolded_pseudoranges).items()}
         for factor in self._unfolded_other:
             self._folded_other.add(factor)
         self._unfolded_ranges, self._unfolded_pseudoranges, self._unfolded_other = [], [], []
@@ -593,27 +526,20 @@ class ISAM2Backend(FactorGraphBackend):
                           RuntimeWarning, stacklevel=2)
 
     # ------------------------------------------------------------------ read-outs
-    def _point(self, key: int) -> np.ndarray:
-        return np.asarray(self._read(self._isam.calculateEstimatePoint2, key), dtype=float)
+    def _solution_reader(self, kind: str) -> Any:
+        """iSAM2's estimate of one variable (or its marginal covariance); an empty solver after a failed
+        rebuild (:meth:`_restore`) holds none."""
+        isam = self._isam
+        return {"point": isam.calculateEstimatePoint2, "vector": isam.calculateEstimateVector,
+                "pose": isam.calculateEstimatePose2, "covariance": isam.marginalCovariance}[kind]
 
-    def _vector(self, key: int) -> np.ndarray:
-        return np.asarray(self._read(self._isam.calculateEstimateVector, key), dtype=float)
 
-    def _pose(self, key: int) -> np.ndarray:
-        pose = self._read(self._isam.calculateEstimatePose2, key)
-        return np.array([pose.x(), pose.y(), pose.theta()])
-
-    def _marginal_covariance(self, key: int) -> np.ndarray:
-        return np.asarray(self._read(self._isam.marginalCovariance, key), dtype=float)
-
-    def _read(self, read: Any, key: int) -> Any:
-        """``read(key)`` of the solver, gtsam's IndexError (a key it does not hold) or RuntimeError as an
-        EstimationError: the solver is broken (:meth:`_restore`) or does not hold what the book-keeping says."""
-        try:
-            return read(key)
-        except (IndexError, RuntimeError) as exc:
-            raise EstimationError(f"isam2: cannot read {gtsam.Symbol(key).string()} from the solver: "
-                                  f"{str(exc).strip() or type(exc).__name__}") from exc
+def _by_landmark(specs: list[Spec]) -> dict[int, list[Spec]]:
+    """``specs`` grouped by their landmark key, in order of first appearance (each group in the given order)."""
+    groups: dict[int, list[Spec]] = {}
+    for spec in specs:
+        groups.setdefault(spec.landmark_key, []).append(spec)
+    return groups
 
 
 class _Ball:
@@ -646,7 +572,8 @@ class _NearestSensor:
 
     The exact nearest distance is computed (O(n)) at a reference point and kept up to date as sensors
     are added (O(1) each); the bound at a point q is that distance less |q - reference|, recomputed
-    at q once q is more than a quarter of the distance from the reference (so it is >= 3/4 of exact).
+    at q once q is more than ``NEAREST_RECOMPUTE_FRACTION`` (a quarter) of the distance from the reference
+    (so it is at least 3/4 of exact).
     """
 
     def __init__(self) -> None:
@@ -665,7 +592,7 @@ class _NearestSensor:
             return math.inf
         px, py = float(point[0]), float(point[1])
         moved = 0.0 if self._reference is None else math.hypot(px - self._reference[0], py - self._reference[1])
-        if self._reference is None or moved > 0.25 * self._distance:
+        if self._reference is None or moved > NEAREST_RECOMPUTE_FRACTION * self._distance:
             self._reference, moved = (px, py), 0.0
             self._distance = float(np.min(np.hypot(*(np.array(self._sensors) - (px, py)).T)))
         return max(self._distance - moved, 0.0)

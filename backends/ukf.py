@@ -56,7 +56,7 @@ from mono_ssl.config import Param, non_negative
 from mono_ssl.errors import MeasurementError
 from mono_ssl.types import PSEUDORANGE, RANGE, Estimate, LandmarkId, RangeMeasurement
 
-from .base import Backend
+from .base import Backend, unknown_landmark
 from .clock import CLOCK_PARAMS, SensorSpread, pseudorange_distance
 from .consistency import InnovationMonitor
 from .ekf import (
@@ -76,7 +76,6 @@ from .ekf import (
     gate_threshold,
     pseudorange_offset,
     scale_info,
-    unknown_landmark,
 )
 
 #: Eigenvalue floor (relative to the largest) when a covariance has to be repaired, and the absolute floor (m²).
@@ -110,8 +109,8 @@ class NotPositiveDefiniteError(np.linalg.LinAlgError):
 def cholesky_2x2_upper(a: np.ndarray) -> np.ndarray:
     """Upper Cholesky factor ``U`` (``Uᵀ U = a``) of a symmetric 2x2 matrix, in plain floats.
 
-    Same contract as ``scipy.linalg.cholesky`` (filterpy's default ``sqrt_method``), several times
-    cheaper for 2x2; raises :class:`NotPositiveDefiniteError` instead of returning NaN.
+    Same contract as ``scipy.linalg.cholesky`` (filterpy's default ``sqrt_method``), written out for 2x2;
+    raises :class:`NotPositiveDefiniteError` instead of returning NaN.
     """
     a00, a01, a11 = float(a[0, 0]), 0.5 * float(a[0, 1] + a[1, 0]), float(a[1, 1])
     if not a00 > 0.0:
@@ -275,6 +274,7 @@ class UnscentedKalmanBackend(Backend):
                                  choices=PREDICTED_RANGE_MODES),
         **CLOCK_PARAMS,
     }
+    _states: dict[LandmarkId, _LandmarkFilter | AutoStart]
 
     def __init__(self, *, initial_position: tuple[float, float] | str,
                  initial_covariance: tuple[tuple[float, float], tuple[float, float]], calibration: str,
@@ -302,15 +302,14 @@ class UnscentedKalmanBackend(Backend):
         self.predicted_range = predicted_range
         self._transform = central_transform if predicted_range == "central" else unscented_transform
         self.points = MerweScaledSigmaPoints(2, alpha=alpha, beta=beta, kappa=kappa, sqrt_method=cholesky_2x2_upper)
-        self._filters: dict[LandmarkId, _LandmarkFilter | AutoStart] = {}
         self._last: _LandmarkFilter | None = None
 
     # -- filterpy-style inspection -------------------------------------------------------------
     def filter(self, landmark: LandmarkId = 0) -> UnscentedKalmanFilter:
         """The filterpy ``UnscentedKalmanFilter`` of ``landmark`` (for inspection)."""
-        lf = self._filters.get(landmark)
+        lf = self._states.get(landmark)
         if lf is None or type(lf) is AutoStart:
-            raise unknown_landmark(landmark, [k for k, v in self._filters.items() if type(v) is not AutoStart])
+            raise unknown_landmark(landmark, [k for k, v in self._states.items() if type(v) is not AutoStart])
         return lf.ukf
 
     @property
@@ -369,7 +368,7 @@ class UnscentedKalmanBackend(Backend):
 
     def _update(self, measurement: RangeMeasurement) -> Estimate:
         m = measurement
-        lf = self._filters.get(m.landmark)
+        lf = self._states.get(m.landmark)
         if self.auto and (lf is None or type(lf) is AutoStart):
             return self._auto_start(m)
         if m.kind != RANGE or (lf is not None and lf.clock is not None):
@@ -407,7 +406,7 @@ class UnscentedKalmanBackend(Backend):
         lf.time = m.time
         lf.measurements += 1
         if new:
-            self._filters[m.landmark] = lf
+            self._states[m.landmark] = lf
         self._last = lf
         return self._estimate(m.landmark, lf)
 
@@ -416,11 +415,11 @@ class UnscentedKalmanBackend(Backend):
         (:class:`backends.ekf.AutoStart`), then start its filter from their fit and fuse the pseudo-ranges held
         meanwhile."""
         scaled = self.calibration == "scale"
-        waiting, fit = AutoStart.hold(self._filters, m, self.process_noise, scaled)
+        waiting, fit = AutoStart.hold(self._states, m, self.process_noise, scaled)
         if fit is None:
             return waiting.estimate(m.landmark)
         mean = np.append(fit.position, fit.scale) if scaled else fit.position
-        lf = self._filters[m.landmark] = self._last = self._new_filter(waiting.time, mean, fit.covariance)
+        lf = self._states[m.landmark] = self._last = self._new_filter(waiting.time, mean, fit.covariance)
         lf.measurements = waiting.ranges
         for held in waiting.pseudoranges():
             self._update_clock(held, lf)
@@ -575,15 +574,3 @@ class UnscentedKalmanBackend(Backend):
         info["initialised"] = True
         cov = self.monitor.report(landmark, cov, info)
         return Estimate(position=position, covariance=cov, time=lf.time, landmark=landmark, info=info)
-
-    def estimate(self, landmark: LandmarkId = 0) -> Estimate:
-        """The current position (m) and covariance (m², inflated by the consistency check) of ``landmark``;
-        UnknownLandmarkError if never measured."""
-        lf = self._filters.get(landmark)
-        if lf is None:
-            raise unknown_landmark(landmark, self.landmarks())
-        return self._estimate(landmark, lf)
-
-    def landmarks(self) -> list[LandmarkId]:
-        """Landmark ids in order of first measurement."""
-        return list(self._filters)

@@ -138,6 +138,10 @@ def non_negative(x: Any) -> bool:
     return x >= 0
 
 
+def at_least_one(x: Any) -> bool:
+    return x >= 1
+
+
 def _type_name(value: Any) -> str:
     return type(value).__name__
 

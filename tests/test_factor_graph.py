@@ -14,19 +14,17 @@ import pytest
 from gtsam.symbol_shorthand import A, C, L, X
 
 import backends.batch as batch_module
-from backends.batch import fit_ranges, solve_ranges
-from backends.factor_graph import (
-    RangeArrays,
-    RangeBuffer,
+from backends.batch import solve_ranges
+from backends.factors import (
     RangeSpec,
     calibrated_pose_range_factor,
     calibrated_range_factor,
     calibration_terms,
     range_block,
     range_block_arrays,
-    robust_noise,
 )
-from backends.isam2 import range_gaussian, residual_curvature
+from backends.graph_params import robust_noise
+from backends.range_arrays import RangeArrays, RangeBuffer, range_gaussian, residual_curvature
 from mono_ssl import (
     ConfigError,
     MeasurementError,
@@ -361,13 +359,6 @@ def test_summarised_isam2_equals_batch_on_a_lap_of_unbiased_ranges():
     np.testing.assert_allclose(a.covariance, b.covariance, rtol=0.1, atol=0.1 * np.max(np.abs(b.covariance)))
 
 
-def test_null_summarize_error_keeps_the_old_rule_that_never_summarises_neural_like_ranges():
-    isam, a, b, largest = _lap_replay(_neural_like, lambda r: float(neural_sigma(r)), {"summarize_error": None})
-    assert isam.summaries == 0 and isam.refolds == 0  # the marginal sigma never drops below 0.02 m
-    assert largest > 1000  # so plain iSAM2's graph (and cost) grows with n
-    assert np.hypot(*(a.position - b.position)) < 1e-3
-
-
 @pytest.mark.parametrize("calibration", ["none", "scale", "offset", "scale_offset"])
 def test_isam2_refold_gaussian_equals_gtsam_linearisation_of_the_range_blocks(calibration):
     # The re-fold builds each landmark's Gaussian in numpy; it must be the factor that linearising
@@ -470,22 +461,24 @@ def test_batch_updates_equal_a_from_scratch_solve_with_varying_sigmas(ranges):
     np.testing.assert_allclose(est.covariance, covariance, rtol=1e-5, atol=1e-9 * np.max(np.diag(covariance)))
 
 
-def test_fit_ranges_reaches_a_zero_gradient_from_far_away():
+def test_solve_ranges_reaches_a_zero_gradient_from_far_away():
     rng = np.random.default_rng(3)
     sensors = rng.uniform(-1, 1, (200, 2))
     measured = np.full(200, 0.3)  # inconsistent ranges: large residuals
     sigmas = neural_sigma(measured) * rng.uniform(0.5, 2.0, 200)
     arrays = RangeArrays(sensors[:, 0], sensors[:, 1], measured, sigmas)
-    point, ok = fit_ranges(np.array([5.0, -4.0]), arrays, np.array([1.0, 1.0]), np.eye(2))
+    fit = solve_ranges(np.array([5.0, -4.0]), arrays, np.array([1.0, 1.0]), np.eye(2))
+    point, ok = fit.point, fit.converged
     assert ok
     d = np.hypot(*(point - sensors).T)
     gradient = ((d - measured) / sigmas**2) @ ((point - sensors) / d[:, None]) + (point - 1.0)
     assert np.max(np.abs(gradient)) < 1e-6 * np.sum(1.0 / sigmas**2)
 
 
-def test_fit_ranges_without_prior_on_a_single_sensor_position_gives_up_cleanly():
+def test_solve_ranges_without_prior_on_a_single_sensor_position_gives_up_cleanly():
     arrays = RangeArrays(np.zeros(10), np.zeros(10), np.full(10, 2.0), np.full(10, 0.1))
-    point, ok = fit_ranges(np.array([0.5, 0.5]), arrays)  # every point at distance 2 is a minimum
+    fit = solve_ranges(np.array([0.5, 0.5]), arrays)  # every point at distance 2 is a minimum
+    point, ok = fit.point, fit.converged
     assert np.all(np.isfinite(point))
     assert ok is False or abs(np.hypot(*point) - 2.0) < 1e-6
 
@@ -732,7 +725,8 @@ def test_shipped_config_builds_and_matches_the_declared_defaults(kind):
         ("isam2", {"relinearize_threshold": 0}, "key 'relinearize_threshold' of type 'isam2' must be > 0"),
         ("isam2", {"relinearize_skip": 0}, "key 'relinearize_skip' of type 'isam2' must be >= 1"),
         ("isam2", {"summarize_every": -1}, "key 'summarize_every' of type 'isam2' must be >= 0"),
-        ("isam2", {"summarize_tolerance": 0.0}, "key 'summarize_tolerance' of type 'isam2' must be > 0"),
+        ("isam2", {"summarize_error": 0.0}, "key 'summarize_error' of type 'isam2' must be > 0"),
+        ("isam2", {"summarize_error": None}, "key 'summarize_error' of type 'isam2' must be a number"),
         ("batch", {"max_iterations": 0}, "key 'max_iterations' of type 'batch' must be >= 1"),
         ("batch", {"relative_tolerance": -1.0}, "key 'relative_tolerance' of type 'batch' must be > 0"),
         ("batch", {"absolute_tolerance": 0.0}, "key 'absolute_tolerance' of type 'batch' must be > 0"),

@@ -17,19 +17,16 @@ import numpy as np
 import pytest
 from gtsam.symbol_shorthand import K, L, X
 
-from backends.factor_graph import (
+from backends.factors import (
     BLOCK_SIZE,
-    PseudorangeBuffer,
     PseudorangeSpec,
-    clock_from_position,
-    initialise_pseudoranges,
     pseudorange_block,
-    pseudorange_curvature,
     pseudorange_factor,
-    pseudorange_gaussian,
     pseudorange_pose_factor,
-    robust_noise,
 )
+from backends.graph_params import robust_noise
+from backends.pseudorange_init import clock_from_position, initialise_pseudoranges
+from backends.range_arrays import PseudorangeBuffer, pseudorange_curvature, pseudorange_gaussian
 from mono_ssl import PSEUDORANGE, ConfigError, RangeMeasurement, build_backend
 from mono_ssl.errors import EstimationError
 from mono_ssl.geometry import between, sensor_positions

@@ -17,8 +17,7 @@ max_condition: 10000.0        # multilateration: largest condition number accept
 relinearize_threshold: 0.001  # ISAM2Params relinearisation threshold
 relinearize_skip: 1           # ISAM2Params relinearizeSkip
 summarize_every: 50           # known poses: summarise old factors into a Gaussian every n factors; 0: never
-summarize_error: 0.002        # known poses: re-fold the summary once its estimated linearisation error exceeds this (m); null: the old rule
-summarize_tolerance: 0.02     # only with summarize_error null: summarise once every landmark moved less, and its sigma is below, this (m)
+summarize_error: 0.002        # known poses: re-fold the summary once its estimated linearisation error exceeds this (m)
 # pseudo-ranges (the toa front-end): each landmark's clock offset and drift and height difference are estimated
 clock_drift_sigma_ppm: 200.0  # prior sigma of the clock drift, ppm of the speed of sound
 clock_noise: 0.0              # random walk of the clock offset, m²/s (the smoothers take 0 only)
