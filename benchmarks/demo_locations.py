@@ -73,8 +73,9 @@ def main() -> None:
     tic = time.perf_counter()
     with ProcessPoolExecutor(args.workers) as pool:
         rows = list(pool.map(run_one, jobs))
+    machine = platform.processor() or platform.machine()
     print(f"# demo scene at Locations {', '.join(args.locations)}: {len(jobs)} recordings in "
-          f"{time.perf_counter() - tic:.0f} s on {args.workers} worker(s), {platform.processor() or platform.machine()}\n")
+          f"{time.perf_counter() - tic:.0f} s on {args.workers} worker(s), {machine}\n")
     names = list(rows[0]["final_error_m"])
     print("| model | RIR mode | location | range MAE (m) | " + " | ".join(names) + " |")
     print("|---|---|---|---|" + "---|" * len(names))

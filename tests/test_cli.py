@@ -165,16 +165,16 @@ def test_shipped_configs_parse_and_every_key_is_declared():
     demo = parse_demo(load_config(configs_dir() / "demo.yaml"), "demo.yaml")
     assert {k: v["type"] for k, v in demo["frontends"].items()} == {"neural": "neural", "toa": "toa"}
     assert demo["room"]["rt60"] == 0.6 and demo["audio"]["source_clock_ppm"] == 40.0
-    assert demo["routes"]["toa-isam2"] == ["toa"] and demo["routes"]["fused-isam2"] == ["neural", "toa"]
+    assert demo["routes"]["toa-isam2"] == ["toa"] and demo["routes"]["fused-isam2"] == {"neural": 20.0, "toa": 1.0}
     assert "frontends" not in demo["backends"]["fused-isam2"]
     assert demo["trajectory"].duration == pytest.approx(2 * np.pi / 0.04, abs=0.1)
     plan = parse_plan(load_config(configs_dir() / "compare.yaml"), "compare.yaml")
-    assert set(plan["frontends"]) == {"neural", "toa"} and plan["routes"]["fused-isam2"] == ["neural", "toa"]
+    assert set(plan["frontends"]) == {"neural", "toa"} and plan["routes"]["fused-isam2"] == {"neural": 20.0, "toa": 1.0}
     assert {"toa-ekf", "toa-isam2", "fused-isam2"} <= set(plan["backends"])
     shipped = load_config(configs_dir() / "localize.yaml")
     _, routes = split_routes(backend_configs(shipped, "localize.yaml"), list(frontend_configs(shipped, "x")))
     assert routes == {"ekf": ["neural"], "isam2-scale": ["neural"], "toa-isam2": ["toa"],
-                      "fused-isam2": ["neural", "toa"]}
+                      "fused-isam2": {"neural": 20.0, "toa": 1.0}}
     assert plan["sources"] == {"A": (2.0, 2.5), "B": (2.5, 2.5), "C": (1.5, 2.5), "D": (2.0, 2.0)}
     assert plan["windows"] == [0.2, 0.4, 0.6, 0.8]
 

@@ -230,7 +230,7 @@ def test_bare_mono_ssl_prints_its_help_and_exits_2(capsys):
 
 @pytest.mark.parametrize(("args", "message"), [
     (["--config", "nope"], "config 'nope' not found (not a file, and not one of the shipped train configs: "
-                           "compare, cpu, paper, shipped, tiny)"),
+                           + ", ".join(sorted(p.stem for p in (configs_dir() / "train").glob("*.yaml"))) + ")"),
     (["--config", "tiny", "--epochs", "0"], "--epochs must be > 0, got 0"),
     (["--config", "tiny", "--epochs", "-3"], "--epochs must be > 0, got -3"),
     (["--config", "tiny", "--device", "tpu"], "--device must be cpu or cuda, got 'tpu'"),
