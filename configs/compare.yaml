@@ -36,7 +36,7 @@ backends:                       # `frontends:` names the front-ends a backend ta
   ukf: {type: ukf, frontends: [neural]}
   isam2: {type: isam2, frontends: [neural]}
   batch: {type: batch, frontends: [neural]}
-  isam2-scale: {type: isam2, calibration: scale, frontends: [neural]}   # + a shared range scale
+  isam2-scale: {type: isam2, calibration: scale, frontends: [neural], sigma_scale: {neural: 20}}  # + a range scale
   toa-ekf: {type: ekf, frontends: [toa]}
   toa-isam2: {type: isam2, frontends: [toa]}
   fused-isam2: {type: isam2, calibration: scale, frontends: [neural, toa], sigma_scale: {neural: 20}}

@@ -43,8 +43,9 @@ backends:
   batch: {type: batch, frontends: [neural]}
   # iSAM2 that also estimates a range scale shared by all ranges: a learned distance estimator in a room it
   # has not heard makes distance-proportional errors, which a shared scale absorbs (the filters have one per
-  # landmark: calibration: scale).
-  isam2-scale: {type: isam2, calibration: scale, frontends: [neural]}
+  # landmark: calibration: scale). The ranges' sigma is scaled by 20 (see the fused backends below): taken as
+  # independent, a lap of biased ranges outweighs the scale's prior and trades scale for distance.
+  isam2-scale: {type: isam2, calibration: scale, frontends: [neural], sigma_scale: {neural: 20}}
   # On pseudo-ranges every backend estimates the loudspeaker's clock offset and drift and the height
   # difference next to the position.
   toa-ekf: {type: ekf, frontends: [toa]}

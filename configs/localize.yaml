@@ -15,7 +15,7 @@ frontends:                      # both run on every segment
   toa: {type: toa}              # the chirp's arrival time (the source must play the known chirp)
 backends:                       # swap the estimator here: one line per backend; `frontends:` routes it
   ekf: {type: ekf, frontends: [neural]}                              # the paper's EKF on neural ranges
-  isam2-scale: {type: isam2, calibration: scale, frontends: [neural]}  # neural ranges, a shared range scale
+  isam2-scale: {type: isam2, calibration: scale, frontends: [neural], sigma_scale: {neural: 20}}  # + a range scale
   toa-isam2: {type: isam2, frontends: [toa]}                         # pseudo-ranges: mm-level where measured
   # both: the pseudo-ranges' precision, the neural ranges' absolute distance (their sigma scaled by 20, as
   # a learned range's slowly varying bias makes them worth a few independent ones per lap)
