@@ -30,10 +30,10 @@ from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
 
-import numpy as np
 import torch
 from torch import nn
 
+from mono_ssl.config import plain
 from mono_ssl.errors import UserError
 
 from .authors import from_authors_checkpoint, is_authors_checkpoint
@@ -53,23 +53,7 @@ def model_args(model: nn.Module) -> dict[str, Any]:
     args = getattr(model, "init_args", None)
     if args is None:
         raise TypeError(f"{type(model).__name__} does not record its constructor arguments (init_args)")
-    return _plain(dict(args))
-
-
-def _plain(value: Any) -> Any:
-    """Tuples to lists and numpy values to Python ones, recursively, so that the checkpoint holds only
-    types ``torch.load(weights_only=True)`` accepts (tensors pass through)."""
-    if isinstance(value, Mapping):
-        return {str(k): _plain(v) for k, v in value.items()}
-    if isinstance(value, (list, tuple)):
-        return [_plain(v) for v in value]
-    if isinstance(value, np.generic):
-        return value.item()
-    if isinstance(value, np.ndarray):
-        return value.tolist()
-    if isinstance(value, Path):
-        return str(value)
-    return value
+    return plain(dict(args))
 
 
 def package_versions() -> dict[str, str]:
@@ -123,7 +107,7 @@ def save_checkpoint(path: str | Path, model: nn.Module, *, extra: Mapping[str, A
     ckpt["versions"] = package_versions()
     for key, value in extra.items():
         # The optimiser's state_dict is torch's own (tuples included) and loads as it is.
-        ckpt[key] = value if key == "optimizer" else _plain(value)
+        ckpt[key] = value if key == "optimizer" else plain(value)
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)

@@ -247,3 +247,23 @@ def section(config: Mapping[str, Any], key: str, owner: str, required: bool = Tr
         raise ConfigError(f"{where(config, key)}: section {key!r}{owner_suffix(config, owner, 'of')} must be a "
                           f"mapping, got {_type_name(value)}")
     return value
+
+
+def plain(value: Any) -> Any:
+    """``value`` in plain Python types, recursively: mappings (ConfigMaps included) as dicts with string keys,
+    tuples and lists as lists, numpy scalars and arrays as numbers and lists, paths as strings; anything
+    else as it is (torch tensors pass through). For JSON files and for checkpoints that load with
+    ``torch.load(weights_only=True)``."""
+    import numpy as np
+
+    if isinstance(value, Mapping):
+        return {str(k): plain(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [plain(v) for v in value]
+    if isinstance(value, np.generic):
+        return value.item()
+    if isinstance(value, np.ndarray):
+        return value.tolist()
+    if isinstance(value, Path):
+        return str(value)
+    return value

@@ -433,21 +433,11 @@ class OnlineLocalizer:
         self.estimates: list[Estimate] = []
         self.trace = BackendTrace(type(backend).__name__)
 
-    @property
-    def fs(self) -> int:
-        return self.stream.fs
-
-    @property
-    def hop(self) -> float:
-        return self.stream.hop
-
-    @property
-    def window(self) -> float:
-        return self.stream.window
-
-    @property
-    def stats(self) -> StreamStats:
-        return self.stream.stats
+    #: The stream's sampling rate (Hz), hop and window (s) and counters.
+    fs = property(lambda self: self.stream.fs)
+    hop = property(lambda self: self.stream.hop)
+    window = property(lambda self: self.stream.window)
+    stats = property(lambda self: self.stream.stats)
 
     def feed_audio(self, chunk: Any, start_time: float) -> list[Estimate]:
         """Append a mono audio chunk starting at ``start_time`` (s); return the new estimates."""

@@ -434,13 +434,14 @@ def write_outputs(out_dir: Path, result: Any, scores: Mapping[str, Any], payload
     import numpy as np
 
     from . import plots
+    from .config import plain
     from .paths import prepare_output_dir
     from .scoring import errors_over_time
 
     prepare_output_dir(out_dir)
     payload = dict(payload)
     payload["backends"] = scores
-    (out_dir / "results.json").write_text(json.dumps(payload, indent=2, default=json_default) + "\n")
+    (out_dir / "results.json").write_text(json.dumps(plain(payload), indent=2, default=str) + "\n")
     with open(out_dir / "estimates.csv", "w", newline="") as fh:
         writer = csv.writer(fh)
         writer.writerow(["backend", "time", "x", "y", "cov_xx", "cov_xy", "cov_yy"]
@@ -485,19 +486,6 @@ def plot_inputs(result: Any, scores: Mapping[str, Any], truth: Sequence[float] |
         if truth is not None:
             series[name] = (times[first:], errors_over_time(pos[first:], truth))
     return finals, tracks, series
-
-
-def json_default(value: Any) -> Any:
-    """``json.dumps``' fallback: arrays and numpy scalars as plain values, anything else as its string."""
-    import numpy as np
-
-    if isinstance(value, np.ndarray):
-        return value.tolist()
-    if isinstance(value, np.generic):
-        return value.item()
-    if isinstance(value, Path):
-        return str(value)
-    return str(value)
 
 
 # --------------------------------------------------------------------------- the demo's scene

@@ -273,7 +273,7 @@ def test_quarter_lap_arrivals_follow_the_geometry(name):
         ({"source_clock_ppm": float("inf")}, "source_clock_ppm must be finite, got inf"),
         ({"source_clock_ppm": 1000.5}, "source_clock_ppm must be within ±1000 ppm, got 1000.5"),
         ({"source_clock_ppm": -2000}, "source_clock_ppm must be within ±1000 ppm, got -2000"),
-        ({"source_clock_ppm": "fast"}, "source_clock_ppm must be a number of ppm, got 'fast'"),
+        ({"source_clock_ppm": "fast"}, "source_clock_ppm must be a number, got 'fast'"),
         ({"source_phase": -0.01}, "source_phase must be in [0, period) = [0, 0.1) s, got -0.01"),
         ({"source_phase": 0.1}, "source_phase must be in [0, period) = [0, 0.1) s, got 0.1"),
         ({"source_phase": float("nan")}, "source_phase must be in [0, period) = [0, 0.1) s, got nan"),

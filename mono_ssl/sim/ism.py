@@ -33,6 +33,20 @@ def available() -> bool:
     return True
 
 
+def _sabine(t60: float, dims: np.ndarray, what: str) -> tuple[Any, float, int]:
+    """pyroomacoustics, and the wall absorption and image order that give ``t60`` in ``dims`` by Sabine's
+    formula; ConfigError without pyroomacoustics (naming ``what``) or for a T60 the room cannot have."""
+    try:
+        import pyroomacoustics as pra
+    except ImportError:
+        raise ConfigError(f"{what} needs pyroomacoustics: pip install 'mono-ssl[ism]'") from None
+    try:
+        absorption, order = pra.inverse_sabine(t60, dims.tolist(), c=SPEED_OF_SOUND)
+    except ValueError as exc:
+        raise ConfigError(f"rt60={t60!r} s is not reachable in room {tuple(dims.tolist())!r}: {exc}") from None
+    return pra, absorption, order
+
+
 def ism_rir(room_dim: Any, rt60: Any, source: Any, mics: Any, fs: int = 16000,
             max_order: int | None = None) -> np.ndarray:
     """Image-source RIRs (n_mics, n) from one ``source`` (x, y, z) to ``mics`` (n_mics, 3), metres.
@@ -46,14 +60,7 @@ def ism_rir(room_dim: Any, rt60: Any, source: Any, mics: Any, fs: int = 16000,
     if len(src) != 1:
         raise ConfigError(f"source must be one (x, y, z) position, got {len(src)}")
     mic = validate.points_in_room("mics", mics, dims)
-    try:
-        import pyroomacoustics as pra
-    except ImportError:
-        raise ConfigError("method='ism' needs pyroomacoustics: pip install 'mono-ssl[ism]'") from None
-    try:
-        absorption, order = pra.inverse_sabine(t60, dims.tolist(), c=SPEED_OF_SOUND)
-    except ValueError as exc:
-        raise ConfigError(f"rt60={t60!r} s is not reachable in room {tuple(dims.tolist())!r}: {exc}") from None
+    pra, absorption, order = _sabine(t60, dims, "method='ism'")
     room = pra.ShoeBox(dims.tolist(), fs=fs, materials=pra.Material(absorption),
                        max_order=order if max_order is None else int(max_order))
     room.set_sound_speed(SPEED_OF_SOUND)
@@ -130,14 +137,7 @@ def simulate_ism_recording(room_dim: Any, rt60: Any, source_xyz: Any, trajectory
                                   or max_order < 0):
         raise ConfigError(f"max_order must be a non-negative integer or None, got {max_order!r}")
     fs, dims, t60 = sc.fs, sc.dims, sc.t60
-    try:
-        import pyroomacoustics as pra
-    except ImportError:
-        raise ConfigError("simulate_ism_recording needs pyroomacoustics: pip install 'mono-ssl[ism]'") from None
-    try:
-        absorption, order = pra.inverse_sabine(t60, dims.tolist(), c=SPEED_OF_SOUND)
-    except ValueError as exc:
-        raise ConfigError(f"rt60={t60!r} s is not reachable in room {tuple(dims.tolist())!r}: {exc}") from None
+    pra, absorption, order = _sabine(t60, dims, "simulate_ism_recording")
     order = int(order if max_order is None else max_order)
 
     rng = as_rng(seed)

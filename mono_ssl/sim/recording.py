@@ -38,6 +38,7 @@ import numpy as np
 from mono_ssl.errors import ConfigError, MeasurementError
 from mono_ssl.geometry import sensor_positions
 from mono_ssl.trajectories import Trajectory
+from mono_ssl.types import finite_float
 
 from . import validate
 from .fram import SPEED_OF_SOUND, ImageDraws, as_rng, draw_images, highpass_response, render, rir_length
@@ -218,11 +219,9 @@ def scene(room_dim: Any, rt60: Any, source_xyz: Any, trajectory: Any, mic_offset
 def clock_ppm(source_clock_ppm: Any) -> float:
     """``source_clock_ppm`` as a float: finite, at most :data:`MAX_CLOCK_PPM` in magnitude."""
     try:
-        ppm = float(source_clock_ppm)
-    except (TypeError, ValueError):
-        raise ConfigError(f"source_clock_ppm must be a number of ppm, got {source_clock_ppm!r}") from None
-    if not math.isfinite(ppm):
-        raise ConfigError(f"source_clock_ppm must be finite, got {source_clock_ppm!r}")
+        ppm = finite_float("source_clock_ppm", source_clock_ppm)
+    except MeasurementError as exc:
+        raise ConfigError(str(exc)) from None
     if abs(ppm) > MAX_CLOCK_PPM:
         raise ConfigError(f"source_clock_ppm must be within ±{MAX_CLOCK_PPM:g} ppm, got {source_clock_ppm!r}")
     return ppm
