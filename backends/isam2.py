@@ -35,17 +35,25 @@ factors (kept in memory; the Gaussian known-pose ranges and pseudo-ranges as arr
 information vector and residual curvature :func:`range_gaussian` and :func:`pseudorange_gaussian` build
 in one numpy pass per landmark, without a gtsam factor) at the current estimate into a fresh summary.
 A re-fold is one Gauss-Newton step on the whole problem, so successive re-folds follow the nonlinear
-solution, even across a change of basin, and the error stays near ``summarize_error``. A re-fold costs
-O(n), so its frequency sets the cost: once per D_max = the displacement at which the estimate reaches
-the bound, about ``summarize_error / S``. The marginal sigma plays no part. A landmark that keeps moving
-(as biased ranges drift it) is re-folded every few updates; one on the trajectory (d ~ 0) is re-folded
-on every update, as plain iSAM2 relinearises everything.
+solution, even across a change of basin, and the error stays near ``summarize_error``, wherever
+Gauss-Newton contracts: near the minimum a step maps an error e to ``-G⁻¹ M e`` (``G = JᵀWJ``, M the
+residual-curvature term of the Hessian over all the variables, the calibration's cross terms included),
+which needs the spectral radius of ``G⁻¹ M`` below 1; beyond it successive re-folds do not settle on the
+solution. A re-fold costs O(n), so its frequency sets the cost: once per D_max = the displacement at
+which the estimate reaches the bound, about ``summarize_error / S``. The marginal sigma plays no part.
+A landmark that keeps moving (as biased ranges drift it) is re-folded every few updates; one on the
+trajectory (d ~ 0) is re-folded on every update, as plain iSAM2 relinearises everything.
 
 The robust weights of summarised factors are frozen between re-folds. In SLAM mode (``poses: odometry``)
 nothing is summarised.
 
 A landmark moved to its pseudo-range solution (:meth:`FactorGraphBackend._check_clock`) is re-folded there
 (rebuilt from there in SLAM mode or with ``summarize_every: 0``).
+
+A landmark entering the graph does not start at its initialiser's guess but, with what enters with it
+(the calibration, its clock), at the Levenberg-Marquardt minimum of the committed graph and the new factors
+from that guess (:meth:`ISAM2Backend._damped_start`; the committed variables keep their linearisation
+points): Gauss-Newton from a guess metres off can diverge, LM's steps never raise the cost.
 
 Failures: a failed iSAM2 update leaves that iSAM2 object half-eliminated (values whose Bayes-tree cliques
 are gone). A solver of at most ``COPY_LIMIT`` variables (known poses: the anchor, the calibration, the
@@ -84,8 +92,15 @@ from .range_arrays import (
 from .smoother import FactorGraphBackend, LandmarkState
 
 #: Forced relinearisations after a landmark enters the graph: iSAM2 takes one Gauss-Newton step per
-#: update, and the multilateration guess can be decimetres off with noisy ranges.
+#: update, and the committed variables the new ones share (the calibration) start where they were.
 INIT_ITERATIONS = 3
+
+#: Levenberg-Marquardt settings of the start of a landmark entering the graph
+#: (:meth:`ISAM2Backend._damped_start`), ``batch``'s defaults: iteration limit, and the relative and absolute
+#: decrease of the cost at which it stops.
+START_ITERATIONS = 100
+START_RELATIVE_TOLERANCE = 1e-10
+START_ABSOLUTE_TOLERANCE = 1e-12
 
 #: A solver of at most this many variables is copied before each update and restored from the copy if
 #: the update fails (a copy costs O(variables)); a larger one (range-only SLAM, whose poses accumulate) is
@@ -171,6 +186,8 @@ class ISAM2Backend(FactorGraphBackend):
         pseudo = [spec for spec in specs if type(spec) is PseudorangeSpec]
         graph, removed, tails = (self._with_tails(factors, specs, pseudo) if pseudo and self.robust == "none"
                                  else (factors, [], {}))
+        if landmark_keys:
+            values = self._damped_start(graph, values, removed)
         # A failed iSAM2 update leaves that object half-eliminated (values without their cliques), so a copy
         # taken before it replaces the solver on failure: the solver, and every variable it holds, is then
         # exactly as before (the factor graph's contract). Too large to copy, it is rebuilt instead.
@@ -211,6 +228,42 @@ class ISAM2Backend(FactorGraphBackend):
             self._merge_singles()
         if self.poses_mode == "known" and self.summarize_every > 0:
             self._fold_or_refold()
+
+    def _damped_start(self, graph: gtsam.NonlinearFactorGraph, values: gtsam.Values,
+                      removed: list[int]) -> gtsam.Values:
+        """Where the new variables ``values`` (a landmark entering with an initialiser's guess, and what
+        enters with it) start: at the Levenberg-Marquardt minimum of the committed graph less the factors
+        ``removed`` plus the new ``graph``, from the current estimate and ``values``; ``values`` themselves
+        if LM fails or does not lower the cost. The committed variables keep their linearisation points.
+
+        iSAM2's steps are undamped Gauss-Newton steps, and so is every re-fold (:meth:`_fold`): they
+        converge only where the linearised model predicts the cost. A multilateration guess from biased,
+        correlated ranges on a short arc of sensor positions can lie metres outside that region; with a
+        ``scale`` calibration, nearly confounded there with the landmark's distance, the steps overshoot
+        and the cost grows by orders of magnitude instead. LM's steps never raise the cost, so from the same
+        guess it reaches the minimum ``batch`` (LM) reaches."""
+        full = gtsam.NonlinearFactorGraph()
+        for index in sorted(set(self._factors) - set(removed)):
+            full.add(self._factors[index])
+        full.push_back(graph)
+        params = gtsam.LevenbergMarquardtParams()
+        params.setMaxIterations(START_ITERATIONS)
+        params.setRelativeErrorTol(START_RELATIVE_TOLERANCE)
+        params.setAbsoluteErrorTol(START_ABSOLUTE_TOLERANCE)
+        try:
+            start = self._isam.calculateEstimate() if self._factors else gtsam.Values()
+            start.insert(values)
+            result = gtsam.LevenbergMarquardtOptimizer(full, start, params).optimize()
+            better = full.error(result) <= full.error(start)
+        except (RuntimeError, IndexError):  # iSAM2's update then fails (or not) on the guess, as it would have
+            return values
+        if not better:
+            return values
+        out = gtsam.Values(result)
+        for key in start.keys():
+            if not values.exists(key):
+                out.erase(key)
+        return out
 
     def _with_tails(self, factors: gtsam.NonlinearFactorGraph, specs: list[RangeSpec | PseudorangeSpec | None],
                     pseudo: list[PseudorangeSpec]) -> tuple[gtsam.NonlinearFactorGraph, list[int],

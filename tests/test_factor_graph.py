@@ -6,6 +6,7 @@ indeterminate systems, bad input and each configuration error. Seeds are fixed.
 
 from __future__ import annotations
 
+import math
 import warnings
 
 import gtsam
@@ -33,7 +34,7 @@ from mono_ssl import (
     build_backend,
     load_config,
 )
-from mono_ssl.geometry import between, compose, sensor_positions
+from mono_ssl.geometry import between, compose, multilaterate, sensor_positions
 from mono_ssl.paths import configs_dir
 from mono_ssl.trajectories import circle, lawnmower
 
@@ -357,6 +358,49 @@ def test_summarised_isam2_equals_batch_on_a_lap_of_unbiased_ranges():
     assert largest <= 51
     assert np.hypot(*(a.position - b.position)) < 1e-3
     np.testing.assert_allclose(a.covariance, b.covariance, rtol=0.1, atol=0.1 * np.max(np.abs(b.covariance)))
+
+
+def _biased_arc_ranges(seed, n=400):
+    """The first 40 s of the paper's circle (10 Hz, no sensor offset) with ranges to (2, 2) m biased by
+    +0.8 m and AR(1)-correlated noise (0.5 m, lag-one correlation 0.95), fused with sigma 0.9 m: the
+    landmark enters the graph from a multilateration of a 68 degree arc, metres from the minimum."""
+    traj = circle(laps=1.01)
+    source = np.array([2.0, 2.0])
+    true = np.hypot(*(sensor_positions(traj.poses[:n], (0.0, 0.0)) - source).T)
+    rng = np.random.default_rng(seed)
+    noise = np.empty(n)
+    noise[0] = rng.standard_normal()
+    for i in range(1, n):
+        noise[i] = 0.95 * noise[i - 1] + math.sqrt(1.0 - 0.95 ** 2) * rng.standard_normal()
+    ranges = np.maximum(true + 0.8 + 0.5 * noise, 0.0)
+    return [RangeMeasurement(t, p, r, 0.9, (0.0, 0.0)) for t, p, r in zip(traj.times[:n], traj.poses[:n], ranges)]
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_isam2_with_scale_calibration_follows_batch_from_a_far_multilateration_start(seed):
+    # Gauss-Newton from the multilateration guess overshoots further at every step here (scale and range
+    # nearly confounded); isam2 must start where LM, batch's solver, converges from the same guess.
+    measurements = _biased_arc_ranges(seed)
+    isam = build_backend({"type": "isam2", "calibration": "scale", "consistency": None})
+    batch = build_backend({"type": "batch", "calibration": "scale"})
+    entered = None
+    for i, m in enumerate(measurements):
+        a, b = isam.update(m), batch.update(m)
+        if a.info["initialised"]:
+            entered = i
+            break
+    assert entered is not None and b.info["initialised"]
+    waiting = measurements[:entered + 1]
+    guess = multilaterate(np.array([m.sensor_xy for m in waiting]), np.array([m.range for m in waiting]))
+    assert guess.ok and np.hypot(*(guess.position - b.position)) > 2.0  # the failure mode: a far start
+    assert np.hypot(*(a.position - b.position)) < 1e-2  # its marginal sigma is about 1 m
+    for m in measurements[entered + 1:]:
+        isam.update(m)
+        batch.add(m)
+    a, b = isam.estimate(), batch.estimate()
+    assert a.info["status"] == "ok" and isam.refolds >= 10  # re-folds followed, none failed
+    assert np.hypot(*(a.position - b.position)) < 5e-3
+    assert a.info["calibration"]["scale"] == pytest.approx(b.info["calibration"]["scale"], abs=1e-3)
 
 
 @pytest.mark.parametrize("calibration", ["none", "scale", "offset", "scale_offset"])
