@@ -72,7 +72,7 @@ from typing import Any
 
 import numpy as np
 
-from mono_ssl.config import Param, positive
+from mono_ssl.config import Param, at_least_one, positive
 from mono_ssl.errors import ConfigError, MeasurementError
 from mono_ssl.types import PSEUDORANGE, RangeEstimate, SegmentContext
 
@@ -112,10 +112,6 @@ NOISE_EVERY = 4
 RATE_SETTLE = 3
 
 
-def _at_least_one(x: Any) -> bool:
-    return x >= 1
-
-
 def chirp_period(fs: int, f0: float, f1: float, period: float) -> np.ndarray:
     """One period of the linear sweep ``f0 → f1`` Hz over ``period`` s at ``fs`` Hz (a sine sweep)."""
     n = int(round(period * fs))
@@ -136,7 +132,7 @@ class ToaFrontend(RangeFrontend):
                     check_doc=f"in [0, {MODEL_FS // 2}]"),
         "speed_of_sound": Param(343.0, "float", "m/s", check=positive, check_doc="> 0"),
         "periods": Param(4, "int", "coherent averaging span, chirp periods (the segment's own included)",
-                         check=_at_least_one, check_doc=">= 1"),
+                         check=at_least_one, check_doc=">= 1"),
         "threshold_db": Param(15.0, "float", "acquisition: an arrival must stand this far above the envelope's "
                               "median, dB", check=positive, check_doc="> 0"),
         "track_threshold_db": Param(10.0, "float", "tracking: the tracked arrival must stand this far above "
@@ -153,7 +149,7 @@ class ToaFrontend(RangeFrontend):
                                   "arrival beyond search_ms, dB", check=positive, check_doc="> 0"),
         "track_window": Param(2.0, "float", "tracking: half-width of the search around the predicted "
                               "arrival, samples", check=positive, check_doc="> 0"),
-        "max_misses": Param(3, "int", "tracking: misses in a row before re-acquiring", check=_at_least_one,
+        "max_misses": Param(3, "int", "tracking: misses in a row before re-acquiring", check=at_least_one,
                             check_doc=">= 1"),
         "reacquire_after": Param(1.0, "float", "re-acquire after a pause in the segments longer than this, s",
                                  check=positive, check_doc="> 0"),

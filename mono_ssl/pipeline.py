@@ -28,7 +28,15 @@ from typing import Any
 import numpy as np
 
 from .errors import MeasurementError, MonoSSLError
-from .types import Estimate, LandmarkId, RangeEstimate, RangeMeasurement, SegmentContext, finite_float
+from .types import (
+    Estimate,
+    LandmarkId,
+    RangeEstimate,
+    RangeMeasurement,
+    SegmentContext,
+    finite_float,
+    rotated_offset,
+)
 
 
 @dataclass
@@ -260,7 +268,6 @@ class RangeStream:
             # Segments whose pose can be interpolated now, oldest first; several at once (a long chunk, or
             # poses arriving late) go to the front-end as one batch, which gives the same ranges faster.
             ready: list[tuple[_Segment, tuple[float, float, float], Any]] = []
-            ox, oy = self.sensor_offset
             for seg in self._pending:
                 if len(ready) == self.max_batch or not times or times[-1] < seg.centre:
                     break  # its pose has not arrived yet: wait
@@ -269,9 +276,8 @@ class RangeStream:
                     continue
                 pose, velocity = self._pose_at(seg.centre)
                 x, y, theta = pose
-                c, s = math.cos(theta), math.sin(theta)
-                rx, ry = c * ox - s * oy, s * ox + c * oy  # the sensor offset in the global frame
-                vx, vy, omega = velocity
+                rx, ry = rotated_offset(theta, self.sensor_offset)
+                vx, vy, omega = velocity  # the sensor moves at v + omega x r
                 ready.append((seg, (pose, (vx - omega * ry, vy + omega * rx)),
                               SegmentContext(seg.centre, (x + rx, y + ry))))
             if not ready:

@@ -42,6 +42,12 @@ def _finite_tuple(name: str, value: Any, length: int) -> tuple[float, ...]:
     return values
 
 
+def rotated_offset(theta: float, offset: tuple[float, float]) -> tuple[float, float]:
+    """The robot-frame ``offset`` (m) in the global frame of a robot heading ``theta`` (rad): R(theta) p_M."""
+    c, s = math.cos(theta), math.sin(theta)
+    return (c * offset[0] - s * offset[1], s * offset[0] + c * offset[1])
+
+
 def finite_float(name: str, value: Any) -> float:
     """``float(value)``, or MeasurementError naming ``name`` if it is not a finite number."""
     try:
@@ -126,9 +132,8 @@ class RangeMeasurement:
     def sensor_xy(self) -> tuple[float, float]:
         """:attr:`sensor_position` as two floats, computed once (m)."""
         x, y, theta = self.robot_pose
-        ox, oy = self.sensor_offset
-        c, s = math.cos(theta), math.sin(theta)
-        return (x + c * ox - s * oy, y + s * ox + c * oy)
+        rx, ry = rotated_offset(theta, self.sensor_offset)
+        return (x + rx, y + ry)
 
 
 @dataclass(frozen=True)
