@@ -24,6 +24,7 @@ README's network table; at batch 1 the op count, not arithmetic, sets the latenc
 """
 
 import copy
+from typing import Any
 
 import torch
 import torch.nn.functional as F
@@ -76,14 +77,26 @@ class FusedFilterAttentionNet(nn.Module):
         if model.training:
             raise ValueError("fuse an eval-mode model (call model.eval() first): batch norms fold only "
                              "with fixed statistics")
+        self._take_sizes(model)
+        with torch.no_grad():
+            self._fold_input(model)
+            self._fold_blocks(model)
+            self._fold_output(model)
+        self._build_dft()
+        self.gru = copy.deepcopy(model.gru)
+        self.regressor = copy.deepcopy(model.regressor)
+        for p in self.parameters():
+            p.requires_grad_(False)
+        self.eval()
+
+    def _take_sizes(self, model: FilterAttentionNet) -> None:
+        """The model's sizes, norm constants and input front, as plain numbers."""
         self.n_fft, self.hop, self.n_bins, self.power = model.n_fft, model.hop, model.n_bins, model.power
         self.n_subbands, self.subband_bins = model.n_subbands, model.subband_bins
         self.n_blocks = len(model.blocks)
         first = model.blocks[0].attention
-        heads, att_c, val_c = first.n_heads, first.att_channels, first.value_channels
-        self.n_heads, self.att_channels, self.value_channels = heads, att_c, val_c
+        self.n_heads, self.att_channels, self.value_channels = first.n_heads, first.att_channels, first.value_channels
         self.channels = model.input_conv.out_channels
-        f = self.subband_bins
         kh, kw = model.blocks[0].filter.big_kernel
         self.pad_f, self.pad_t = kh // 2, kw // 2
         self.norm_eps = float(first.query_norm.eps)
@@ -96,69 +109,92 @@ class FusedFilterAttentionNet(nn.Module):
         # Scalar PReLU slopes become leaky-ReLU slopes (plain numbers, fast kernels).
         self.in_a = float(model.input_act.weight.detach())
         self.pw_a, self.dw_a, self.pr_a = [], [], []
-        with torch.no_grad():
-            self.register_buffer("window", model.window.clone())
-            w, b = _fold_pointwise(model.input_conv, model.input_bn)
-            # The features arrive as rows (frame, bin) x columns (feature k, subband n) = k * N + n, the
-            # network's own input channel order.
-            self.register_buffer("in_wt", w.t().contiguous())
-            self.register_buffer("in_b", b.clone())
-            stacks: dict[str, list[Tensor]] = {name: [] for name in (
-                "pw_wt", "pw_b", "dw_w", "dw_b", "qkv_wt", "qkv_b", "qkv_s", "q_g", "q_h", "pr_wt", "pr_b",
-                "pr_g", "pr_h", "cn_g", "cn_h")}
-            scale = float(f * att_c) ** -0.5  # the attention's 1 / sqrt(d), d = att_channels * F
-            nqk = 2 * heads * att_c
-            qk_order = torch.arange(nqk).view(2 * heads, att_c).t().reshape(-1)
-            value_order = torch.arange(heads * val_c).view(heads, val_c).t().reshape(-1)
-            qkv_order = torch.cat((qk_order, nqk + value_order))
-            for block in model.blocks:
-                fp, at = block.filter, block.attention
-                w, b = _fold_pointwise(fp.pointwise, fp.pointwise_bn)
-                stacks["pw_wt"].append(w.t())
-                stacks["pw_b"].append(b)
-                self.pw_a.append(float(fp.pointwise_act.weight.detach()))
-                dw, db = fp.folded_depthwise()
-                s, sh = _bn_scale_shift(fp.fusion_bn)
-                # Time-major activations are a channels-last (B, C, T, F) tensor: the kernel's axes swap.
-                stacks["dw_w"].append((dw * s.view(-1, 1, 1, 1)).transpose(2, 3))
-                stacks["dw_b"].append(db * s + sh)
-                self.dw_a.append(float(fp.fusion_act.weight.detach()))
-                # Output columns ordered (channel, head) rather than (head, channel): each head's rows then
-                # come out of one plain 2-D transpose of the (rows * channels, heads) product, the fastest
-                # transpose onnxruntime has (a 5-D permute costs several times more).
-                wqkv = torch.cat((at.query.weight, at.key.weight, at.value.weight)).flatten(1)
-                stacks["qkv_wt"].append(wqkv.t()[:, qkv_order])
-                stacks["qkv_b"].append(torch.cat((at.query.bias, at.key.bias, at.value.bias))[qkv_order])
-                stacks["qkv_s"].append(torch.cat((at.query_act.per_channel(), at.key_act.per_channel(),
-                                                  at.value_act.per_channel()))[qkv_order])
-                # Scores q'.k' with q' = g_q q^ + s_q and k' = g_k k^ (^: normalised) differ, per query
-                # frame, only by terms constant over the key frames, which softmax ignores; so all of the
-                # affine goes on the query side: q'' = g_q g_k q^ + s_q g_k, k'' = k^ (scale folded in).
-                gq, sq, gk = at.query_norm.weight, at.query_norm.bias, at.key_norm.weight
-                stacks["q_g"].append(_per_frame(gq * gk * scale, heads, f))
-                stacks["q_h"].append(_per_frame(sq * gk * scale, heads, f))
-                # Softmax rows sum to one, so V's affine passes through the attention and folds into
-                # the projection: W (g_v A v^ + s_v) + b = (W diag g_v) A v^ + (W s_v + b).
-                w, b = _fold_pointwise(at.project)
-                gv, sv = at.value_norm.weight, at.value_norm.bias
-                stacks["pr_wt"].append((w * gv.view(1, -1)).t()[value_order])  # input rows (channel, head) too
-                stacks["pr_b"].append(b + w @ sv)
-                self.pr_a.append(float(at.project_act.weight.detach()))
-                # The projection norm is over (F, C) per frame: a layer norm over F * C values whose
-                # gain and shift repeat per channel (per bin: a layer norm over C).
-                repeat = 1 if self.per_bin_norm else f
-                stacks["pr_g"].append(at.project_norm.weight.repeat(repeat))
-                stacks["pr_h"].append(at.project_norm.bias.repeat(repeat))
-                stacks["cn_g"].append(block.norm.weight)
-                stacks["cn_h"].append(block.norm.bias)
-            for name, tensors in stacks.items():
-                self.register_buffer(name, torch.stack([t.detach().clone() for t in tensors]).contiguous())
-            self.slopes_below_one = bool((self.qkv_s <= 1).all())
-            w, b = _fold_pointwise(model.output_conv)
-            self.register_buffer("out_wt", w.t().contiguous())
-            self.register_buffer("out_b", b.clone())
-        # The DFT STFT of features_dft: four radix-4 kernels when the frame is four hops (the paper's
-        # 512 / 128) and the bins split evenly into residues mod 4, else one dense DFT conv kernel.
+
+    def _fold_input(self, model: FilterAttentionNet) -> None:
+        """The STFT window, and the input 1x1 conv with its batch norm as one matrix product."""
+        self.register_buffer("window", model.window.clone())
+        w, b = _fold_pointwise(model.input_conv, model.input_bn)
+        # The features arrive as rows (frame, bin) x columns (feature k, subband n) = k * N + n, the
+        # network's own input channel order.
+        self.register_buffer("in_wt", w.t().contiguous())
+        self.register_buffer("in_b", b.clone())
+
+    def _fold_blocks(self, model: FilterAttentionNet) -> None:
+        """Every block's folded tensors, stacked over the blocks into one buffer per kind."""
+        stacks: dict[str, list[Tensor]] = {name: [] for name in (
+            "pw_wt", "pw_b", "dw_w", "dw_b", "qkv_wt", "qkv_b", "qkv_s", "q_g", "q_h", "pr_wt", "pr_b",
+            "pr_g", "pr_h", "cn_g", "cn_h")}
+        heads, att_c, val_c = self.n_heads, self.att_channels, self.value_channels
+        nqk = 2 * heads * att_c
+        qk_order = torch.arange(nqk).view(2 * heads, att_c).t().reshape(-1)
+        value_order = torch.arange(heads * val_c).view(heads, val_c).t().reshape(-1)
+        qkv_order = torch.cat((qk_order, nqk + value_order))
+        for block in model.blocks:
+            for name, tensor in self._fold_filter(block.filter).items():
+                stacks[name].append(tensor)
+            for name, tensor in self._fold_attention(block.attention, qkv_order, value_order).items():
+                stacks[name].append(tensor)
+            stacks["cn_g"].append(block.norm.weight)
+            stacks["cn_h"].append(block.norm.bias)
+        for name, tensors in stacks.items():
+            self.register_buffer(name, torch.stack([t.detach().clone() for t in tensors]).contiguous())
+        self.slopes_below_one = bool((self.qkv_s <= 1).all())
+
+    def _fold_filter(self, fp: Any) -> dict[str, Tensor]:
+        """A block's Filter Process: the 1x1 conv + BN, and the depth-wise filters + fusion + BN as one
+        depth-wise conv (its slopes go to ``pw_a`` and ``dw_a``)."""
+        w, b = _fold_pointwise(fp.pointwise, fp.pointwise_bn)
+        self.pw_a.append(float(fp.pointwise_act.weight.detach()))
+        dw, db = fp.folded_depthwise()
+        s, sh = _bn_scale_shift(fp.fusion_bn)
+        self.dw_a.append(float(fp.fusion_act.weight.detach()))
+        # Time-major activations are a channels-last (B, C, T, F) tensor: the kernel's axes swap.
+        return {"pw_wt": w.t(), "pw_b": b, "dw_w": (dw * s.view(-1, 1, 1, 1)).transpose(2, 3),
+                "dw_b": db * s + sh}
+
+    def _fold_attention(self, at: Any, qkv_order: Tensor, value_order: Tensor) -> dict[str, Tensor]:
+        """A block's attention: one Q/K/V product, the norms' affines moved where softmax ignores or passes
+        them, and the output projection (its slope goes to ``pr_a``)."""
+        heads, f = self.n_heads, self.subband_bins
+        scale = float(f * self.att_channels) ** -0.5  # the attention's 1 / sqrt(d), d = att_channels * F
+        out: dict[str, Tensor] = {}
+        # Output columns ordered (channel, head) rather than (head, channel): each head's rows then come out
+        # of one plain 2-D transpose of the (rows * channels, heads) product, the fastest transpose
+        # onnxruntime has (a 5-D permute costs several times more).
+        wqkv = torch.cat((at.query.weight, at.key.weight, at.value.weight)).flatten(1)
+        out["qkv_wt"] = wqkv.t()[:, qkv_order]
+        out["qkv_b"] = torch.cat((at.query.bias, at.key.bias, at.value.bias))[qkv_order]
+        out["qkv_s"] = torch.cat((at.query_act.per_channel(), at.key_act.per_channel(),
+                                  at.value_act.per_channel()))[qkv_order]
+        # Scores q'.k' with q' = g_q q^ + s_q and k' = g_k k^ (^: normalised) differ, per query frame, only
+        # by terms constant over the key frames, which softmax ignores; so all of the affine goes on the
+        # query side: q'' = g_q g_k q^ + s_q g_k, k'' = k^ (scale folded in).
+        gq, sq, gk = at.query_norm.weight, at.query_norm.bias, at.key_norm.weight
+        out["q_g"] = _per_frame(gq * gk * scale, heads, f)
+        out["q_h"] = _per_frame(sq * gk * scale, heads, f)
+        # Softmax rows sum to one, so V's affine passes through the attention and folds into the
+        # projection: W (g_v A v^ + s_v) + b = (W diag g_v) A v^ + (W s_v + b).
+        w, b = _fold_pointwise(at.project)
+        gv, sv = at.value_norm.weight, at.value_norm.bias
+        out["pr_wt"] = (w * gv.view(1, -1)).t()[value_order]  # input rows (channel, head) too
+        out["pr_b"] = b + w @ sv
+        self.pr_a.append(float(at.project_act.weight.detach()))
+        # The projection norm is over (F, C) per frame: a layer norm over F * C values whose gain and shift
+        # repeat per channel (per bin: a layer norm over C).
+        repeat = 1 if self.per_bin_norm else f
+        out["pr_g"] = at.project_norm.weight.repeat(repeat)
+        out["pr_h"] = at.project_norm.bias.repeat(repeat)
+        return out
+
+    def _fold_output(self, model: FilterAttentionNet) -> None:
+        """The output 1x1 conv as one matrix product."""
+        w, b = _fold_pointwise(model.output_conv)
+        self.register_buffer("out_wt", w.t().contiguous())
+        self.register_buffer("out_b", b.clone())
+
+    def _build_dft(self) -> None:
+        """The DFT STFT of :meth:`features_dft`: four radix-4 kernels when the frame is four hops (the
+        paper's 512 / 128) and the bins split evenly into residues mod 4, else one dense DFT conv kernel."""
         self.radix4 = self.n_fft == 4 * self.hop and self.n_bins % 4 == 0 and self.subband_bins % 4 == 0
         if self.radix4:
             quarters, kernels = self._radix4_kernels()
@@ -167,11 +203,6 @@ class FusedFilterAttentionNet(nn.Module):
                 self.register_buffer(f"dft{r}", kernel, persistent=False)
         else:
             self.register_buffer("dft", self._dft_kernel(), persistent=False)
-        self.gru = copy.deepcopy(model.gru)
-        self.regressor = copy.deepcopy(model.regressor)
-        for p in self.parameters():
-            p.requires_grad_(False)
-        self.eval()
 
     def features(self, audio: Tensor) -> Tensor:
         """The paper's input features, time-major: (batch, T, F, 4 * N), the last dim ordered (feature,
