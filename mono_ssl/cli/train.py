@@ -12,9 +12,15 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--config", required=True,
                         help="training config: a YAML path or a shipped name (paper, cpu, shipped, tiny)")
     parser.add_argument("--out", default=None, help="run directory for checkpoints (default: runs/<config name>)")
-    parser.add_argument("--resume", action="store_true", help="continue from OUT/last.pt")
+    parser.add_argument("--resume", action="store_true",
+                        help="continue from OUT/last.pt, at the batch where it stopped (also one copied from "
+                             "another machine)")
     parser.add_argument("--device", default="auto", help="cpu, cuda, cuda:N or auto (default)")
     parser.add_argument("--epochs", type=int, default=None, help="total epochs (overrides the config)")
+    parser.add_argument("--steps", type=int, default=None,
+                        help="stop after this many optimiser steps in all (also when resuming), last.pt written")
+    parser.add_argument("--minutes", type=float, default=None,
+                        help="stop this run after this many minutes, at a batch, last.pt written (resume goes on)")
     parser.add_argument("--no-finalize", action="store_true",
                         help="skip the sigma calibration and test metrics after training")
     parser.add_argument("--ship", default=None, metavar="PATH",
@@ -32,8 +38,8 @@ def run(args: argparse.Namespace) -> int:
     path = find_config(args.config, "train")
     cfg = load_train_config(path)
     out = prepare_output_dir(args.out if args.out else Path("runs") / path.stem)
-    result = train(cfg, out, resume=args.resume, device=args.device, epochs=args.epochs,
-                   progress=not args.quiet, finalize_after=not args.no_finalize)
+    result = train(cfg, out, resume=args.resume, device=args.device, epochs=args.epochs, steps=args.steps,
+                   minutes=args.minutes, progress=not args.quiet, finalize_after=not args.no_finalize)
     if int(os.environ.get("RANK", "0")) != 0:  # under torchrun only the first process reports and ships
         return 0
     if result.history:

@@ -11,8 +11,9 @@ fixed by their seed.
 
 from __future__ import annotations
 
+import math
 from collections.abc import Mapping
-from dataclasses import dataclass
+from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any
 
@@ -24,7 +25,7 @@ from mono_ssl.config import Param, load_config, parse_params, where
 from mono_ssl.errors import ConfigError
 from mono_ssl.paths import find_config
 
-from . import validate
+from . import augment, validate
 from .fram import HIGHPASS_HZ, as_rng, direct_delay_samples, draw_images, highpass_response, render
 from .signals import chirp, periodic_response, set_rms_dbfs
 
@@ -32,6 +33,13 @@ SPLITS = ("train", "val", "test")
 _SPLIT_CODE = {name: i for i, name in enumerate(SPLITS)}
 # stream tags: each random quantity has its own seed stream so changing one never shifts another
 _ROOM, _SAMPLE, _CROP, _MIC_SPLIT, _ROOM_SPLIT, _DRAW = range(6)
+_MIC_HEIGHT, _AUGMENT, _NOISE = range(6, 9)
+# sub-streams of _AUGMENT, one per option, so that turning one on leaves the others' draws as they were
+_PHASE, _DIRECTIVITY, _RESPONSE = range(3)
+#: ``room_draw: log``: each dimension's place in its log range is a shared U(0, 1) plus U(-j, j), clipped.
+ROOM_ASPECT_JITTER = 0.2
+#: ``rt60_clip``: a room's T60 is drawn no shorter than this many times its fully absorbing Sabine T60.
+RT60_FLOOR = 1.25
 
 
 def _ordered_pair(x: Any) -> bool:
@@ -40,6 +48,82 @@ def _ordered_pair(x: Any) -> bool:
 
 def _t60_mode(x: Any) -> bool:
     return x is True or x is False or x == "mix"
+
+
+def _range(lo_min: float = 0.0, hi_max: float = math.inf) -> Any:
+    return lambda v: lo_min <= v[0] <= v[1] <= hi_max
+
+
+def _fraction(x: float) -> bool:
+    return 0.0 <= x <= 1.0
+
+
+def _height(x: Any) -> bool:
+    if isinstance(x, (int, float)) and not isinstance(x, bool):
+        return x > 0
+    return (isinstance(x, (list, tuple)) and len(x) == 2 and all(isinstance(v, (int, float)) and
+                                                                 not isinstance(v, bool) for v in x)
+            and 0 < x[0] <= x[1])
+
+
+def _noise_weights(x: Any) -> bool:
+    return (isinstance(x, Mapping) and len(x) > 0 and set(x) <= set(augment.NOISE_KINDS)
+            and all(isinstance(v, (int, float)) and not isinstance(v, bool) and v >= 0 for v in x.values())
+            and sum(x.values()) > 0)
+
+
+_AUGMENT_PARAMS: dict[str, Param] = {
+    "sweep_phase": Param(0.0, "float", "the sweep's starting phase (rad): 0 a sine sweep (the project's), 1.5708 "
+                                       "a cosine sweep (the paper authors' file), 'random' uniform in [0, 2 pi) "
+                                       "per sample", keywords=("random",)),
+    "directivity": Param(None, "vector", "range of the loudspeaker pattern's omnidirectional part a (1: omni, "
+                                         "0.5: cardioid), drawn per sample, axis a random horizontal direction "
+                                         "(null: omnidirectional)", length=2, check=_range(0.0, 1.0),
+                         check_doc="[low, high] with 0 <= low <= high <= 1", nullable=True),
+    "response_probability": Param(0.0, "float", "fraction of samples heard through a random loudspeaker-and-"
+                                                "microphone frequency response (0: all ideal)",
+                                  check=_fraction, check_doc="in [0, 1]"),
+    "eq_db": Param(6.0, "float", "largest gain of each bump of the random smooth equaliser (dB)",
+                   check=lambda x: x >= 0, check_doc=">= 0"),
+    "highpass_hz": Param(None, "vector", "range of the lower band edge (Hz, log-uniform; null: none)", length=2,
+                         check=_range(1e-9), check_doc="[low, high] with 0 < low <= high", nullable=True),
+    "lowpass_hz": Param(None, "vector", "range of the upper band edge (Hz, log-uniform; null: none)", length=2,
+                        check=_range(1e-9), check_doc="[low, high] with 0 < low <= high", nullable=True),
+    "noise_probability": Param(0.0, "float", "fraction of segments with background noise added (0: none)",
+                               check=_fraction, check_doc="in [0, 1]"),
+    "noise_snr_db": Param((10.0, 40.0), "vector", "SNR range of the noise re. the segment (dB, uniform)", length=2,
+                          check=_range(-math.inf), check_doc="[low, high] with low <= high"),
+    "noise_kinds": Param({"white": 1.0}, "any", "relative weights of the noise kinds: white, pink, brown, "
+                                                "babble, hum", check=_noise_weights,
+                         check_doc=f"a mapping of some of {', '.join(augment.NOISE_KINDS)} to weights >= 0, "
+                                   f"not all 0"),
+}
+
+
+@dataclass(frozen=True)
+class Augment:
+    """The variations of a data set beyond the room (``augment:`` of a spec; :mod:`mono_ssl.sim.augment`)."""
+
+    sweep_phase: float | str = 0.0
+    directivity: tuple[float, float] | None = None
+    response_probability: float = 0.0
+    eq_db: float = 6.0
+    highpass_hz: tuple[float, float] | None = None
+    lowpass_hz: tuple[float, float] | None = None
+    noise_probability: float = 0.0
+    noise_snr_db: tuple[float, float] = (10.0, 40.0)
+    noise_kinds: tuple[tuple[str, float], ...] = (("white", 1.0),)
+
+    @classmethod
+    def from_mapping(cls, config: Mapping[str, Any]) -> Augment:
+        values = parse_params(_AUGMENT_PARAMS, config, owner="data-set spec 'augment'", ignore=())
+        values["noise_kinds"] = tuple((str(k), float(v)) for k, v in values["noise_kinds"].items())
+        return cls(**values)
+
+    def to_dict(self) -> dict[str, Any]:
+        out = asdict(self)
+        out["noise_kinds"] = dict(self.noise_kinds)
+        return {k: list(v) if isinstance(v, tuple) else v for k, v in out.items()}
 
 
 _SIGNAL_PARAMS: dict[str, Param] = {
@@ -60,13 +144,20 @@ SPEC_PARAMS: dict[str, Param] = {
                       check=lambda v: min(v) > 0, check_doc="positive lengths"),
     "room_max": Param(kind="vector", length=3, doc="largest room (Lx, Ly, Lz) in metres",
                       check=lambda v: min(v) > 0, check_doc="positive lengths"),
+    "room_draw": Param("uniform", "str", "uniform: each dimension uniform between room_min and room_max; log: "
+                                         "log-uniform sizes (a shared place in each dimension's log range plus "
+                                         "a little of its own), so small offices and halls are as common",
+                       choices=("uniform", "log")),
     "rt60": Param(kind="vector", length=2, doc="T60 range (s), drawn uniformly per room",
                   check=lambda v: 0 < v[0] <= v[1], check_doc="[low, high] with 0 < low <= high"),
+    "rt60_clip": Param(False, "bool", "draw a room's T60 no shorter than RT60_FLOOR x its fully absorbing Sabine "
+                                      "T60, so that one range fits rooms of every size"),
     "mic_grid": Param(kind="vector", length=2, doc="microphones per room as an (nx, ny) grid",
                       check=lambda v: all(x >= 1 and x == int(x) for x in v), check_doc="two positive integers"),
     "mic_wall_margin": Param(0.5, "float", "grid distance from the walls (m)", check=lambda x: x > 0,
                              check_doc="> 0"),
-    "mic_height": Param(1.5, "float", "microphone height (m)", check=lambda x: x > 0, check_doc="> 0"),
+    "mic_height": Param(1.5, "any", "microphone height (m), or a [low, high] range drawn per microphone position",
+                        check=_height, check_doc="> 0, or [low, high] with 0 < low <= high"),
     "sources_per_mic": Param(kind="int", doc="sources per microphone", check=lambda x: x > 0, check_doc="> 0"),
     "source_height": Param((0.5, 2.0), "vector", "source height range (m)", length=2,
                            check=lambda v: 0 < v[0] <= v[1], check_doc="[low, high] with 0 < low <= high"),
@@ -82,8 +173,11 @@ SPEC_PARAMS: dict[str, Param] = {
     "segment_seconds": Param(0.2, "float", "length of a sample (s)", check=lambda x: x > 0, check_doc="> 0"),
     "calibrate_t60": Param(False, "any", "RIR mode: false (published FRAM-RIR), true (calibrated T60) or mix",
                            check=_t60_mode, check_doc="true, false or 'mix'"),
+    "calibrated_fraction": Param(0.5, "float", "with calibrate_t60 mix: the fraction of samples in the "
+                                               "T60-calibrated mode", check=_fraction, check_doc="in [0, 1]"),
     "method": Param("fram", "str", "RIR simulator", choices=("fram", "ism")),
     "signal": Param({}, "mapping", "the source chirp: f0, f1, period, level_dbfs"),
+    "augment": Param({}, "mapping", "variations beyond the room: " + ", ".join(_AUGMENT_PARAMS)),
 }
 
 
@@ -97,10 +191,12 @@ class DatasetSpec:
     rooms: int
     room_min: tuple[float, float, float]
     room_max: tuple[float, float, float]
+    room_draw: str
     rt60: tuple[float, float]
+    rt60_clip: bool
     mic_grid: tuple[int, int]
     mic_wall_margin: float
-    mic_height: float
+    mic_height: float | tuple[float, float]
     sources_per_mic: int
     source_height: tuple[float, float]
     source_distance: tuple[float, float]
@@ -109,7 +205,9 @@ class DatasetSpec:
     split_fractions: tuple[float, float, float]
     segment_seconds: float
     calibrate_t60: bool | str
+    calibrated_fraction: float
     method: str
+    augment: Augment
     f0: float
     f1: float
     period: float
@@ -121,6 +219,9 @@ class DatasetSpec:
         values = parse_params(SPEC_PARAMS, config, owner="data-set spec", ignore=())
         signal = parse_params(_SIGNAL_PARAMS, values.pop("signal"), owner="data-set spec 'signal'", ignore=())
         values["mic_grid"] = tuple(int(v) for v in values["mic_grid"])
+        if not isinstance(values["mic_height"], (int, float)):
+            values["mic_height"] = tuple(float(v) for v in values["mic_height"])
+        values["augment"] = Augment.from_mapping(values["augment"])
         if any(lo > hi for lo, hi in zip(values["room_min"], values["room_max"])):
             raise ConfigError(f"{where(config, 'room_max')}: room_max {values['room_max']!r} must be >= room_min "
                               f"{values['room_min']!r} in every dimension")
@@ -130,10 +231,11 @@ class DatasetSpec:
 
     def _check(self, config: Mapping[str, Any]) -> None:
         smallest = np.asarray(self.room_min)
-        if self.rt60[0] < validate.min_rt60(np.asarray(self.room_max)):
+        shortest = validate.min_rt60(np.asarray(self.room_max)) * (RT60_FLOOR if self.rt60_clip else 1.0)
+        if self.rt60[1 if self.rt60_clip else 0] < shortest:
             raise ConfigError(f"{where(config, 'rt60')}: rt60 {self.rt60!r} is shorter than the largest room "
-                              f"{self.room_max!r} allows ({validate.min_rt60(np.asarray(self.room_max)):.3f} s)")
-        if 2 * self.mic_wall_margin >= min(smallest[:2]) or not 0 < self.mic_height < smallest[2]:
+                              f"{self.room_max!r} allows ({shortest:.3f} s)")
+        if 2 * self.mic_wall_margin >= min(smallest[:2]) or not 0 < np.max(self.mic_height) < smallest[2]:
             raise ConfigError(f"{where(config, 'mic_wall_margin')}: microphones (margin {self.mic_wall_margin!r} m, "
                               f"height {self.mic_height!r} m) do not fit the smallest room {self.room_min!r}")
         if self.source_height[0] >= smallest[2] - self.source_wall_margin or \
@@ -141,6 +243,13 @@ class DatasetSpec:
             raise ConfigError(f"{where(config, 'source_height')}: sources (height {self.source_height!r} m, margin "
                               f"{self.source_wall_margin!r} m) do not fit the smallest room {self.room_min!r}")
         chirp(self.fs, self.f0, self.f1, self.period)  # raises on a bad band or period
+        a = self.augment
+        if a.lowpass_hz is not None and a.lowpass_hz[1] > self.fs / 2:
+            raise ConfigError(f"{where(config, 'augment')}: augment lowpass_hz {a.lowpass_hz!r} must stay at or "
+                              f"below fs/2 = {self.fs / 2:g} Hz")
+        if a.directivity is not None and self.method != "fram":
+            raise ConfigError(f"{where(config, 'augment')}: augment directivity needs method 'fram', not "
+                              f"{self.method!r}")
 
     @property
     def n_mics(self) -> int:
@@ -152,13 +261,26 @@ class DatasetSpec:
         return self.rooms * self.n_mics * self.sources_per_mic
 
     def room(self, index: int) -> tuple[np.ndarray, float]:
-        """Room ``index``'s dimensions (3,) in metres and T60 in seconds."""
-        rng = np.random.default_rng([self.seed, _ROOM, index])
-        dims = rng.uniform(self.room_min, self.room_max)
-        return dims, float(rng.uniform(*self.rt60))
+        """Room ``index``'s dimensions (3,) in metres and T60 in seconds.
 
-    def mic_position(self, dims: np.ndarray, mic: int) -> np.ndarray:
-        """Microphone ``mic`` of the room's grid: (x, y, z) in metres."""
+        ``room_draw: uniform``: each dimension uniform in ``[room_min, room_max]``. ``log``:
+        ``room_min * (room_max / room_min) ** u`` with ``u_i = clip(u0 + e_i, 0, 1)``, ``u0 ~ U(0, 1)`` shared
+        and ``e_i ~ U(-ROOM_ASPECT_JITTER, ROOM_ASPECT_JITTER)``. The T60 is uniform in ``rt60``, or with
+        ``rt60_clip`` in ``[max(rt60[0], RT60_FLOOR * Sabine's fully absorbing T60), rt60[1]]``.
+        """
+        rng = np.random.default_rng([self.seed, _ROOM, index])
+        if self.room_draw == "log":
+            lo, hi = np.asarray(self.room_min), np.asarray(self.room_max)
+            u = np.clip(rng.uniform() + rng.uniform(-ROOM_ASPECT_JITTER, ROOM_ASPECT_JITTER, 3), 0.0, 1.0)
+            dims = lo * (hi / lo) ** u
+        else:
+            dims = rng.uniform(self.room_min, self.room_max)
+        low = max(self.rt60[0], RT60_FLOOR * validate.min_rt60(dims)) if self.rt60_clip else self.rt60[0]
+        return dims, float(rng.uniform(low, self.rt60[1]))
+
+    def mic_position(self, dims: np.ndarray, mic: int, room: int = 0) -> np.ndarray:
+        """Microphone ``mic`` of room ``room``'s grid: (x, y, z) in metres; with a ``mic_height`` range the
+        height is drawn uniformly per (room, microphone)."""
         nx, ny = self.mic_grid
         ix, iy = divmod(mic, ny)
         m = self.mic_wall_margin
@@ -166,7 +288,11 @@ class DatasetSpec:
         def axis(n: int, length: float, i: int) -> float:
             return length / 2 if n == 1 else m + (length - 2 * m) * i / (n - 1)
 
-        return np.array([axis(nx, dims[0], ix), axis(ny, dims[1], iy), self.mic_height])
+        if isinstance(self.mic_height, tuple):
+            height = float(np.random.default_rng([self.seed, _MIC_HEIGHT, room, mic]).uniform(*self.mic_height))
+        else:
+            height = self.mic_height
+        return np.array([axis(nx, dims[0], ix), axis(ny, dims[1], iy), height])
 
     def split_units(self, split: str) -> np.ndarray:
         """The (room, mic) pairs (n, 2) of ``split``, in a fixed order."""
@@ -242,6 +368,11 @@ class DistanceDataset(Dataset):
     data-set seed and its (room, mic, source) only; the crop offset and level also on the index and
     epoch. With ``persistent_workers=False`` (the default) a DataLoader re-sends the dataset to its
     workers every epoch, so :meth:`set_epoch` in the main process reaches them.
+
+    The spec's ``augment`` options (:class:`Augment`, :mod:`mono_ssl.sim.augment`) act per sample (the
+    sweep phase, the loudspeaker's directivity and the device response, so a cached response holds them)
+    or per segment (the background noise, drawn with the crop), each from its own seed stream: a spec
+    without them gives exactly the samples it gave before they existed.
     """
 
     def __init__(self, spec: DatasetSpec | str | Path, split: str = "train", segment_seconds: float | None = None,
@@ -267,6 +398,7 @@ class DistanceDataset(Dataset):
         self.length = length
         self.epoch = 0
         self._chirp = chirp(self.spec.fs, self.spec.f0, self.spec.f1, self.spec.period)
+        self._chirp_cos = chirp(self.spec.fs, self.spec.f0, self.spec.f1, self.spec.period, phase=math.pi / 2)
         self._highpass = highpass_response(self.spec.fs, len(self._chirp))
         self._rooms: dict[int, tuple[np.ndarray, float]] = {}
         if isinstance(cache_mb, bool) or not isinstance(cache_mb, (int, float)) or not cache_mb >= 0:
@@ -302,14 +434,37 @@ class DistanceDataset(Dataset):
         unit, src = divmod(sample, s.sources_per_mic)
         room, mic = (int(v) for v in self.units[unit])
         dims, rt60 = self._room(room)
-        mic_xyz = s.mic_position(dims, mic)
+        mic_xyz = s.mic_position(dims, mic, room)
         rng = np.random.default_rng([s.seed, _SAMPLE, room, mic, src])
         mode_draw = rng.random()
-        calibrated = bool(mode_draw < 0.5) if self.calibrate_t60 == "mix" else bool(self.calibrate_t60)
+        if self.calibrate_t60 == "mix":
+            calibrated = bool(mode_draw < s.calibrated_fraction)
+        else:
+            calibrated = bool(self.calibrate_t60)
         source_xyz = place_source(rng, s, dims, mic_xyz)
-        return {"room": room, "mic": mic, "source": src, "room_dim": dims, "rt60": rt60, "mic_xyz": mic_xyz,
+        info = {"room": room, "mic": mic, "source": src, "room_dim": dims, "rt60": rt60, "mic_xyz": mic_xyz,
                 "source_xyz": source_xyz, "calibrate_t60": calibrated,
                 "distance": float(np.hypot(*(source_xyz[:2] - mic_xyz[:2]))), "_rng": rng}
+        info.update(self._sample_augment(room, mic, src, source_xyz, mic_xyz))
+        return info
+
+    def _sample_augment(self, room: int, mic: int, src: int, source_xyz: np.ndarray, mic_xyz: np.ndarray
+                        ) -> dict[str, Any]:
+        """The per-sample variations (sweep phase, direct-path gain, device response) of a sample."""
+        a, seed = self.spec.augment, self.spec.seed
+
+        def stream(option: int) -> np.random.Generator:
+            return np.random.default_rng([seed, _AUGMENT, option, room, mic, src])
+
+        phase = float(stream(_PHASE).uniform(0.0, 2 * math.pi)) if a.sweep_phase == "random" else a.sweep_phase
+        gain = 1.0 if a.directivity is None else augment.direct_gain(stream(_DIRECTIVITY), a.directivity,
+                                                                     source_xyz, mic_xyz)
+        out: dict[str, Any] = {"sweep_phase": phase, "direct_gain": gain, "device_response": False}
+        if a.response_probability > 0:
+            rng = stream(_RESPONSE)
+            out["device_response"] = bool(rng.random() < a.response_probability)
+            out["_response_rng"] = rng
+        return out
 
     def rir(self, info: Mapping[str, Any], highpass: bool = True) -> np.ndarray:
         """The RIR (n,) of a sample described by :meth:`geometry`; ``highpass=False`` leaves out
@@ -322,14 +477,25 @@ class DistanceDataset(Dataset):
         src, mic = info["source_xyz"][None], info["mic_xyz"][None]
         draws = draw_images(as_rng(info["_rng"]), 1, directions=False)
         return render(info["room_dim"], info["rt60"], src, mic, np.zeros(1, dtype=np.intp), mic, draws, s.fs,
-                      info["calibrate_t60"], highpass_hz=HIGHPASS_HZ if highpass else None)[0]
+                      info["calibrate_t60"], highpass_hz=HIGHPASS_HZ if highpass else None,
+                      direct_gain=info.get("direct_gain", 1.0))[0]
 
     def response(self, info: Mapping[str, Any]) -> np.ndarray:
         """One period (float64, the chirp's length) of the steady-state microphone signal of a sample
-        described by :meth:`geometry`: the periodic chirp through its RIR."""
-        if self.spec.method == "fram":
-            return periodic_response(self.rir(info, highpass=False), self._chirp, self._highpass)
-        return periodic_response(self.rir(info), self._chirp)
+        described by :meth:`geometry`: the periodic chirp (at the sample's sweep phase) through its RIR and,
+        where the sample has one, the device response."""
+        s, period = self.spec, self._chirp
+        if info.get("sweep_phase", 0.0) != 0.0:
+            period = augment.phased_period(self._chirp, self._chirp_cos, info["sweep_phase"])
+        transfer = self._highpass if s.method == "fram" else None
+        if info.get("device_response"):
+            a = s.augment
+            device = augment.device_response(info["_response_rng"], s.fs, len(period), a.eq_db, a.highpass_hz,
+                                             a.lowpass_hz)
+            transfer = device if transfer is None else transfer * device
+        if s.method == "fram":
+            return periodic_response(self.rir(info, highpass=False), period, transfer)
+        return periodic_response(self.rir(info), period, transfer)
 
     def item(self, index: int) -> tuple[np.ndarray, dict[str, Any]]:
         """Sample ``index`` as float32 numpy audio and a dict of its ground truth (JSON-friendly values)."""
@@ -344,8 +510,20 @@ class DistanceDataset(Dataset):
         offset = int(crop.integers(len(period)))
         level = float(crop.uniform(*self.spec.level_dbfs))
         audio = period[(offset + np.arange(self.segment_samples)) % len(period)]
-        audio = set_rms_dbfs(audio, level).astype(np.float32)
+        audio = set_rms_dbfs(audio, level)
+        noise_kind, snr_db = None, None
+        a = self.spec.augment
+        if a.noise_probability > 0:
+            rng = np.random.default_rng([self.spec.seed, _NOISE, _SPLIT_CODE[self.split], self.epoch, index])
+            if rng.random() < a.noise_probability:
+                noise_kind = augment.choose(rng, dict(a.noise_kinds))
+                snr_db = float(rng.uniform(*a.noise_snr_db))
+                rms = float(np.sqrt(np.mean(audio**2)))
+                audio = audio + augment.noise(rng, noise_kind, len(audio), self.spec.fs) * rms / 10 ** (snr_db / 20)
+        audio = audio.astype(np.float32)
         info.pop("_rng")
+        info.pop("_response_rng", None)
+        info.update(noise=noise_kind, snr_db=snr_db)
         info.update(index=int(index), sample=sample, offset=offset, level_dbfs=level,
                     direct_delay=float(direct_delay_samples(info["source_xyz"], info["mic_xyz"], self.spec.fs)[0]))
         for key in ("room_dim", "mic_xyz", "source_xyz"):
@@ -360,6 +538,7 @@ class DistanceDataset(Dataset):
 def describe(spec: DatasetSpec) -> dict[str, Any]:
     """JSON-friendly summary of a spec: every field plus per-split sample counts."""
     out: dict[str, Any] = {k: (list(v) if isinstance(v, tuple) else v) for k, v in spec.__dict__.items()}
+    out["augment"] = spec.augment.to_dict()
     for split in SPLITS:
         out[f"n_{split}"] = int(len(spec.split_units(split)) * spec.sources_per_mic)
     return out

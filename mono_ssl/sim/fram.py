@@ -182,12 +182,14 @@ def place_impulses(delays: np.ndarray, amplitudes: np.ndarray, length: int) -> n
 
 def render(dims: np.ndarray, rt60: float, sources: np.ndarray, mics: np.ndarray, group: np.ndarray,
            anchors: np.ndarray, draws: ImageDraws, fs: int, calibrate_t60: bool, length: int | None = None,
-           highpass_hz: float | None = HIGHPASS_HZ) -> np.ndarray:
+           highpass_hz: float | None = HIGHPASS_HZ, direct_gain: float | np.ndarray = 1.0) -> np.ndarray:
     """RIRs (P, length) of P (source, microphone) pairs from already-drawn images (no input checks).
 
     ``sources``, ``mics`` (P, 3) in metres; pair ``p`` uses image group ``group[p]``, whose images sit
     around ``anchors[group[p]]`` (the microphone nearest to the group's source) at distances scaled by
-    that anchor's distance to the source. ``length`` defaults to :func:`rir_length`.
+    that anchor's distance to the source. ``length`` defaults to :func:`rir_length`. The direct path is
+    ``direct_gain / d0`` (scalar or (P,)): a directional loudspeaker's gain towards the microphone re. its
+    reverberation (1: omnidirectional).
     """
     c = SPEED_OF_SOUND
     group = np.asarray(group, dtype=np.intp)
@@ -232,7 +234,8 @@ def render(dims: np.ndarray, rt60: float, sources: np.ndarray, mics: np.ndarray,
         amp = np.exp(n_refl * math.log(beta)) / dist
     amp = np.where(np.arange(k_max)[None, :] < count, amp, 0.0)
     delays = np.concatenate([direct[:, None], dist], axis=1) * (fs / c)
-    amps = np.concatenate([1.0 / direct[:, None], amp], axis=1)
+    amps = np.concatenate([np.reshape(np.broadcast_to(direct_gain, direct.shape), (-1, 1)) / direct[:, None], amp],
+                          axis=1)
     rir = place_impulses(delays, amps, length)
     if highpass_hz:
         from scipy.signal import sosfilt

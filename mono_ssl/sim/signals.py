@@ -22,16 +22,19 @@ def period_samples(fs: int, period: float) -> int:
     return int(round(n))
 
 
-def chirp(fs: int = 16000, f0: float = 0.0, f1: float = 8000.0, period: float = 0.1) -> np.ndarray:
-    """One period of a linear chirp sweeping ``f0`` -> ``f1`` Hz in ``period`` s, unit amplitude (float64)."""
+def chirp(fs: int = 16000, f0: float = 0.0, f1: float = 8000.0, period: float = 0.1, phase: float = 0.0
+          ) -> np.ndarray:
+    """One period of a linear chirp sweeping ``f0`` -> ``f1`` Hz in ``period`` s, unit amplitude (float64):
+    ``sin(2 pi (f0 t + (f1 - f0) t**2 / (2 period)) + phase)``; ``phase`` 0 is a sine sweep, ``pi / 2`` a
+    cosine sweep."""
     fs = validate.sample_rate(fs)
     for name, f in (("f0", f0), ("f1", f1)):
         if not (math.isfinite(f) and 0.0 <= f <= fs / 2):
             raise ConfigError(f"{name} must be between 0 and fs/2 = {fs / 2:g} Hz, got {f!r}")
     n = period_samples(fs, period)
     t = np.arange(n) / fs
-    phase = 2.0 * np.pi * (f0 * t + 0.5 * (f1 - f0) / period * t * t)
-    return np.sin(phase)
+    theta = 2.0 * np.pi * (f0 * t + 0.5 * (f1 - f0) / period * t * t)
+    return np.sin(theta + phase)
 
 
 def chirp_train(duration: float, fs: int = 16000, f0: float = 0.0, f1: float = 8000.0, period: float = 0.1,
