@@ -152,7 +152,7 @@ def test_demo_bad_config(capsys, tmp_path, replace, fragments):
 
 
 def test_shipped_configs_parse_and_every_key_is_declared():
-    from mono_ssl.cli.compare import parse_plan
+    from mono_ssl.comparison import parse_plan
     from mono_ssl.scene import backend_configs, frontend_configs, parse_demo, split_routes
 
     toa = ["toa-ekf", "toa-ukf", "toa-isam2", "toa-batch"]
@@ -502,7 +502,7 @@ def test_localize_reports_bad_input_before_building_the_neural_frontend(recordin
 
 
 def test_the_tables_report_nees_and_mark_an_inconsistent_run():
-    from mono_ssl.cli.compare import summary_table
+    from mono_ssl.comparison import summary_table
     from mono_ssl.scene import results_table
 
     rows = {"honest": {"final_error_m": 0.3, "mean_error_m": 0.4, "convergence_time_s": 5.0, "final_nees": 2.0,

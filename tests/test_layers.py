@@ -27,8 +27,8 @@ LAYERS = [
     ("components", ("backends", "frontends", "mono_ssl.sim", "mono_ssl.trajectories", "mono_ssl.io",
                     "mono_ssl.bags", "mono_ssl.datasets")),
     ("runtime", ("mono_ssl.pipeline",)),
-    ("applications", ("mono_ssl.scene", "mono_ssl.scoring", "mono_ssl.plots", "mono_ssl.training",
-                      "mono_ssl.evaluation")),
+    ("applications", ("mono_ssl.scene", "mono_ssl.comparison", "mono_ssl.scoring", "mono_ssl.plots",
+                      "mono_ssl.training", "mono_ssl.evaluation")),
     ("interface", ("mono_ssl.cli", "mono_ssl.__main__")),
 ]
 FACE = "mono_ssl"
