@@ -296,18 +296,22 @@ def format_metrics(metrics: DistanceMetrics, title: str = "") -> str:
 
 
 def plot_error_distribution(metrics: DistanceMetrics, path: str | Path, title: str = "") -> Path:
-    """Write the paper's Fig. 3-style figure (PNG): estimated vs true distance (2-D histogram with the
-    identity line) and the histogram of the absolute error with its MAE, median and p90 marked."""
-    import matplotlib
+    """Write the paper's Fig. 3-style figure (PNG, :func:`error_distribution_figure`); returns its path."""
+    from .plots import save_figure
 
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    return save_figure(error_distribution_figure(metrics, title), path)
 
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fig, (ax1, ax2) = plt.subplots(1, 2, figsize=(10, 4.2))
+
+def error_distribution_figure(metrics: DistanceMetrics, title: str = "") -> Any:
+    """Estimated against true distance (a 2-D histogram with a colourbar of segments per cell, and the
+    identity line), and the histogram of the absolute error with its MAE, median and p90 marked."""
+    from .plots import new_figure
+
+    fig = new_figure(11.0, 4.2)
+    ax1, ax2 = fig.add_subplot(1, 2, 1), fig.add_subplot(1, 2, 2)
     top = float(max(metrics.truth.max(), metrics.pred.max())) * 1.02 + 1e-6
-    ax1.hist2d(metrics.truth, metrics.pred, bins=60, range=[[0, top], [0, top]], cmap="viridis", cmin=1)
+    *_, image = ax1.hist2d(metrics.truth, metrics.pred, bins=60, range=[[0, top], [0, top]], cmap="viridis", cmin=1)
+    fig.colorbar(image, ax=ax1, label="segments per cell")
     ax1.plot([0, top], [0, top], "r--", lw=1, label="estimate = truth")
     ax1.legend(loc="upper left")
     ax1.set_xlabel("true distance (m)")
@@ -320,9 +324,7 @@ def plot_error_distribution(metrics: DistanceMetrics, path: str | Path, title: s
                                 (metrics.p90, "p90", ":")):
         ax2.axvline(value, color="k", ls=style, lw=1, label=f"{label} {value:.3f} m")
     ax2.set_xlabel("absolute error (m)")
-    ax2.set_ylabel("samples")
+    ax2.set_ylabel("segments")
     ax2.legend()
     fig.tight_layout()
-    fig.savefig(path, dpi=120)
-    plt.close(fig)
-    return path
+    return fig

@@ -24,7 +24,8 @@ _MARKERS = ("x", "+", "D", "s", "^", "v", "o", "P", "<", ">", "h", "X")
 MIN_BOX_VALUES = 5
 
 
-def _figure(width: float = 6.4, height: float = 4.8) -> Any:
+def new_figure(width: float = 6.4, height: float = 4.8) -> Any:
+    """A matplotlib Figure on its own Agg canvas (no pyplot state), ``width`` x ``height`` inches."""
     from matplotlib.backends.backend_agg import FigureCanvasAgg
     from matplotlib.figure import Figure
 
@@ -33,7 +34,8 @@ def _figure(width: float = 6.4, height: float = 4.8) -> Any:
     return fig
 
 
-def _save(fig: Any, path: str | Path) -> Path:
+def save_figure(fig: Any, path: str | Path) -> Path:
+    """Write ``fig`` to ``path`` (its folder created), trimmed to its content; returns the path."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(path, bbox_inches="tight")
@@ -56,13 +58,13 @@ def plot_trajectory(path: str | Path, robot_xy: Any, estimates: Mapping[str, tup
     backend to its estimate history (M, 2), drawn thin. Each backend has its own colour, marker and line
     style, and its 2-sigma in the legend. A second panel zooms on the final estimates (and the truth), where
     ellipses of a few centimetres become visible. Writes a PNG and returns its path."""
-    return _save(trajectory_figure(robot_xy, estimates, truth, tracks, title), path)
+    return save_figure(trajectory_figure(robot_xy, estimates, truth, tracks, title), path)
 
 
 def trajectory_figure(robot_xy: Any, estimates: Mapping[str, tuple[Any, Any]], truth: Any = None,
                       tracks: Mapping[str, Any] | None = None, title: str = "") -> Any:
     """The figure of :func:`plot_trajectory` (axes: the overview, then the zoom)."""
-    fig = _figure(12.0, 6.0)
+    fig = new_figure(12.0, 6.0)
     overview, zoom = fig.add_subplot(1, 2, 1), fig.add_subplot(1, 2, 2)
     robot = np.asarray(robot_xy, dtype=float).reshape(-1, 2)
     overview.plot(robot[:, 0], robot[:, 1], color="0.4", lw=1.5, label="robot path")
@@ -121,7 +123,7 @@ def plot_error_vs_time(path: str | Path, series: Mapping[str, tuple[Any, Any]], 
     a dotted line at the convergence ``radius``. The error axis is logarithmic (from 1 mm) when the final
     errors span more than two decades, as with time-of-arrival and neural backends side by side. Writes a
     PNG and returns its path."""
-    fig = _figure(7.0, 4.0)
+    fig = new_figure(7.0, 4.0)
     ax = fig.add_subplot(1, 1, 1)
     for i, (name, (times, errors)) in enumerate(series.items()):
         ax.plot(np.asarray(times, dtype=float), np.asarray(errors, dtype=float), color=_COLOURS[i % len(_COLOURS)],
@@ -139,7 +141,7 @@ def plot_error_vs_time(path: str | Path, series: Mapping[str, tuple[Any, Any]], 
     ax.grid(True, alpha=0.3)
     ax.set_title(title or "Error versus time")
     ax.legend(loc="best", fontsize=8)
-    return _save(fig, path)
+    return save_figure(fig, path)
 
 
 def plot_boxes(path: str | Path, groups: Mapping[str, Mapping[str, Sequence[float]]], ylabel: str = "final error (m)",
@@ -147,13 +149,13 @@ def plot_boxes(path: str | Path, groups: Mapping[str, Mapping[str, Sequence[floa
     """Box plots: ``groups[group][series] = values``; one cluster of boxes per group (e.g. window length)
     and one colour per series (e.g. backend). Fewer than :data:`MIN_BOX_VALUES` values are drawn as points
     instead of a box, and the title then says how few there are. Writes a PNG and returns its path."""
-    return _save(boxes_figure(groups, ylabel, title, xlabel), path)
+    return save_figure(boxes_figure(groups, ylabel, title, xlabel), path)
 
 
 def boxes_figure(groups: Mapping[str, Mapping[str, Sequence[float]]], ylabel: str = "final error (m)",
                  title: str = "", xlabel: str = "") -> Any:
     """The figure of :func:`plot_boxes`."""
-    fig = _figure(max(6.0, 1.6 * len(groups) + 2.0), 4.2)
+    fig = new_figure(max(6.0, 1.6 * len(groups) + 2.0), 4.2)
     ax = fig.add_subplot(1, 1, 1)
     series_names: list[str] = []
     for g in groups.values():

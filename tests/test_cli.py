@@ -538,3 +538,19 @@ def test_a_backend_config_scales_the_sigmas_of_the_frontends_it_names():
                           ("b: {type: ekf, frontends: [toa], sigma_scale: {toa: -1}}", "to factors > 0; got")):
         with pytest.raises(ConfigError, match=message):
             split_routes(parse_config_text(text, "x.yaml"), ["neural", "toa"])
+
+
+@pytest.mark.parametrize("truth", ["[2.0, 2.5]", "null"])
+def test_localize_backend_is_repeatable_and_the_wrote_line_names_every_file(capsys, recording, truth):
+    cfg = write_config(recording, "loc.yaml", LOCALIZE_CONFIG.replace("TRUTH", truth).replace(
+        "backends: {ekf: ekf, isam2: isam2}", "backends: {ekf: ekf, ukf: ukf, isam2: isam2}"))
+    out = recording / "out"
+    code, stdout, _ = run_cli(capsys, "localize", "--audio", str(recording / "rec.wav"), "--poses",
+                              str(recording / "poses.csv"), "--config", str(cfg), "--out", str(out),
+                              "--backend", "isam2", "--backend", "ekf")
+    assert code == 0
+    assert list(json.loads((out / "results.json").read_text())["backends"]) == ["isam2", "ekf"]
+    wrote = stdout.strip().splitlines()[-1].split("wrote ", 1)[1].split(", ")
+    assert wrote[0] == str(out / "results.json")
+    assert sorted(Path(name).name for name in wrote) == sorted(p.name for p in out.iterdir())
+    assert ("error_vs_time.png" in wrote) == (truth != "null")

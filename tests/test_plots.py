@@ -71,3 +71,14 @@ def test_plots_start_each_track_at_its_first_estimate_from_measurements_and_skip
     np.testing.assert_allclose(tracks["isam2"], [[1.9, 2.4], [2.0, 2.5]])
     np.testing.assert_allclose(series["isam2"][0], [3.0, 4.0])
     assert waiting.first_initialised() == 2 and never.first_initialised() is None
+
+
+def test_the_error_distribution_figure_has_a_colourbar_of_segments():
+    from mono_ssl.evaluation import distance_metrics, error_distribution_figure
+
+    rng = np.random.default_rng(0)
+    truth = rng.uniform(0.5, 5.0, 400)
+    metrics = distance_metrics(truth + rng.normal(0.0, 0.3, 400), truth)
+    fig = error_distribution_figure(metrics, "sim1 test")
+    assert len(fig.axes) == 3  # the 2-D histogram, its colourbar, the error histogram
+    assert fig.axes[2].get_ylabel() == "segments per cell"
