@@ -216,7 +216,7 @@ def _channel_major(x: Tensor) -> Tensor:
     return x.transpose(0, 1).reshape(c, -1)
 
 
-def _depthwise(x: Tensor, weight: Tensor, bias: Tensor | None, padding: tuple[int, int]) -> Tensor:
+def depthwise(x: Tensor, weight: Tensor, bias: Tensor | None, padding: tuple[int, int]) -> Tensor:
     """``F.conv2d(x, weight, bias, padding=padding, groups=C)`` with the faster backward above."""
     return _DepthwiseConv.apply(x, weight, bias, padding)
 
@@ -287,7 +287,7 @@ class FilterProcess(nn.Module):
         weight, bias = self.folded_depthwise()
         kh, kw = self.big_kernel
         # (B, C, T, F) view: the kernel's (freq, time) axes swap.
-        z = _depthwise(y, weight.transpose(2, 3), bias, (kw // 2, kh // 2))
+        z = depthwise(y, weight.transpose(2, 3), bias, (kw // 2, kh // 2))
         return h + _prelu(_as_btfc(self.fusion_bn(z)), self.fusion_act.weight)
 
 

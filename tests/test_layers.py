@@ -146,3 +146,15 @@ def test_no_command_module_imports_another():
     commands = {m for m in modules() if m.startswith("mono_ssl.cli.")}
     crossing = [f"{a} imports {b}" for a, b, _ in imports(modules()) if a in commands and b in commands]
     assert not crossing, "\n".join(crossing)
+
+
+def test_tests_benchmarks_and_examples_use_only_public_names_of_the_package():
+    private = []
+    for folder in ("tests", "benchmarks", "examples"):
+        for path in (ROOT / folder).rglob("*.py"):
+            for node in ast.walk(ast.parse(path.read_text())):
+                ours = isinstance(node, ast.ImportFrom) and (node.module or "").split(".")[0] in PACKAGES
+                if ours and not node.level:
+                    private += [f"{path.relative_to(ROOT)} imports {a.name} from {node.module}" for a in node.names
+                                if a.name.startswith("_") and not a.name.startswith("__")]
+    assert not private, "\n".join(private)

@@ -108,7 +108,7 @@ def test_fast_path_equals_literal_path_with_the_same_gradients():
 
 @pytest.mark.parametrize("channels_last_grad", [True, False])
 def test_depthwise_conv_backward_is_the_exact_gradient(channels_last_grad):
-    from frontends.filter_attention import _depthwise
+    from frontends.filter_attention import depthwise
 
     gen = torch.Generator().manual_seed(4)
     # A time-major (B, T, F, C) tensor seen as channels-last (B, C, T, F), as in the fast path.
@@ -118,12 +118,12 @@ def test_depthwise_conv_backward_is_the_exact_gradient(channels_last_grad):
     probe = torch.randn(2, 3, 9, 6, dtype=torch.float64, generator=gen)
     if channels_last_grad:
         probe = probe.contiguous(memory_format=torch.channels_last)
-    (_depthwise(x, weight, bias, (2, 1)) * probe).sum().backward()
+    (depthwise(x, weight, bias, (2, 1)) * probe).sum().backward()
     expected = torch.autograd.grad((torch.nn.functional.conv2d(x, weight, bias, padding=(2, 1), groups=3)
                                     * probe).sum(), (x, weight, bias))
     for got, want in zip((x.grad, weight.grad, bias.grad), expected):
         torch.testing.assert_close(got, want, atol=1e-10, rtol=0)
-    assert torch.autograd.gradcheck(lambda a, w, b: _depthwise(a, w, b, (2, 1)),
+    assert torch.autograd.gradcheck(lambda a, w, b: depthwise(a, w, b, (2, 1)),
                                     (x.detach().requires_grad_(), weight, bias))
 
 

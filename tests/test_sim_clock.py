@@ -195,18 +195,18 @@ def test_ism_direct_arrivals_are_the_3d_distances_over_c():
 def test_ism_rir_is_pyroomacoustics_own_below_7_khz():
     import pyroomacoustics as pra
 
-    from mono_ssl.sim.ism import _GUARD, _even_fast_len, _ImageSet, _rir_highpass, ism_rir
+    from mono_ssl.sim.ism import GUARD, ImageSet, even_fast_len, ism_rir, rir_highpass
 
     dims, src, mic, t60 = np.array(ROOM), np.array([4.0, 4.5, 1.2]), np.array([2.0, 2.5, 1.5]), 0.3
     absorption, order = pra.inverse_sabine(t60, ROOM, c=SPEED_OF_SOUND)
     cutoff = np.linalg.norm(mic - src) + SPEED_OF_SOUND * t60
-    images = _ImageSet.from_room(pra, dims, FS, src, mic[None], absorption, order, cutoff)
+    images = ImageSet.from_room(pra, dims, FS, src, mic[None], absorption, order, cutoff)
     n = int(np.ceil(cutoff / SPEED_OF_SOUND * FS))
-    nfft = _even_fast_len(n + 2 * _GUARD)
-    ours = np.fft.irfft(images.synthesiser(nfft)(mic)[0], nfft)[_GUARD:_GUARD + n]
+    nfft = even_fast_len(n + 2 * GUARD)
+    ours = np.fft.irfft(images.synthesiser(nfft)(mic)[0], nfft)[GUARD:GUARD + n]
     theirs = ism_rir(dims, t60, src, mic[None], fs=FS)[0]  # pyroomacoustics' compute_rir, at full length
     # the recording applies pyroomacoustics' high-pass to the source; here to the RIR, as compute_rir does
-    ours = sosfiltfilt(_rir_highpass(pra, FS), np.r_[ours, np.zeros(len(theirs) - n)])
+    ours = sosfiltfilt(rir_highpass(pra, FS), np.r_[ours, np.zeros(len(theirs) - n)])
     a, b = np.fft.rfft(ours[:n]), np.fft.rfft(theirs[:n])
     band = np.fft.rfftfreq(n, 1 / FS) < 7000  # apart from the roll-offs at Nyquist
     assert np.linalg.norm(a[band] - b[band]) / np.linalg.norm(b[band]) < 0.005
@@ -220,18 +220,18 @@ def test_ism_still_microphone_is_the_steady_state_of_its_rir():
     import pyroomacoustics as pra
 
     from mono_ssl.sim import periodic_response
-    from mono_ssl.sim.ism import _GUARD, _even_fast_len, _ImageSet, _rir_highpass
+    from mono_ssl.sim.ism import GUARD, ImageSet, even_fast_len, rir_highpass
 
     rec = simulate_ism_recording(ROOM, 0.3, SOURCE, _still(seconds=0.8), seed=2, source_phase=0.0)
     mic, src = np.array([3.0, 3.5, 1.5]), np.array(SOURCE)
     absorption, order = pra.inverse_sabine(0.3, ROOM, c=SPEED_OF_SOUND)
     cutoff = np.linalg.norm(mic - src) + SPEED_OF_SOUND * 0.3
-    images = _ImageSet.from_room(pra, np.array(ROOM), FS, src, mic[None], absorption, order, cutoff)
-    nfft = _even_fast_len(rec.info["rir_samples"] + 20000)
+    images = ImageSet.from_room(pra, np.array(ROOM), FS, src, mic[None], absorption, order, cutoff)
+    nfft = even_fast_len(rec.info["rir_samples"] + 20000)
     # the band-limited RIR, its kernel's tails before the direct sound wrapped to negative times
-    rir = np.roll(np.fft.irfft(images.synthesiser(nfft)(mic)[0], nfft), -_GUARD)
+    rir = np.roll(np.fft.irfft(images.synthesiser(nfft)(mic)[0], nfft), -GUARD)
     gain = 10 ** (rec.source_level_dbfs / 20) * np.sqrt(2)
-    highpass = np.abs(sosfreqz(_rir_highpass(pra, FS), worN=2 * np.pi * np.arange(P // 2 + 1) / P)[1]) ** 2
+    highpass = np.abs(sosfreqz(rir_highpass(pra, FS), worN=2 * np.pi * np.arange(P // 2 + 1) / P)[1]) ** 2
     steady = periodic_response(rir, gain * chirp(), highpass)  # forwards and backwards: |H|²
     tail = rec.audio[4 * P:].astype(float)  # from 0.4 s: longer than the RIR
     expected = np.tile(steady, len(tail) // P + 1)[:len(tail)]

@@ -83,7 +83,7 @@ _OVERSAMPLE = 16
 #: The RIR spectrum is tapered (raised cosine) from this fraction of the Nyquist frequency to zero at it.
 _TAPER_FROM = 0.95
 #: Samples of silence kept before the direct sound and after the last image (the kernel's tails).
-_GUARD = 128
+GUARD = 128
 
 
 def simulate_ism_recording(room_dim: Any, rt60: Any, source_xyz: Any, trajectory: Any,
@@ -147,21 +147,21 @@ def simulate_ism_recording(room_dim: Any, rt60: Any, source_xyz: Any, trajectory
 
     direct = np.linalg.norm(sc.mic_room - sc.src, axis=1)
     cutoff = float(direct.max()) + SPEED_OF_SOUND * t60
-    images = _ImageSet.from_room(pra, dims, fs, sc.src, sc.mic_room, absorption, order, cutoff)
-    length = int(math.ceil(cutoff / SPEED_OF_SOUND * fs)) + 2 * _GUARD  # RIR samples, guards included
+    images = ImageSet.from_room(pra, dims, fs, sc.src, sc.mic_room, absorption, order, cutoff)
+    length = int(math.ceil(cutoff / SPEED_OF_SOUND * fs)) + 2 * GUARD  # RIR samples, guards included
 
     spu = fs * sc.interval
     n_samples, n_upd = sc.n_samples, len(sc.t_upd)
     width = int(math.ceil(2.0 * spu)) + 2  # samples with a non-zero weight for one update, with margin
     seg = width + length - 1
-    nfft = _even_fast_len(seg)
+    nfft = even_fast_len(seg)
     spectrum = images.synthesiser(nfft)
     left = int(math.ceil(spu)) + 2  # output samples kept before sample 0 (update 0's left half)
     right = left + width + 2  # and after the last one (the last update's window starts up to spu after it)
     out = np.zeros(left + n_samples + right)
     src_first = -left - length  # the source signal from this sample on, to the last window's end
-    source = amplitude * _emitted(np.arange(src_first, n_samples + right + _GUARD), fs, f0, f1, period,
-                                  sc.ppm * 1e-6, phase, _rir_highpass(pra, fs))
+    source = amplitude * _emitted(np.arange(src_first, n_samples + right + GUARD), fs, f0, f1, period,
+                                  sc.ppm * 1e-6, phase, rir_highpass(pra, fs))
     windows = np.lib.stride_tricks.sliding_window_view(source, seg)
     n_used = 0
     cache: tuple[bytes, np.ndarray] | None = None
@@ -176,8 +176,8 @@ def simulate_ism_recording(room_dim: Any, rt60: Any, source_xyz: Any, trajectory
                 n_used = max(n_used, used)
             spectra[r] = cache[1]
         starts = np.floor((ks - 1) * spu).astype(np.intp) + 1  # first sample after update k - 1
-        # the RIR is delayed by _GUARD samples, so the source window is advanced by as many
-        x = windows[starts - (length - 1) + _GUARD - src_first]
+        # the RIR is delayed by GUARD samples, so the source window is advanced by as many
+        x = windows[starts - (length - 1) + GUARD - src_first]
         y = np.fft.irfft(np.fft.rfft(x, nfft, axis=1) * spectra, nfft, axis=1)
         y = y[:, length - 1:length - 1 + width]  # the linear convolution at samples starts .. starts + width - 1
         n = starts[:, None] + np.arange(width)[None, :]
@@ -228,7 +228,7 @@ def _emitted(samples: np.ndarray, fs: int, f0: float, f1: float, period: float, 
     return x[margin:margin + len(samples)]
 
 
-class _ImageSet:
+class ImageSet:
     """A shoebox's image sources (relative to a centre, m) and their wall attenuations, within reach."""
 
     def __init__(self, images: np.ndarray, attenuation: np.ndarray, centre: np.ndarray, cutoff: float, fs: int):
@@ -236,7 +236,7 @@ class _ImageSet:
 
     @classmethod
     def from_room(cls, pra: Any, dims: np.ndarray, fs: int, src: np.ndarray, mics: np.ndarray, absorption: float,
-                  order: int, cutoff: float) -> _ImageSet:
+                  order: int, cutoff: float) -> ImageSet:
         """pyroomacoustics' image sources of ``src``, keeping those within ``cutoff`` m of some of ``mics``."""
         room = pra.ShoeBox(dims.tolist(), fs=fs, materials=pra.Material(absorption), max_order=order)
         room.set_sound_speed(SPEED_OF_SOUND)
@@ -257,7 +257,7 @@ class _ImageSet:
 
     def synthesiser(self, nfft: int):
         """A function mic (3,) -> (RIR spectrum on the ``rfft`` grid of ``nfft`` points, images used); the
-        RIR is delayed by ``_GUARD`` samples (see :func:`simulate_ism_recording`)."""
+        RIR is delayed by ``GUARD`` samples (see :func:`simulate_ism_recording`)."""
         grid = _OVERSAMPLE * nfft
         k = np.arange(nfft // 2 + 1)
         correction = 1.0 / np.sinc(k / grid) ** 2  # the linear-interpolation kernel's transform
@@ -271,7 +271,7 @@ class _ImageSet:
             dist = np.sqrt(np.einsum("ij,ij->i", rel, rel))
             keep = dist <= self.cutoff
             d = dist[keep]
-            pos = d * scale + _GUARD * _OVERSAMPLE
+            pos = d * scale + GUARD * _OVERSAMPLE
             i0 = np.floor(pos).astype(np.intp)
             frac = pos - i0
             amp = self.attenuation[keep] / d
@@ -282,7 +282,7 @@ class _ImageSet:
         return spectrum
 
 
-def _rir_highpass(pra: Any, fs: int) -> np.ndarray | None:
+def rir_highpass(pra: Any, fs: int) -> np.ndarray | None:
     """The high-pass (second-order sections) pyroomacoustics' ``compute_rir`` applies, or None if off."""
     try:
         enabled = bool(pra.constants.get("rir_hpf_enable"))
@@ -294,7 +294,7 @@ def _rir_highpass(pra: Any, fs: int) -> np.ndarray | None:
     return design_highpass_filter_sos(fs, pra.constants.get("rir_hpf_fc"), **pra.constants.get("rir_hpf_kwargs"))
 
 
-def _even_fast_len(n: int) -> int:
+def even_fast_len(n: int) -> int:
     """The smallest even 5-smooth length >= ``n`` (fast real FFTs)."""
     from scipy.fft import next_fast_len
 
