@@ -153,7 +153,7 @@ class ToaFrontend(RangeFrontend):
                             check_doc=">= 1"),
         "reacquire_after": Param(1.0, "float", "re-acquire after a pause in the segments longer than this, s",
                                  check=positive, check_doc="> 0"),
-        "sigma_floor": Param(0.005, "float", "added in quadrature to the stated sigma, m: model errors (nearby "
+        "sigma_floor": Param(0.006, "float", "added in quadrature to the stated sigma, m: model errors (nearby "
                              "reflections, the loudspeaker's and microphone's responses) that vary slowly "
                              "along the path, as their independent-equivalent",
                              check=positive, check_doc="> 0"),
