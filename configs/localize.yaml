@@ -11,7 +11,9 @@ pipeline:
   hop: 0.1                      # s
   chunk: null                   # s; null: the hop
 frontends:                      # both run on every segment
-  neural: {type: neural}        # distance from reverberation (any room the model has heard)
+  # distance from reverberation: the paper authors' room model, whose sigma covered its errors on measured
+  # RIRs of three other rooms (100 % within 2 sigma; the project's shipped model: 74 %, the same MAE)
+  neural: {type: neural, model: paper-room}
   toa: {type: toa}              # the chirp's arrival time (the source must play the known chirp)
 backends:                       # swap the estimator here: one line per backend; `frontends:` routes it
   ekf: {type: ekf, frontends: [neural]}                              # the paper's EKF on neural ranges
