@@ -6,7 +6,8 @@ A checkpoint is a dict of plain types and tensors, loaded with ``torch.load(weig
      "model_class": "FilterAttentionNet" | "SeldNet", "model_args": {...}, "state_dict": {...},
      "sigma_calibration": {"kind": "affine", "intercept": a, "slope": b, "min": m} | None,
      # optional: "optimizer", "epoch", "history", "versions", "train_config", "metrics", "licence",
-     #           "resume" (a training run's data position), "budget" (what the run has cost)}
+     #           "resume" (a training run's data position), "budget" (what the run has cost),
+    #           "adaptation" (a room fine-tuning: its start model, recordings and figures)}
 
 ``sigma_calibration`` maps a predicted range r (m) to its standard deviation
 ``max(min, intercept + slope * r)`` (m); ``licence`` (optional) is the licence notice of weights
@@ -44,7 +45,7 @@ FORMAT = "mono-ssl-checkpoint"
 VERSION = 1
 MODEL_CLASSES: dict[str, type[nn.Module]] = {"FilterAttentionNet": FilterAttentionNet, "SeldNet": SeldNet}
 OPTIONAL_KEYS = ("optimizer", "epoch", "history", "versions", "train_config", "metrics", "licence", "resume",
-                 "budget")
+                 "budget", "adaptation")
 _REQUIRED_KEYS = ("format", "version", "model_class", "model_args", "state_dict", "sigma_calibration")
 
 
@@ -89,7 +90,8 @@ def save_checkpoint(path: str | Path, model: nn.Module, *, extra: Mapping[str, A
     """Write ``model`` (class, constructor arguments, weights) plus ``extra`` keys atomically to ``path``.
 
     ``extra`` may hold ``sigma_calibration`` and any of the optional keys (``optimizer``, ``epoch``,
-    ``history``, ``versions``, ``train_config``, ``metrics``, ``licence``, ``resume``, ``budget``);
+    ``history``, ``versions``, ``train_config``, ``metrics``, ``licence``, ``resume``, ``budget``,
+    ``adaptation``);
     ``versions`` defaults to :func:`package_versions`. Returns the path written.
     """
     name = type(model).__name__

@@ -20,6 +20,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "simulate": ("mono_ssl.cli.simulate", "write a simulated recording + poses, or data-set samples (WAV + labels)"),
     "train": ("mono_ssl.cli.train", "train a neural range front-end"),
     "evaluate": ("mono_ssl.cli.evaluate", "evaluate a front-end on a simulated test split or on measured RIRs"),
+    "finetune": ("mono_ssl.cli.finetune", "adapt a neural front-end to a room from recordings at known distances"),
     "model-info": ("mono_ssl.cli.model_info", "print a model's parameter count and MACs"),
     "export": ("mono_ssl.cli.export", "export a front-end model to ONNX or TorchScript"),
     "compare-frontends": ("mono_ssl.cli.compare_frontends", "train and compare the neural and SeldNet front-ends"),

@@ -3,7 +3,8 @@
 A set is a folder of WAV files (one impulse response each, any rate: resampled to 16 kHz) and a ``metadata.csv``
 with at least the columns ``file,distance_m,room`` (more are allowed and ignored). :func:`load_rir_set` reads
 it, with a one-line :class:`~mono_ssl.errors.UserError` for every problem (no folder, no metadata, a bad row,
-a missing or unreadable WAV).
+a missing or unreadable WAV). :func:`load_recording_set` reads a folder of recordings of the source heard at
+known distances (columns ``file,distance_m``) the same way.
 
 What a microphone hears of the periodic source through a RIR is its steady state (:func:`play`): the RIR folded
 modulo one period P and circularly convolved with one period of the source
@@ -18,6 +19,7 @@ import math
 from dataclasses import dataclass
 from fractions import Fraction
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -61,28 +63,58 @@ def _to_model_rate(x: np.ndarray, fs: int) -> np.ndarray:
 
 def load_rir_set(folder: str | Path) -> list[MeasuredRir]:
     """Every RIR listed in ``folder/metadata.csv``, in file order, at 16 kHz."""
+    return [MeasuredRir(name, distance, extra["room"], rir)
+            for name, distance, extra, rir in _read_listed_wavs(folder, REQUIRED_COLUMNS, "RIR")]
+
+
+@dataclass(frozen=True)
+class KnownDistanceRecording:
+    """A recording (16 kHz, float64) of the periodic source as heard at a known source-microphone distance (m)."""
+
+    file: str
+    distance: float
+    audio: np.ndarray
+
+
+#: Columns a folder of recordings at known distances must have in its ``metadata.csv``.
+RECORDING_COLUMNS = ("file", "distance_m")
+
+
+def load_recording_set(folder: str | Path) -> list[KnownDistanceRecording]:
+    """Every recording listed in ``folder/metadata.csv`` (columns ``file,distance_m``; more are allowed and
+    ignored), in file order, at 16 kHz, with the same one-line UserErrors as :func:`load_rir_set`."""
+    return [KnownDistanceRecording(name, distance, audio)
+            for name, distance, _, audio in _read_listed_wavs(folder, RECORDING_COLUMNS, "recording")]
+
+
+def _read_listed_wavs(folder: str | Path, columns: tuple[str, ...], noun: str
+                      ) -> list[tuple[str, float, dict[str, str], np.ndarray]]:
+    """(file, distance, the row's other required columns, 16 kHz samples) of every row of ``folder/metadata.csv``
+    with the required ``columns`` (``file``, ``distance_m`` and maybe more, each of them non-empty)."""
     folder = Path(folder)
     if not folder.is_dir():
-        raise UserError(f"RIR folder {folder} not found" if not folder.exists() else f"{folder} is not a folder")
+        raise UserError(f"{noun} folder {folder} not found" if not folder.exists() else f"{folder} is not a folder")
     meta = folder / "metadata.csv"
     if not meta.is_file():
-        raise UserError(f"{folder} has no metadata.csv (with columns {','.join(REQUIRED_COLUMNS)})")
+        raise UserError(f"{folder} has no metadata.csv (with columns {','.join(columns)})")
     with meta.open(newline="") as fh:
         reader = csv.DictReader(fh)
-        missing = [c for c in REQUIRED_COLUMNS if c not in (reader.fieldnames or [])]
+        missing = [c for c in columns if c not in (reader.fieldnames or [])]
         if missing:
-            raise UserError(f"{meta}: missing column(s) {', '.join(missing)} (need {','.join(REQUIRED_COLUMNS)})")
+            raise UserError(f"{meta}: missing column(s) {', '.join(missing)} (need {','.join(columns)})")
         rows = list(reader)
     if not rows:
-        raise UserError(f"{meta} lists no RIRs")
+        raise UserError(f"{meta} lists no {noun}s")
     out = []
     for line, row in enumerate(rows, start=2):  # line 1 is the header
         where = f"{meta} line {line}"
-        name, text, room = (row.get(c) or "" for c in REQUIRED_COLUMNS)
+        name, text = (row.get(c) or "" for c in ("file", "distance_m"))
         if not name.strip():
             raise UserError(f"{where}: empty file name")
-        if not room.strip():
-            raise UserError(f"{where}: empty room")
+        extra = {c: (row.get(c) or "").strip() for c in columns if c not in ("file", "distance_m")}
+        for column, value in extra.items():
+            if not value:
+                raise UserError(f"{where}: empty {column}")
         try:
             distance = float(text)
         except ValueError:
@@ -92,11 +124,17 @@ def load_rir_set(folder: str | Path) -> list[MeasuredRir]:
         path = folder / name.strip()
         if not path.is_file():
             raise UserError(f"{where}: {name.strip()} not found in {folder}")
-        rir, fs = _read_wav(path, where)
-        if not np.all(np.isfinite(rir)):
+        samples, fs = _read_wav(path, where)
+        if not np.all(np.isfinite(samples)):
             raise UserError(f"{where}: {path.name} holds NaN or infinite samples")
-        out.append(MeasuredRir(name.strip(), distance, room.strip(), _to_model_rate(rir, fs)))
+        out.append((name.strip(), distance, extra, _to_model_rate(samples, fs)))
     return out
+
+
+def segment_starts(total: int, n: int, count: int, seed: Any) -> np.ndarray:
+    """``count`` start samples of ``n``-sample windows in a ``total``-sample signal, uniform over the places a
+    whole window fits, from ``numpy.random.default_rng(seed)``."""
+    return np.random.default_rng(seed).integers(0, total - n + 1, size=count)
 
 
 def source_period(wav: str | Path | None = None, period: float = 0.1) -> np.ndarray:
@@ -167,7 +205,7 @@ def predict_rirs(frontend: object, rirs: list[MeasuredRir], *, segments: int = 2
     skipped = 0
     for i, entry in enumerate(tqdm(rirs, desc="RIRs", unit="rir", disable=not progress)):
         audio = play(entry.rir, seconds, snr_db, seed + i, one_period)
-        starts = np.random.default_rng([seed, i]).integers(0, total - n + 1, size=segments)
+        starts = segment_starts(total, n, segments, [seed, i])
         estimates = frontend.estimate_batch([audio[s:s + n] for s in starts], FS)  # type: ignore[attr-defined]
         for est in estimates:
             if est is None:

@@ -15,7 +15,8 @@ The modules, in the order a run meets them:
 * :mod:`.checkpoints` -- ``last.pt`` / ``best.pt``, the data position and the budget of a resumable run;
 * :mod:`.loop` -- :func:`train`;
 * :mod:`.calibration` -- :func:`finalize`: sigma calibration on the validation split, test metrics;
-* :mod:`.shipping` -- package models with their descriptions.
+* :mod:`.shipping` -- package models with their descriptions;
+* :mod:`.finetune` -- room adaptation on recordings at known distances (:func:`finetune`).
 
 Importing this package does not load torch (``apply_omp_wait_policy`` must act before torch loads).
 """
@@ -32,6 +33,7 @@ from .checkpoints import (
 )
 from .data import EpochIndexed, EpochSubsetSampler, SyntheticDistanceDataset, make_dataset, make_loader
 from .distributed import DistContext, init_distributed, resolve_device
+from .finetune import FinetuneResult, FinetuneSettings, finetune, write_finetuned
 from .loop import TrainResult, apply_omp_wait_policy, train
 from .networks import MODEL_CLASS_NAMES, NetworkCost, build_network, model_class, network_cost, predict
 from .schema import TRAIN_PARAMS, load_train_config, parse_train_config
@@ -45,6 +47,8 @@ __all__ = [
     "DistContext",
     "EpochIndexed",
     "EpochSubsetSampler",
+    "FinetuneResult",
+    "FinetuneSettings",
     "NetworkCost",
     "SyntheticDistanceDataset",
     "TrainResult",
@@ -53,6 +57,7 @@ __all__ = [
     "calibrate_and_measure",
     "evaluate_network",
     "finalize",
+    "finetune",
     "init_distributed",
     "load_train_config",
     "machine_description",
@@ -70,5 +75,6 @@ __all__ = [
     "ship_model",
     "strip_for_shipping",
     "train",
+    "write_finetuned",
     "write_json",
 ]

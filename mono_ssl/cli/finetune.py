@@ -1,0 +1,58 @@
+"""``mono-ssl finetune``: adapt a neural front-end to a room from recordings at known distances (the paper's
+fine-tuning on five known positions of its room).
+
+``--recordings DIR`` holds WAV files of the periodic chirp as heard in the target room, one per position, and a
+``metadata.csv`` with the columns ``file,distance_m`` (source-microphone distance, m). The start network
+(``--checkpoint``, or ``--model``, default the shipped one) is fine-tuned and its sigma recalibrated as
+:mod:`mono_ssl.training.finetune` describes; the result is written to ``--out`` in the project's checkpoint format
+(``{"type": "neural", "checkpoint": OUT}``), with an ``adaptation`` entry. Every problem of the input (no folder,
+no metadata, a bad row, a missing WAV, fewer than 2 distinct distances) is one line naming it.
+"""
+
+from __future__ import annotations
+
+import argparse
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--recordings", required=True, metavar="DIR",
+                        help="folder of WAV recordings with metadata.csv (file,distance_m)")
+    parser.add_argument("--checkpoint", default=None, help="start checkpoint (a mono-ssl checkpoint or the paper "
+                                                           "authors' release)")
+    parser.add_argument("--model", default=None, help="a model shipped in frontends/models/ instead of --checkpoint: "
+                                                      "shipped (the default) or paper-room")
+    parser.add_argument("--out", required=True, metavar="OUT.pt", help="the adapted checkpoint to write")
+    parser.add_argument("--steps", type=int, default=200, help="fine-tuning steps (default 200)")
+    parser.add_argument("--lr", type=float, default=1e-4, help="Adam learning rate (default 1e-4)")
+    parser.add_argument("--layers", default="all", choices=("all", "head"),
+                        help="train every layer (default) or only the output convolution, GRU and regressor")
+    parser.add_argument("--sigma", default="cv", choices=("cv", "heldout"),
+                        help="sigma calibration residuals: leave-one-position-out (default; one more fine-tuning "
+                             "per position) or the adapted network's own on held-out windows")
+    parser.add_argument("--seed", type=int, default=0, help="seed of the window draws (default 0)")
+    parser.add_argument("--quiet", action="store_true", help="no progress bar")
+
+
+def run(args: argparse.Namespace) -> int:
+    from frontends.models import NAMED_MODELS
+    from mono_ssl.datasets.real_rirs import load_recording_set
+    from mono_ssl.errors import UserError
+    from mono_ssl.training.finetune import FinetuneSettings, finetune, write_finetuned
+
+    if args.checkpoint is not None and args.model is not None:
+        raise UserError("give --checkpoint or --model, not both")
+    if args.model is not None and args.model not in NAMED_MODELS:
+        raise UserError(f"--model must be one of {', '.join(NAMED_MODELS)}; got {args.model!r}")
+    start = args.checkpoint if args.checkpoint is not None else (args.model or "shipped")
+    recordings = load_recording_set(args.recordings)
+    settings = FinetuneSettings(steps=args.steps, lr=args.lr, layers=args.layers, seed=args.seed,
+                                sigma=args.sigma)
+    result = finetune(start, recordings, settings, progress=not args.quiet)
+    path = write_finetuned(result, args.out)
+    before, after = result.adaptation["heldout_before"], result.adaptation["heldout_after"]
+    cal = result.sigma_calibration
+    print(f"fine-tuned {start} on {len(recordings)} recordings at {result.adaptation['positions']} distances: "
+          f"held-out MAE {before['heldout_mae']:.3f} m -> {after['heldout_mae']:.3f} m (best step "
+          f"{after['step']}); sigma = max({cal['min']:.3f}, {cal['intercept']:.4f} + {cal['slope']:.4f} d) m")
+    print(f"wrote {path}")
+    return 0
