@@ -167,3 +167,64 @@ def test_bad_input_is_one_line_naming_the_problem(tmp_path, capsys, recordings, 
     err = capsys.readouterr().err
     assert err == f"mono-ssl finetune: error: {message.format(dir=folder)}\n"
     assert not (tmp_path / "o.pt").exists()
+
+
+@pytest.fixture(scope="module")
+def moving(tmp_path_factory):
+    """The tiny demo scene (half a lap at 0.4 m/s, 7.9 s) as a WAV and its poses, and its plan."""
+    import soundfile as sf
+
+    from mono_ssl import scene
+    from mono_ssl.config import load_config
+    from mono_ssl.io import write_poses_csv
+    from mono_ssl.paths import configs_dir
+
+    folder = tmp_path_factory.mktemp("moving")
+    plan = scene.parse_demo(load_config(configs_dir() / "demo_tiny.yaml"), "demo_tiny")
+    rec = scene.simulate_plan(plan)
+    sf.write(str(folder / "lap.wav"), rec.audio, rec.fs, subtype="FLOAT")
+    write_poses_csv(folder / "poses.csv", rec.trajectory.times - rec.trajectory.times[0], rec.trajectory.poses)
+    return folder, plan, rec
+
+
+def test_a_recording_along_a_path_gives_pieces_labelled_by_the_distance_at_their_centre(moving):
+    from mono_ssl.datasets.real_rirs import recordings_along_a_path
+    from mono_ssl.geometry import interpolate_poses
+
+    _, plan, rec = moving
+    times = rec.trajectory.times - rec.trajectory.times[0]
+    source = plan["source"]["position"]
+    pieces = recordings_along_a_path(rec.audio, rec.fs, times, rec.trajectory.poses, source, positions=4,
+                                     seconds=1.0, name="lap.wav")
+    centres = np.linspace(0.5, times[-1] - 0.5, 4)
+    assert [p.file for p in pieces] == [f"lap.wav@{c:.1f}s" for c in centres]
+    for p, c in zip(pieces, centres):
+        x, y, _ = interpolate_poses(times, rec.trajectory.poses, c)
+        assert p.distance == pytest.approx(np.hypot(x - source[0], y - source[1]), abs=1e-9)
+        np.testing.assert_array_equal(p.audio, rec.audio[int(round(c * 16000)) - 8000:int(round(c * 16000)) + 8000])
+    with pytest.raises(UserError, match=r"overlap by less than one 9 s piece"):
+        recordings_along_a_path(rec.audio, rec.fs, times, rec.trajectory.poses, source, seconds=9.0)
+
+
+def test_the_command_adapts_on_a_recording_along_a_path(tmp_path, capsys, moving):
+    folder, plan, _ = moving
+    out = tmp_path / "room.pt"
+    x, y = plan["source"]["position"]
+    assert main(["finetune", "--audio", str(folder / "lap.wav"), "--poses", str(folder / "poses.csv"), "--source",
+                 str(x), str(y), "--positions", "3", "--seconds", "1.5", "--model", "shipped", "--out", str(out),
+                 "--steps", "2", "--sigma", "heldout", "--quiet"]) == 0
+    assert capsys.readouterr().out.startswith("fine-tuned shipped on 3 recordings at 3 distances: held-out MAE ")
+    assert [r["file"] for r in load_checkpoint(out)["adaptation"]["recordings"]][0].startswith("lap.wav@")
+
+
+@pytest.mark.parametrize(("args", "message"), [
+    (["--recordings", "r", "--audio", "a.wav"], "give --recordings or --audio/--poses/--source, not both (--audio "
+                                                "given)"),
+    (["--audio", "a.wav", "--poses", "p.csv"], "give --recordings DIR, or --audio REC.wav --poses POSES.csv "
+                                               "--source X Y"),
+    (["--audio", "a.wav", "--poses", "p.csv", "--source", "1", "2", "--positions", "1"],
+     "--positions must be >= 2 and --seconds > 0; got 1 and 3.0"),
+])
+def test_the_path_input_checks_its_arguments(tmp_path, capsys, args, message):
+    assert main(["finetune", *args, "--out", str(tmp_path / "o.pt"), "--quiet"]) == 1
+    assert capsys.readouterr().err == f"mono-ssl finetune: error: {message}\n"

@@ -7,6 +7,10 @@ fine-tuning on five known positions of its room).
 :mod:`mono_ssl.training.finetune` describes; the result is written to ``--out`` in the project's checkpoint format
 (``{"type": "neural", "checkpoint": OUT}``), with an ``adaptation`` entry. Every problem of the input (no folder,
 no metadata, a bad row, a missing WAV, fewer than 2 distinct distances) is one line naming it.
+
+Or ``--audio REC.wav --poses POSES.csv --source X Y``: one recording of the robot moving in the room, its poses
+(as ``mono-ssl localize`` reads them, the first sample at ``--start-time`` on their clock) and the known source;
+``--positions`` pieces of ``--seconds`` evenly spaced along the path are the known-distance recordings.
 """
 
 from __future__ import annotations
@@ -15,8 +19,16 @@ import argparse
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--recordings", required=True, metavar="DIR",
+    parser.add_argument("--recordings", default=None, metavar="DIR",
                         help="folder of WAV recordings with metadata.csv (file,distance_m)")
+    path = parser.add_argument_group("or one recording along a path, with its poses and the known source")
+    path.add_argument("--audio", default=None, metavar="REC.wav", help="the recording (channel 0)")
+    path.add_argument("--poses", default=None, metavar="POSES.csv", help="robot poses: CSV time,x,y,theta or TUM")
+    path.add_argument("--source", nargs=2, type=float, default=None, metavar=("X", "Y"),
+                      help="the source's position in the poses' frame, m")
+    path.add_argument("--start-time", type=float, default=0.0, help="time of the first sample on the poses' clock, s")
+    path.add_argument("--positions", type=int, default=5, help="pieces of the path to adapt on (default 5)")
+    path.add_argument("--seconds", type=float, default=3.0, help="length of each piece, s (default 3)")
     parser.add_argument("--checkpoint", default=None, help="start checkpoint (a mono-ssl checkpoint or the paper "
                                                            "authors' release)")
     parser.add_argument("--model", default=None, help="a model shipped in frontends/models/ instead of --checkpoint: "
@@ -35,7 +47,6 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 def run(args: argparse.Namespace) -> int:
     from frontends.models import NAMED_MODELS
-    from mono_ssl.datasets.real_rirs import load_recording_set
     from mono_ssl.errors import UserError
     from mono_ssl.training.finetune import FinetuneSettings, finetune, write_finetuned
 
@@ -44,7 +55,7 @@ def run(args: argparse.Namespace) -> int:
     if args.model is not None and args.model not in NAMED_MODELS:
         raise UserError(f"--model must be one of {', '.join(NAMED_MODELS)}; got {args.model!r}")
     start = args.checkpoint if args.checkpoint is not None else (args.model or "shipped")
-    recordings = load_recording_set(args.recordings)
+    recordings = _recordings(args)
     settings = FinetuneSettings(steps=args.steps, lr=args.lr, layers=args.layers, seed=args.seed,
                                 sigma=args.sigma)
     result = finetune(start, recordings, settings, progress=not args.quiet)
@@ -56,3 +67,29 @@ def run(args: argparse.Namespace) -> int:
           f"{after['step']}); sigma = max({cal['min']:.3f}, {cal['intercept']:.4f} + {cal['slope']:.4f} d) m")
     print(f"wrote {path}")
     return 0
+
+
+def _recordings(args: argparse.Namespace) -> list:
+    """The known-distance recordings: the ``--recordings`` folder, or pieces of ``--audio`` along ``--poses``."""
+    from mono_ssl.datasets.real_rirs import load_recording_set, recordings_along_a_path
+    from mono_ssl.errors import UserError
+
+    along = [flag for flag, value in (("--audio", args.audio), ("--poses", args.poses), ("--source", args.source))
+             if value is not None]
+    if args.recordings is not None:
+        if along:
+            raise UserError(f"give --recordings or --audio/--poses/--source, not both ({', '.join(along)} given)")
+        return load_recording_set(args.recordings)
+    if len(along) != 3:
+        raise UserError("give --recordings DIR, or --audio REC.wav --poses POSES.csv --source X Y")
+    if args.positions < 2 or not args.seconds > 0:
+        raise UserError(f"--positions must be >= 2 and --seconds > 0; got {args.positions} and {args.seconds}")
+    from pathlib import Path
+
+    from mono_ssl.io import read_poses, read_wav
+
+    audio, fs = read_wav(args.audio)
+    trajectory = read_poses(args.poses)
+    return recordings_along_a_path(audio, fs, trajectory.times, trajectory.poses, tuple(args.source),
+                                   positions=args.positions, seconds=args.seconds, start_time=args.start_time,
+                                   name=Path(args.audio).name)

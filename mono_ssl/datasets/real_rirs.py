@@ -87,6 +87,37 @@ def load_recording_set(folder: str | Path) -> list[KnownDistanceRecording]:
             for name, distance, _, audio in _read_listed_wavs(folder, RECORDING_COLUMNS, "recording")]
 
 
+def recordings_along_a_path(audio: np.ndarray, fs: int, times: np.ndarray, poses: np.ndarray,
+                            source: tuple[float, float], positions: int = 5, seconds: float = 3.0,
+                            start_time: float = 0.0, sensor_offset: tuple[float, float] = (0.0, 0.0),
+                            name: str = "recording") -> list[KnownDistanceRecording]:
+    """``positions`` recordings at known distances cut from one recording of a moving robot: pieces of
+    ``seconds`` centred at evenly spaced times of the span both the audio (sample ``n`` at ``start_time + n /
+    fs``) and the poses cover, each labelled with the horizontal sensor-source distance at its centre (the
+    sensor at ``sensor_offset`` in the robot frame, the source at ``source``, m). Resampled to 16 kHz. Over a
+    piece the distance changes by at most the path length driven in it, which the label leaves as its error.
+    UserError when the audio and poses overlap by less than one piece."""
+    from ..geometry import interpolate_poses, sensor_positions
+
+    times = np.asarray(times, dtype=float)
+    begin = max(float(times[0]), start_time) + seconds / 2
+    end = min(float(times[-1]), start_time + len(audio) / fs) - seconds / 2
+    if not (positions >= 1 and seconds > 0) or end < begin:
+        raise UserError(f"the audio ({start_time:.3f}..{start_time + len(audio) / fs:.3f} s) and the poses "
+                        f"({times[0]:.3f}..{times[-1]:.3f} s) overlap by less than one {seconds:g} s piece")
+    centres = np.linspace(begin, end, positions) if positions > 1 else np.array([(begin + end) / 2])
+    sensors = sensor_positions(np.atleast_2d(interpolate_poses(times, np.asarray(poses, dtype=float), centres)),
+                               sensor_offset)
+    half = int(round(seconds * fs / 2))
+    out = []
+    for centre, sensor in zip(centres, sensors):
+        mid = int(round((centre - start_time) * fs))
+        piece = np.asarray(audio[mid - half:mid + half], dtype=np.float64)
+        distance = float(np.hypot(*(np.asarray(sensor) - np.asarray(source, dtype=float))))
+        out.append(KnownDistanceRecording(f"{name}@{centre:.1f}s", distance, _to_model_rate(piece, fs)))
+    return out
+
+
 def _read_listed_wavs(folder: str | Path, columns: tuple[str, ...], noun: str
                       ) -> list[tuple[str, float, dict[str, str], np.ndarray]]:
     """(file, distance, the row's other required columns, 16 kHz samples) of every row of ``folder/metadata.csv``
