@@ -5,7 +5,7 @@ Per model, RIR mode and location: the front-end's range MAE over the lap and eac
 per model the mean final error per backend. The recordings are the demo's (its SNR and loudspeaker clock),
 seeded per location. Usage::
 
-    python benchmarks/demo_locations.py [--models shipped paper-room] [--modes faithful calibrated]
+    python benchmarks/demo_locations.py [--models shipped paper-room CKPT.pt] [--modes faithful calibrated]
                                         [--locations A B C D] [--workers 2]
 """
 
@@ -49,7 +49,9 @@ def run_one(job: tuple[str, str, str]) -> dict[str, Any]:
     room = dict(plan["room"], calibrate_t60=mode == "calibrated")
     recording = scene.simulate(room, plan["frame_origin"], source, plan["microphone"], plan["audio"],
                                plan["trajectory"], plan["seed"] + ord(location))
-    frontend = scene.build_frontends({neural: dict(plan["frontends"][neural], model=model)})
+    neural_cfg = {k: v for k, v in plan["frontends"][neural].items() if k not in ("model", "checkpoint")}
+    key = "checkpoint" if model.endswith(".pt") else "model"  # a checkpoint file, or a shipped model's name
+    frontend = scene.build_frontends({neural: dict(neural_cfg, **{key: model})})
     t0 = float(recording.trajectory.times[0])
     result = localize_recording(frontend, scene.build_backends(backends), recording.audio, recording.fs,
                                 recording.trajectory.times, recording.trajectory.poses,
@@ -65,7 +67,8 @@ def run_one(job: tuple[str, str, str]) -> dict[str, Any]:
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    parser.add_argument("--models", nargs="+", default=["shipped", "paper-room"])
+    parser.add_argument("--models", nargs="+", default=["shipped", "paper-room"],
+                        help="shipped model names, or checkpoint files (.pt)")
     parser.add_argument("--modes", nargs="+", default=list(MODES), choices=MODES)
     parser.add_argument("--locations", nargs="+", default=list(LOCATIONS), choices=list(LOCATIONS))
     parser.add_argument("--workers", type=int, default=min(2, os.cpu_count() or 1))
