@@ -10,6 +10,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 import soundfile as sf
+from synthetic import synthetic_rir  # noqa: E402
 
 from mono_ssl.cli import main
 from mono_ssl.datasets.real_rirs import FS, load_rir_set, play, source_period
@@ -17,17 +18,6 @@ from mono_ssl.errors import UserError
 from mono_ssl.evaluation import grouped_errors
 
 REAL_RIRS = Path(os.environ.get("MONO_SSL_RIRS_DIR", Path(__file__).resolve().parents[2] / "shared/data/real_rirs"))
-
-
-def _rir(distance: float, seed: int, n: int = 4000) -> np.ndarray:
-    """A direct path at d / c with amplitude 1 / d and an exponentially decaying diffuse tail."""
-    rng = np.random.default_rng(seed)
-    h = np.zeros(n)
-    delay = int(round(distance / 343.0 * FS))
-    h[delay] = 1.0 / distance
-    tail = np.arange(delay + 10, n)
-    h[tail] += 0.05 * rng.standard_normal(tail.size) * np.exp(-(tail - delay) / 800)
-    return h
 
 
 def _write_set(folder: Path, rows: list[tuple[str, str, str]], wavs: dict[str, np.ndarray] | None = None) -> Path:
@@ -42,11 +32,11 @@ def _write_set(folder: Path, rows: list[tuple[str, str, str]], wavs: dict[str, n
 @pytest.fixture
 def small_set(tmp_path) -> Path:
     rows = [("a1.wav", "1.0", "office"), ("a2.wav", "2.0", "office"), ("b1.wav", "3.0", "hall")]
-    return _write_set(tmp_path / "rirs", rows, {f: _rir(float(d), i) for i, (f, d, _) in enumerate(rows)})
+    return _write_set(tmp_path / "rirs", rows, {f: synthetic_rir(float(d), i) for i, (f, d, _) in enumerate(rows)})
 
 
 def test_a_set_is_read_in_file_order_at_16_khz(small_set):
-    h48 = _rir(1.5, 9, 12000)
+    h48 = synthetic_rir(1.5, 9, 12000)
     sf.write(small_set / "c.wav", h48.astype(np.float32), 48000, subtype="FLOAT")
     with (small_set / "metadata.csv").open("a") as fh:
         fh.write("c.wav,1.5,hall,0.3\n")
@@ -54,7 +44,7 @@ def test_a_set_is_read_in_file_order_at_16_khz(small_set):
     assert [(r.file, r.distance, r.room) for r in rirs] == [("a1.wav", 1.0, "office"), ("a2.wav", 2.0, "office"),
                                                             ("b1.wav", 3.0, "hall"), ("c.wav", 1.5, "hall")]
     assert len(rirs[3].rir) == 4000  # 12,000 samples at 48 kHz resampled to 16 kHz
-    np.testing.assert_allclose(rirs[0].rir, _rir(1.0, 0), atol=1e-7)  # float32 on disk
+    np.testing.assert_allclose(rirs[0].rir, synthetic_rir(1.0, 0), atol=1e-7)  # float32 on disk
 
 
 @pytest.mark.parametrize(
@@ -77,7 +67,7 @@ def test_a_set_is_read_in_file_order_at_16_khz(small_set):
 def test_bad_input_is_one_line_naming_the_problem(tmp_path, capsys, rows, wavs, message):
     folder = tmp_path / "rirs"
     if isinstance(rows, list):
-        _write_set(folder, rows, {name: _rir(1.0, 0) for name in wavs})
+        _write_set(folder, rows, {name: synthetic_rir(1.0, 0) for name in wavs})
     elif rows == "no metadata":
         folder.mkdir()
     elif rows is not None:
@@ -99,7 +89,7 @@ def test_an_unreadable_wav_is_named(tmp_path):
 
 
 def test_the_played_chirp_is_the_steady_state_of_the_linear_convolution():
-    h = _rir(2.0, 1, 5000)  # longer than three periods: the folding matters
+    h = synthetic_rir(2.0, 1, 5000)  # longer than three periods: the folding matters
     one = source_period()
     clean = play(h, 0.6, None, seed=0)
     linear = np.convolve(np.tile(one, 20), h)[8 * 1600: 8 * 1600 + len(clean)]  # 5000 samples in: steady

@@ -9,6 +9,7 @@ import numpy as np
 import pytest
 import soundfile as sf
 import torch
+from synthetic import synthetic_rir  # noqa: E402
 
 from frontends.checkpoint import load_checkpoint
 from mono_ssl.cli import main
@@ -22,20 +23,10 @@ DISTANCES = (1.0, 2.5, 4.0)
 FAST = FinetuneSettings(steps=30, lr=1e-3, batch_size=6, eval_every=10, eval_windows=4, sigma="heldout")
 
 
-def _rir(distance: float, seed: int, n: int = 4000) -> np.ndarray:
-    """A direct path at d / c with amplitude 1 / d and an exponentially decaying diffuse tail."""
-    rng = np.random.default_rng(seed)
-    h = np.zeros(n)
-    delay = int(round(distance / 343.0 * FS))
-    h[delay] = 1.0 / distance
-    tail = np.arange(delay + 10, n)
-    h[tail] += 0.05 * rng.standard_normal(tail.size) * np.exp(-(tail - delay) / 800)
-    return h
-
-
 @pytest.fixture(scope="module")
 def recordings() -> list[KnownDistanceRecording]:
-    return [KnownDistanceRecording(f"p{i}.wav", d, play(_rir(d, i), 1.0, 30.0, i)) for i, d in enumerate(DISTANCES)]
+    return [KnownDistanceRecording(f"p{i}.wav", d, play(synthetic_rir(d, i), 1.0, 30.0, i))
+            for i, d in enumerate(DISTANCES)]
 
 
 @pytest.fixture(scope="module")
