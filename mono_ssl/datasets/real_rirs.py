@@ -102,7 +102,9 @@ def recordings_along_a_path(audio: np.ndarray, fs: int, times: np.ndarray, poses
     times = np.asarray(times, dtype=float)
     begin = max(float(times[0]), start_time) + seconds / 2
     end = min(float(times[-1]), start_time + len(audio) / fs) - seconds / 2
-    if not (positions >= 1 and seconds > 0) or end < begin:
+    if positions < 1 or not seconds > 0:
+        raise UserError(f"need one or more positions and pieces longer than 0 s; got {positions} and {seconds!r} s")
+    if end < begin:
         raise UserError(f"the audio ({start_time:.3f}..{start_time + len(audio) / fs:.3f} s) and the poses "
                         f"({times[0]:.3f}..{times[-1]:.3f} s) overlap by less than one {seconds:g} s piece")
     centres = np.linspace(begin, end, positions) if positions > 1 else np.array([(begin + end) / 2])

@@ -2,10 +2,10 @@
 clipping, the learning rate cut on a validation plateau, ``last.pt`` every epoch (and every
 ``checkpoint_minutes`` within one) and ``best.pt`` at every new best validation MAE.
 
-A run stops at the config's ``epochs``, before an epoch that would overrun ``max_minutes`` (all sessions
-together), after ``steps`` optimiser steps in all, or after ``minutes`` of this session; wherever it
-stops, ``last.pt`` holds the data position, and ``resume`` goes on from it exactly: the same batches, in
-the same order, through the same optimiser state, as an unbroken run.
+A run stops at the config's ``epochs``, before an epoch that would overrun ``max_minutes`` (counted over
+every call that trained it), after ``steps`` optimiser steps in all, or after ``minutes`` of the current
+call; wherever it stops, ``last.pt`` holds the data position, and ``resume`` goes on from it exactly: the
+same batches, in the same order, through the same optimiser state, as an unbroken run.
 """
 
 from __future__ import annotations
