@@ -186,6 +186,9 @@ class ISAM2Backend(FactorGraphBackend):
         pseudo = [spec for spec in specs if type(spec) is PseudorangeSpec]
         graph, removed, tails = (self._with_tails(factors, specs, pseudo) if pseudo and self.robust == "none"
                                  else (factors, [], {}))
+        # the graph's first factors, in order; robust pseudo-ranges stay singles (their specs re-fold them)
+        kept = specs if not tails else [spec for spec in specs if type(spec) is not PseudorangeSpec]
+        graph, kept, blocked = self._blocked(graph, kept, len(tails))
         if landmark_keys:
             values = self._damped_start(graph, values, removed)
         # A failed iSAM2 update leaves that object half-eliminated (values without their cliques), so a copy
@@ -205,8 +208,6 @@ class ISAM2Backend(FactorGraphBackend):
         for index in removed:
             del self._factors[index]
         indices = result.getNewFactorsIndices()
-        # the graph's first factors, in order; robust pseudo-ranges stay singles (their specs re-fold them)
-        kept = specs if not tails else [spec for spec in specs if type(spec) is not PseudorangeSpec]
         for i, spec in enumerate(kept):
             index = indices[i]
             self._factors[index] = graph.at(i)
@@ -221,6 +222,9 @@ class ISAM2Backend(FactorGraphBackend):
         for i, (key, tail) in enumerate(tails.items(), start=len(kept)):
             self._factors[indices[i]] = graph.at(i)
             self._tails[key] = (indices[i], tail)
+        for i in range(len(kept) + len(tails), graph.size()):  # the new ranges' blocks
+            self._factors[indices[i]] = graph.at(i)
+        self._unfolded_ranges.extend(blocked)
         self._unfolded_pseudoranges.extend(pseudo)
         self._theta.insert(values)
         self._active += factors.size()
@@ -228,6 +232,29 @@ class ISAM2Backend(FactorGraphBackend):
             self._merge_singles()
         if self.poses_mode == "known" and self.summarize_every > 0:
             self._fold_or_refold()
+
+    def _blocked(self, graph: gtsam.NonlinearFactorGraph, kept: list[RangeSpec | PseudorangeSpec | None],
+                 tails: int) -> tuple[gtsam.NonlinearFactorGraph, list[RangeSpec | PseudorangeSpec | None],
+                                      list[RangeSpec]]:
+        """``graph`` (its first ``len(kept)`` factors those of ``kept``, then ``tails`` tail blocks) with its
+        calibrated range singles replaced by one block per landmark, appended last, when there are
+        ``BLOCK_SIZE`` or more of them (a landmark entering with its buffered ranges): one Python factor to
+        linearise instead of hundreds, in the entry's damped start and in iSAM2 alike. Returns the graph,
+        its leading factors' specs and the blocked ranges' specs; ``graph`` as it is when nothing is blocked."""
+        singles = [spec for spec in kept if type(spec) is RangeSpec]
+        if self.calibration == "none" or self.robust != "none" or len(singles) < BLOCK_SIZE:
+            return graph, kept, []
+        out = gtsam.NonlinearFactorGraph()
+        lead = []
+        for i, spec in enumerate(kept):
+            if type(spec) is not RangeSpec:
+                out.add(graph.at(i))
+                lead.append(spec)
+        for i in range(len(kept), len(kept) + tails):
+            out.add(graph.at(i))
+        for group in _by_landmark(singles).values():
+            out.add(range_block(self._calibration_key, self.calibration, group))
+        return out, lead, singles
 
     def _damped_start(self, graph: gtsam.NonlinearFactorGraph, values: gtsam.Values,
                       removed: list[int]) -> gtsam.Values:

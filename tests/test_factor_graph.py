@@ -17,6 +17,7 @@ from gtsam.symbol_shorthand import A, C, L, X
 import backends.batch as batch_module
 from backends.batch import solve_ranges
 from backends.factors import (
+    BLOCK_SIZE,
     RangeSpec,
     calibrated_pose_range_factor,
     calibrated_range_factor,
@@ -377,15 +378,25 @@ def _biased_arc_ranges(seed, n=400):
 
 
 @pytest.mark.parametrize("seed", [0, 1, 2])
-def test_isam2_with_scale_calibration_follows_batch_from_a_far_multilateration_start(seed):
+def test_isam2_with_scale_calibration_follows_batch_from_a_far_multilateration_start(seed, monkeypatch):
     # Gauss-Newton from the multilateration guess overshoots further at every step here (scale and range
     # nearly confounded); isam2 must start where LM, batch's solver, converges from the same guess.
     measurements = _biased_arc_ranges(seed)
     isam = build_backend({"type": "isam2", "calibration": "scale", "consistency": None})
     batch = build_backend({"type": "batch", "calibration": "scale"})
+    entry_graphs = []
+    lm = gtsam.LevenbergMarquardtOptimizer
+
+    def counting_lm(graph, *args):
+        entry_graphs.append(graph.nrFactors())
+        return lm(graph, *args)
+
     entered = None
     for i, m in enumerate(measurements):
-        a, b = isam.update(m), batch.update(m)
+        with monkeypatch.context() as patch:
+            patch.setattr(gtsam, "LevenbergMarquardtOptimizer", counting_lm)
+            a = isam.update(m)
+        b = batch.update(m)
         if a.info["initialised"]:
             entered = i
             break
@@ -394,6 +405,8 @@ def test_isam2_with_scale_calibration_follows_batch_from_a_far_multilateration_s
     guess = multilaterate(np.array([m.sensor_xy for m in waiting]), np.array([m.range for m in waiting]))
     assert guess.ok and np.hypot(*(guess.position - b.position)) > 2.0  # the failure mode: a far start
     assert np.hypot(*(a.position - b.position)) < 1e-2  # its marginal sigma is about 1 m
+    # the buffered ranges entered as one block factor, in the damped start too, not one Python factor each
+    assert entered + 1 >= BLOCK_SIZE and entry_graphs == [2]  # the block and the calibration's prior
     for m in measurements[entered + 1:]:
         isam.update(m)
         batch.add(m)
