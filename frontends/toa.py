@@ -30,9 +30,18 @@ period boundary by the multiple of ``N`` nearest the prediction, so the tracked 
 across re-acquisitions too; a fresh front-end (or one after
 :meth:`reset`) reports its first segment's ``λ`` itself.
 
-**Coherent averaging**: the correlation is averaged over the segments that together cover the last
-``periods`` chirp periods (with 0.2 s segments of a 0.1 s chirp, ``periods: 4`` averages three
-segments), each older one first shifted by ``v Δt`` (``Δt`` its age) so that a moving robot does not
+**Blocks cut at the sweep's start**: while tracking, each segment contributes the one whole period that
+starts where the prediction puts the received sweep's start, not the periods from the segment's first
+sample. A moving microphone's arrival drifts within a period (by ``v P`` samples), so a block cut
+elsewhere is not periodic: its circular correlation joins the end of one sweep to the start of the next
+at a delay that has moved, and the arrival it gives errs by up to ``v P / 2`` (2 mm of range at 0.04 m/s),
+by an amount that depends on where in the block the sweep restarts, that is, on the source's phase. A
+block from the sweep's start to its end is the time-scaled sweep whose arrival the coupling below
+describes exactly, at every phase. Acquisition, which has no prediction, uses the segment's periods.
+
+**Coherent averaging**: the correlation is averaged over the last ``periods`` chirp periods (while
+tracking, one block from each of the last ``periods`` segments; at acquisition the segments' own
+periods), each older one first shifted by ``v Δt`` (``Δt`` its age) so that a moving robot does not
 smear the peak; a pause or a rejected segment restarts the average.
 
 **Sub-sample refinement**: the envelope is evaluated straight from the spectrum
@@ -79,8 +88,10 @@ from mono_ssl.types import PSEUDORANGE, RangeEstimate, SegmentContext
 from .audio import MODEL_FS, SegmentChecks, prepare_segment
 from .base import RangeFrontend
 
-#: Gain of the arrival-rate tracker: each new rate measurement moves the rate this fraction of the way.
-RATE_GAIN = 0.3
+#: Gain of the arrival-rate tracker: each new rate measurement moves the rate this fraction of the way. The
+#: rate aligns the averaged blocks and enters the coupling correction, so its noise feeds back into the
+#: arrival; at 0.15 that loop stays quiet at -6 dB with 8 periods averaged (a gain of 0.3 doubles the error there).
+RATE_GAIN = 0.15
 
 #: Acquisition: beyond ``search_ms`` (out to ``far_search_ms``) an earlier arrival must be within this
 #: amplitude ratio of the main peak (6 dB).
@@ -256,8 +267,14 @@ class ToaFrontend(RangeFrontend):
             self._locked = False
             self._history.clear()
         self._last_segment = t_centre
-        spectrum = self._correlation(segment, t_centre - 0.5 * len(segment) / MODEL_FS)
-        averaged = self._average(t_centre, spectrum, len(segment) / MODEL_FS)
+        t_first = t_centre - 0.5 * len(segment) / MODEL_FS
+        aligned = self._aligned_block(segment, t_first) if self._locked else None
+        if aligned is not None:  # one period, cut where the predicted sweep starts
+            spectrum = aligned
+            averaged = self._average(t_centre, spectrum, self.period)
+        else:
+            spectrum = self._correlation(segment, t_first)
+            averaged = self._average(t_centre, spectrum, len(segment) / MODEL_FS)
         found = self._track(averaged, t_centre) if self._locked else None
         if found is None:
             if self._locked:
@@ -343,6 +360,25 @@ class ToaFrontend(RangeFrontend):
         ramp = self._template * self._ramp((t_first * MODEL_FS) % n + self._rate * ages[-1])
         self._periods_seen = (spectra, ramp)
         return spectra.sum(axis=0) * ramp
+
+    def _aligned_block(self, segment: np.ndarray, t_first: float) -> np.ndarray | None:
+        """The correlation spectrum (lag 0 at a period start of the microphone clock, referred to the
+        segment's centre by the tracked rate) of the one period of the segment that starts where the
+        tracked arrival predicts the sweep to start; None when the segment holds no such whole period.
+
+        A moving microphone's arrival drifts within a period block, so a block cut elsewhere is not
+        periodic and its circular correlation errs by up to ``v P / 2`` of range, depending on where in
+        the block the sweep restarts; cut at the sweep's start, the block is the time-scaled sweep whose
+        arrival the range-Doppler coupling (module docstring) describes exactly."""
+        n = self.n
+        t_centre = t_first + 0.5 * len(segment) / MODEL_FS
+        predicted = self._lag + self._rate * (t_centre - self._time)
+        start = int(round((predicted - t_first * MODEL_FS) % n)) % n
+        if start + n > len(segment):
+            return None
+        spectrum = np.fft.rfft(segment[start:start + n].astype(np.float64))
+        age = t_centre - (t_first + (start + 0.5 * n) / MODEL_FS)
+        return spectrum * self._template * self._ramp((t_first * MODEL_FS + start) % n + self._rate * age)
 
     def _average(self, t_centre: float, spectrum: np.ndarray, window: float) -> np.ndarray:
         """The motion-compensated mean of the correlation spectra of the segments (``window`` s long) that

@@ -78,6 +78,23 @@ def test_the_source_phase_is_an_offset_and_the_lag_unwraps_across_the_period_bou
     assert rho[-1] > C * 0.1  # went past one period without wrapping back
 
 
+@pytest.mark.parametrize("speed", [0.04, 0.3])
+def test_a_moving_microphone_is_ranged_at_the_segment_centre_whatever_the_source_phase(speed):
+    # Receding at `speed` m/s: the arrival drifts within every period, and a period block cut anywhere but
+    # at the sweep's start errs by up to speed * P / 2 (2 mm at 0.04 m/s, 15 mm at 0.3 m/s), by where the
+    # sweep restarts in it: that is, by the source's phase. Cut at the sweep's start and corrected for the
+    # range-Doppler coupling, the pseudo-range is the distance at the segment's centre for every phase.
+    means = []
+    for phase in np.arange(8) * 0.0125:
+        times, rho, _, _ = run(received(4.0, lambda t: 0.006 + speed * t / C, phase=phase))
+        truth = C * (0.006 - phase) + speed * times
+        error = rho - truth
+        error -= C * 0.1 * np.round(error / (C * 0.1))  # the lag is reported modulo the period at the start
+        means.append(float(np.mean(error[20:])))
+        assert np.ptp(error[20:]) < 5e-4  # after the rate has settled
+    assert np.ptp(means) < 3e-4 and np.max(np.abs(means)) < 5e-4
+
+
 @pytest.mark.parametrize("ppm", [-200.0, 200.0])
 def test_a_drifting_source_clock_makes_a_linear_drift_of_minus_c_epsilon(ppm):
     times, rho, _, _ = run(received(6.0, lambda t: np.full_like(t, 0.005), clock_ppm=ppm))
