@@ -254,3 +254,35 @@ def test_wide_data_set_is_split_by_room_and_spans_its_ranges():
     assert d.min() < 0.8 and d.max() > 6.0 and d.min() >= 0.3 - 1e-9
     assert {i["noise"] for i in infos} == {None, *aug.NOISE_KINDS}
     assert 0.2 < np.mean([i["calibrate_t60"] for i in infos]) < 0.5
+
+
+def test_sabine_rooms_take_the_t60_their_size_and_absorption_give():
+    spec = load_dataset_spec("sabine")
+    rooms = [spec.room(i) for i in range(300)]
+    dry = np.array([validate.min_rt60(dims) for dims, _ in rooms])
+    t60 = np.array([t for _, t in rooms])
+    lo, hi = spec.rt60
+    assert np.all((t60 >= lo - 1e-12) & (t60 <= hi + 1e-12)) and np.all(t60 > dry)
+    inside = (t60 > lo + 1e-9) & (t60 < hi - 1e-9)
+    alpha = dry[inside] / t60[inside]  # Sabine: T60 = 0.161 V / (S a)
+    assert inside.sum() > 150 and alpha.min() >= 0.1 - 1e-9 and alpha.max() <= 0.6 + 1e-9
+    assert alpha.min() < 0.12 and alpha.max() > 0.5  # the whole absorption range is drawn
+    volume = np.array([np.prod(dims) for dims, _ in rooms])
+    small, large = volume < np.quantile(volume, 0.25), volume > np.quantile(volume, 0.75)
+    assert np.median(t60[large]) > 3 * np.median(t60[small])  # halls ring longer than offices
+    wide = load_dataset_spec("wide")
+    assert wide.absorption is None
+
+
+def test_absorption_and_rt60_clip_exclude_each_other():
+    base = {"name": "t", "seed": 1, "rooms": 1, "room_min": [5.9, 6.9, 2.9], "room_max": [5.9, 6.9, 2.9],
+            "rt60": [0.2, 2.0], "mic_grid": [2, 2], "sources_per_mic": 2, "absorption": [0.1, 0.6],
+            "rt60_clip": True}
+    config = parse_config_text("\n".join(f"{k}: {json.dumps(v)}" for k, v in base.items()), source="spec.yaml")
+    with pytest.raises(ConfigError, match="absorption and rt60_clip exclude each other"):
+        DatasetSpec.from_mapping(config)
+    config = parse_config_text("\n".join(f"{k}: {json.dumps(v)}" for k, v in {**base, "rt60_clip": False,
+                                                                             "absorption": [0.0, 0.5]}.items()),
+                               source="spec.yaml")
+    with pytest.raises(ConfigError, match=r"absorption.*0 < low <= high <= 1"):
+        DatasetSpec.from_mapping(config)

@@ -152,6 +152,11 @@ SPEC_PARAMS: dict[str, Param] = {
                   check=lambda v: 0 < v[0] <= v[1], check_doc="[low, high] with 0 < low <= high"),
     "rt60_clip": Param(False, "bool", "draw a room's T60 no shorter than RT60_FLOOR x its fully absorbing Sabine "
                                       "T60, so that one range fits rooms of every size"),
+    "absorption": Param(None, "any", "instead of a uniform T60: the walls' mean absorption coefficient range "
+                                     "[low, high], drawn log-uniformly per room, and the T60 Sabine's for the "
+                                     "room's size, clipped into rt60 (a small room is then drier than a hall)",
+                        check=lambda v: v is None or (len(v) == 2 and 0 < v[0] <= v[1] <= 1),
+                        check_doc="null, or [low, high] with 0 < low <= high <= 1"),
     "mic_grid": Param(kind="vector", length=2, doc="microphones per room as an (nx, ny) grid",
                       check=lambda v: all(x >= 1 and x == int(x) for x in v), check_doc="two positive integers"),
     "mic_wall_margin": Param(0.5, "float", "grid distance from the walls (m)", check=lambda x: x > 0,
@@ -194,6 +199,7 @@ class DatasetSpec:
     room_draw: str
     rt60: tuple[float, float]
     rt60_clip: bool
+    absorption: tuple[float, float] | None
     mic_grid: tuple[int, int]
     mic_wall_margin: float
     mic_height: float | tuple[float, float]
@@ -222,6 +228,8 @@ class DatasetSpec:
         if not isinstance(values["mic_height"], (int, float)):
             values["mic_height"] = tuple(float(v) for v in values["mic_height"])
         values["augment"] = Augment.from_mapping(values["augment"])
+        if values["absorption"] is not None:
+            values["absorption"] = tuple(float(v) for v in values["absorption"])
         if any(lo > hi for lo, hi in zip(values["room_min"], values["room_max"])):
             raise ConfigError(f"{where(config, 'room_max')}: room_max {values['room_max']!r} must be >= room_min "
                               f"{values['room_min']!r} in every dimension")
@@ -232,7 +240,10 @@ class DatasetSpec:
     def _check(self, config: Mapping[str, Any]) -> None:
         smallest = np.asarray(self.room_min)
         shortest = validate.min_rt60(np.asarray(self.room_max)) * (RT60_FLOOR if self.rt60_clip else 1.0)
-        if self.rt60[1 if self.rt60_clip else 0] < shortest:
+        if self.absorption is not None and self.rt60_clip:
+            raise ConfigError(f"{where(config, 'absorption')}: absorption and rt60_clip exclude each other (with "
+                              f"absorption every room's T60 follows its size)")
+        if self.rt60[1 if (self.rt60_clip or self.absorption is not None) else 0] < shortest:
             raise ConfigError(f"{where(config, 'rt60')}: rt60 {self.rt60!r} is shorter than the largest room "
                               f"{self.room_max!r} allows ({shortest:.3f} s)")
         if 2 * self.mic_wall_margin >= min(smallest[:2]) or not 0 < np.max(self.mic_height) < smallest[2]:
@@ -266,7 +277,9 @@ class DatasetSpec:
         ``room_draw: uniform``: each dimension uniform in ``[room_min, room_max]``. ``log``:
         ``room_min * (room_max / room_min) ** u`` with ``u_i = clip(u0 + e_i, 0, 1)``, ``u0 ~ U(0, 1)`` shared
         and ``e_i ~ U(-ROOM_ASPECT_JITTER, ROOM_ASPECT_JITTER)``. The T60 is uniform in ``rt60``, or with
-        ``rt60_clip`` in ``[max(rt60[0], RT60_FLOOR * Sabine's fully absorbing T60), rt60[1]]``.
+        ``rt60_clip`` in ``[max(rt60[0], RT60_FLOOR * Sabine's fully absorbing T60), rt60[1]]``. With
+        ``absorption`` it is Sabine's ``T60 = 0.161 V / (S ā)`` for a mean absorption ``ā`` log-uniform in
+        ``absorption``, clipped into ``rt60`` and kept above the fully absorbing ``0.161 V / S``.
         """
         rng = np.random.default_rng([self.seed, _ROOM, index])
         if self.room_draw == "log":
@@ -275,6 +288,11 @@ class DatasetSpec:
             dims = lo * (hi / lo) ** u
         else:
             dims = rng.uniform(self.room_min, self.room_max)
+        if self.absorption is not None:
+            lo_a, hi_a = self.absorption
+            alpha = lo_a * (hi_a / lo_a) ** rng.uniform()
+            dry = validate.min_rt60(dims)
+            return dims, float(max(min(max(dry / alpha, self.rt60[0]), self.rt60[1]), 1.01 * dry))
         low = max(self.rt60[0], RT60_FLOOR * validate.min_rt60(dims)) if self.rt60_clip else self.rt60[0]
         return dims, float(rng.uniform(low, self.rt60[1]))
 
