@@ -111,6 +111,19 @@ def test_direct_gain_of_a_first_order_pattern():
     assert np.mean(gains**2) == pytest.approx(0.375 / (1 / 3), rel=0.03)
 
 
+def test_an_aimed_loudspeaker_faces_the_microphone():
+    rng = np.random.default_rng(2)
+    source, mic = np.array([1.0, 1.0, 1.2]), np.array([3.0, 2.0, 1.2])
+    aimed = np.array([aug.direct_gain(rng, (0.25, 0.25), source, mic, 1.0) for _ in range(500)])
+    on_axis = (0.25 + 0.75 * math.cos(math.radians(aug.AIM_JITTER_DEG))) / 0.5  # a hypercardioid's rms is 0.5
+    assert aimed.min() >= on_axis - 1e-9 and aimed.max() <= 2.0 + 1e-9  # +5.6 to +6 dB
+    mixed = np.array([aug.direct_gain(rng, (0.25, 0.25), source, mic, 0.5) for _ in range(4000)])
+    near = 0.5 + 0.5 * (2 * aug.AIM_JITTER_DEG / 360)  # half aimed, and a random axis lands as close 11 % of the time
+    assert np.mean(mixed >= on_axis - 1e-9) == pytest.approx(near, abs=0.03)
+    random_axis = np.array([aug.direct_gain(rng, (0.25, 0.25), source, mic) for _ in range(4000)])
+    assert np.mean(random_axis) == pytest.approx(0.5, abs=0.03)  # the mean of cos psi is 0: a / rms
+
+
 def test_directivity_scales_only_the_direct_path():
     ds = DistanceDataset(spec(augment={"directivity": [0.6, 1.0]}), "train")
     info = ds.geometry(2)

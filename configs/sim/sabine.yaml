@@ -3,6 +3,10 @@
 # mean wall absorption a drawn log-uniformly in 0.1-0.6, clipped into 0.15-2.0 s. A 3 x 4 x 2.5 m office then
 # gets 0.15-0.82 s, a 6 x 8 x 3 m meeting room 0.21-1.29 s and a 30 x 40 x 12 m hall 0.95-2.0 s; drawn
 # independently of the size (wide.yaml), small rooms are as reverberant as halls, which no real office is.
+# - the loudspeaker: first-order patterns from omnidirectional to hypercardioid (a = 0.25-1), facing the
+#   microphone in half the samples (a measurement setup; up to +6 dB of direct sound re. an omni source) and a
+#   random way in the others. On the measured RIRs of real rooms the shipped model reads the booth and the
+#   meeting room at 0.56-0.59 x their distance; with their direct sound 6 dB weaker it reads them at 0.99-1.00 x.
 # Split by room: test and validation rooms are never trained on.
 name: sabine
 seed: 2002
@@ -34,7 +38,8 @@ signal:
   level_dbfs: [-40.0, -15.0]
 augment:
   sweep_phase: random
-  directivity: [0.6, 1.0]
+  directivity: [0.25, 1.0]
+  aim_probability: 0.5
   response_probability: 0.8
   eq_db: 6.0
   highpass_hz: [50.0, 400.0]

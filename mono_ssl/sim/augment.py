@@ -9,7 +9,8 @@ Every draw takes an explicit ``numpy`` Generator, so a sample stays a pure funct
   one period for any ``phi`` is a mix of the two quadrature periods (:func:`phased_period`).
 * **Directivity**: a first-order loudspeaker pattern ``g(a, psi) = a + (1 - a) cos(psi)`` (``a = 1``
   omnidirectional, ``0.5`` cardioid), ``psi`` the angle between the loudspeaker's axis (a random horizontal
-  direction) and the direction to the microphone. The direct sound is scaled by ``g``, the diffuse
+  direction, or for a fraction ``aim_probability`` of the samples the microphone's) and the direction to the
+  microphone. The direct sound is scaled by ``g``, the diffuse
   reverberation by the pattern's root-mean-square over the sphere ``sqrt(a**2 + (1 - a)**2 / 3)``;
   rendered as one gain on the direct path, their ratio (:func:`direct_gain`), since a segment's level is
   set afterwards anyway.
@@ -33,6 +34,8 @@ import numpy as np
 
 #: Noise kinds :func:`noise` makes.
 NOISE_KINDS = ("white", "pink", "brown", "babble", "hum")
+#: How far (degrees, uniform either way) an aimed loudspeaker's axis is off the microphone's azimuth.
+AIM_JITTER_DEG = 20.0
 #: Gaussian bumps of the random smooth equaliser.
 EQ_BUMPS = 4
 #: Order of the Butterworth band edges of :func:`device_response`.
@@ -45,14 +48,22 @@ def phased_period(sine: np.ndarray, cosine: np.ndarray, phase: float) -> np.ndar
 
 
 def direct_gain(rng: np.random.Generator, omni_range: tuple[float, float], source: np.ndarray,
-                mic: np.ndarray) -> float:
+                mic: np.ndarray, aim_probability: float = 0.0) -> float:
     """The direct path's gain re. the reverberation for a loudspeaker at ``source`` whose pattern's omni part
     ``a`` is drawn uniformly in ``omni_range`` and whose axis points in a uniformly random horizontal
-    direction: ``(a + (1 - a) cos psi) / sqrt(a**2 + (1 - a)**2 / 3)``."""
+    direction, or with probability ``aim_probability`` at the microphone's azimuth within
+    ``AIM_JITTER_DEG``: ``(a + (1 - a) cos psi) / sqrt(a**2 + (1 - a)**2 / 3)``, up to 6 dB (``a = 0.25``
+    on axis)."""
     a = float(rng.uniform(*omni_range))
+    to_mic = np.asarray(mic, dtype=float) - np.asarray(source, dtype=float)
+    if aim_probability > 0.0 and rng.uniform() < aim_probability:
+        jitter = math.radians(AIM_JITTER_DEG)
+        azimuth = math.atan2(to_mic[1], to_mic[0]) + float(rng.uniform(-jitter, jitter))
+        axis = np.array([math.cos(azimuth), math.sin(azimuth), 0.0])
+        cos_psi = float(axis @ to_mic / max(np.linalg.norm(to_mic), 1e-9))
+        return (a + (1.0 - a) * cos_psi) / math.sqrt(a * a + (1.0 - a) ** 2 / 3.0)
     azimuth = float(rng.uniform(-math.pi, math.pi))
     axis = np.array([math.cos(azimuth), math.sin(azimuth), 0.0])
-    to_mic = np.asarray(mic, dtype=float) - np.asarray(source, dtype=float)
     cos_psi = float(axis @ to_mic / max(np.linalg.norm(to_mic), 1e-9))
     return (a + (1.0 - a) * cos_psi) / math.sqrt(a * a + (1.0 - a) ** 2 / 3.0)
 

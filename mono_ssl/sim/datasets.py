@@ -80,6 +80,10 @@ _AUGMENT_PARAMS: dict[str, Param] = {
                                          "0.5: cardioid), drawn per sample, axis a random horizontal direction "
                                          "(null: omnidirectional)", length=2, check=_range(0.0, 1.0),
                          check_doc="[low, high] with 0 <= low <= high <= 1", nullable=True),
+    "aim_probability": Param(0.0, "float", "with directivity: fraction of samples whose loudspeaker faces the "
+                                           "microphone (within AIM_JITTER_DEG in azimuth), as in a measurement "
+                                           "setup, instead of a random direction", check=_fraction,
+                             check_doc="in [0, 1]"),
     "response_probability": Param(0.0, "float", "fraction of samples heard through a random loudspeaker-and-"
                                                 "microphone frequency response (0: all ideal)",
                                   check=_fraction, check_doc="in [0, 1]"),
@@ -106,6 +110,7 @@ class Augment:
 
     sweep_phase: float | str = 0.0
     directivity: tuple[float, float] | None = None
+    aim_probability: float = 0.0
     response_probability: float = 0.0
     eq_db: float = 6.0
     highpass_hz: tuple[float, float] | None = None
@@ -476,7 +481,7 @@ class DistanceDataset(Dataset):
 
         phase = float(stream(_PHASE).uniform(0.0, 2 * math.pi)) if a.sweep_phase == "random" else a.sweep_phase
         gain = 1.0 if a.directivity is None else augment.direct_gain(stream(_DIRECTIVITY), a.directivity,
-                                                                     source_xyz, mic_xyz)
+                                                                     source_xyz, mic_xyz, a.aim_probability)
         out: dict[str, Any] = {"sweep_phase": phase, "direct_gain": gain, "device_response": False}
         if a.response_probability > 0:
             rng = stream(_RESPONSE)
