@@ -268,7 +268,7 @@ class ToaFrontend(RangeFrontend):
             self._history.clear()
         self._last_segment = t_centre
         t_first = t_centre - 0.5 * len(segment) / MODEL_FS
-        aligned = self._aligned_block(segment, t_first) if self._locked else None
+        aligned = self._aligned_block(segment, t_first, t_centre) if self._locked else None
         if aligned is not None:  # one period, cut where the predicted sweep starts
             spectrum = aligned
             averaged = self._average(t_centre, spectrum, self.period)
@@ -361,7 +361,7 @@ class ToaFrontend(RangeFrontend):
         self._periods_seen = (spectra, ramp)
         return spectra.sum(axis=0) * ramp
 
-    def _aligned_block(self, segment: np.ndarray, t_first: float) -> np.ndarray | None:
+    def _aligned_block(self, segment: np.ndarray, t_first: float, t_centre: float) -> np.ndarray | None:
         """The correlation spectrum (lag 0 at a period start of the microphone clock, referred to the
         segment's centre by the tracked rate) of the one period of the segment that starts where the
         tracked arrival predicts the sweep to start; None when the segment holds no such whole period.
@@ -371,9 +371,7 @@ class ToaFrontend(RangeFrontend):
         the block the sweep restarts; cut at the sweep's start, the block is the time-scaled sweep whose
         arrival the range-Doppler coupling (module docstring) describes exactly."""
         n = self.n
-        t_centre = t_first + 0.5 * len(segment) / MODEL_FS
-        predicted = self._lag + self._rate * (t_centre - self._time)
-        start = int(round((predicted - t_first * MODEL_FS) % n)) % n
+        start = int(round((self._predicted(t_centre) - t_first * MODEL_FS) % n)) % n
         if start + n > len(segment):
             return None
         spectrum = np.fft.rfft(segment[start:start + n].astype(np.float64))
@@ -486,7 +484,7 @@ class ToaFrontend(RangeFrontend):
         if refined is None:
             return None
         tau, _, sigma = refined
-        lag = self._unwrap(tau, t_centre) if self._lag is not None else tau
+        lag = self._unwrap(tau, self._predicted(t_centre)) if self._lag is not None else tau
         self._rate = self._acquisition_rate(tau, noise)
         return lag, sigma
 
@@ -509,8 +507,7 @@ class ToaFrontend(RangeFrontend):
         return self._rate + step / ((len(spectra) - 1) * self.period)
 
     def _track(self, spectrum: np.ndarray, t_centre: float) -> tuple[float, float] | None:
-        assert self._lag is not None
-        predicted = self._lag + self._rate * (t_centre - self._time)
+        predicted = self._predicted(t_centre)
         if self._noise_age % NOISE_EVERY == 0 or self._noise_value is None:
             self._noise_value = self._noise(spectrum)
         self._noise_age += 1
@@ -519,13 +516,16 @@ class ToaFrontend(RangeFrontend):
         if refined is None:
             return None
         tau, amplitude, sigma = refined
-        lag = self._unwrap(tau, t_centre)
+        lag = self._unwrap(tau, predicted)
         if abs(lag - predicted) > self.track_window or not amplitude > self._level(noise):
             return None
         return lag, sigma
 
-    def _unwrap(self, tau: float, t_centre: float) -> float:
-        """``tau`` (in [0, N)) plus the multiple of N nearest the predicted lag."""
+    def _predicted(self, t_centre: float) -> float:
+        """The tracked lag (samples) extrapolated to ``t_centre`` at the tracked rate."""
         assert self._lag is not None
-        predicted = self._lag + self._rate * (t_centre - self._time)
+        return self._lag + self._rate * (t_centre - self._time)
+
+    def _unwrap(self, tau: float, predicted: float) -> float:
+        """``tau`` (in [0, N)) plus the multiple of N nearest the ``predicted`` lag."""
         return tau + self.n * round((predicted - tau) / self.n)

@@ -59,10 +59,8 @@ def direct_gain(rng: np.random.Generator, omni_range: tuple[float, float], sourc
     if aim_probability > 0.0 and rng.uniform() < aim_probability:
         jitter = math.radians(AIM_JITTER_DEG)
         azimuth = math.atan2(to_mic[1], to_mic[0]) + float(rng.uniform(-jitter, jitter))
-        axis = np.array([math.cos(azimuth), math.sin(azimuth), 0.0])
-        cos_psi = float(axis @ to_mic / max(np.linalg.norm(to_mic), 1e-9))
-        return (a + (1.0 - a) * cos_psi) / math.sqrt(a * a + (1.0 - a) ** 2 / 3.0)
-    azimuth = float(rng.uniform(-math.pi, math.pi))
+    else:
+        azimuth = float(rng.uniform(-math.pi, math.pi))
     axis = np.array([math.cos(azimuth), math.sin(azimuth), 0.0])
     cos_psi = float(axis @ to_mic / max(np.linalg.norm(to_mic), 1e-9))
     return (a + (1.0 - a) * cos_psi) / math.sqrt(a * a + (1.0 - a) ** 2 / 3.0)

@@ -157,11 +157,11 @@ SPEC_PARAMS: dict[str, Param] = {
                   check=lambda v: 0 < v[0] <= v[1], check_doc="[low, high] with 0 < low <= high"),
     "rt60_clip": Param(False, "bool", "draw a room's T60 no shorter than RT60_FLOOR x its fully absorbing Sabine "
                                       "T60, so that one range fits rooms of every size"),
-    "absorption": Param(None, "any", "instead of a uniform T60: the walls' mean absorption coefficient range "
-                                     "[low, high], drawn log-uniformly per room, and the T60 Sabine's for the "
-                                     "room's size, clipped into rt60 (a small room is then drier than a hall)",
-                        check=lambda v: v is None or (len(v) == 2 and 0 < v[0] <= v[1] <= 1),
-                        check_doc="null, or [low, high] with 0 < low <= high <= 1"),
+    "absorption": Param(None, "vector", "instead of a uniform T60: the walls' mean absorption coefficient range "
+                                        "[low, high], drawn log-uniformly per room, and the T60 Sabine's for the "
+                                        "room's size, clipped into rt60 (a small room is then drier than a hall)",
+                        length=2, check=lambda v: 0 < v[0] <= v[1] <= 1,
+                        check_doc="null, or [low, high] with 0 < low <= high <= 1", nullable=True),
     "mic_grid": Param(kind="vector", length=2, doc="microphones per room as an (nx, ny) grid",
                       check=lambda v: all(x >= 1 and x == int(x) for x in v), check_doc="two positive integers"),
     "mic_wall_margin": Param(0.5, "float", "grid distance from the walls (m)", check=lambda x: x > 0,
@@ -233,8 +233,6 @@ class DatasetSpec:
         if not isinstance(values["mic_height"], (int, float)):
             values["mic_height"] = tuple(float(v) for v in values["mic_height"])
         values["augment"] = Augment.from_mapping(values["augment"])
-        if values["absorption"] is not None:
-            values["absorption"] = tuple(float(v) for v in values["absorption"])
         if any(lo > hi for lo, hi in zip(values["room_min"], values["room_max"])):
             raise ConfigError(f"{where(config, 'room_max')}: room_max {values['room_max']!r} must be >= room_min "
                               f"{values['room_min']!r} in every dimension")
