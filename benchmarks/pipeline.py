@@ -5,10 +5,12 @@ RTF = compute time / audio time, through :class:`mono_ssl.OnlineLocalizer` fed 0
 the demo's simulated recording (the paper's room, Location A; the front-end's cost does not depend on
 the content, the backends' does), by default one lap of the paper's circle (157 s, 1,570 hops); the
 simulation itself is not timed. A backend whose update re-solves every measurement so far (``batch``)
-costs more the longer the run: its figure is the mean over the run. ``--loop`` also times the default
+costs more the longer the run: its figure is the mean over the run. ``--fused`` also times the demo's two
+front-ends (neural and toa) feeding one backend that takes both, for each backend; ``--loop`` the default
 demo's whole loop (every front-end and backend of ``configs/demo.yaml`` on one stream). Usage::
 
-    python benchmarks/pipeline.py [--frontend neural toa oracle] [--loop] [--seconds 157] [--window 0.2] [--threads 1]
+    python benchmarks/pipeline.py [--frontend neural toa oracle] [--fused] [--loop] [--seconds 157] [--window 0.2]
+                                  [--threads 1]
                                   [--checkpoint PATH] [--audio demo|chirp] [--runner auto|onnxruntime|torchscript]
 """
 
@@ -89,6 +91,9 @@ def main() -> None:
     parser.add_argument("--loop", action="store_true",
                         help="also time the demo's whole loop: every front-end and backend of configs/demo.yaml "
                              "on the same stream (the RTF of the default demo)")
+    parser.add_argument("--fused", action="store_true",
+                        help="also time both front-ends (the demo's neural and toa) feeding one backend, for each "
+                             "backend: fused as the demo's fused-ekf and fused-isam2 are")
     parser.add_argument("--backends", nargs="+", default=list(BACKENDS))
     parser.add_argument("--seconds", type=float, default=157.1, help="audio length, s (default: one lap)")
     parser.add_argument("--window", type=float, default=0.2, help="segment length, s")
@@ -127,8 +132,46 @@ def main() -> None:
             verdict = "ok" if r["rtf"] <= 0.02 else "over"
             print(f"{fe:<10} {backend:<8} {r['hops']:>5} {r['frontend_ms']:>17.3f} {r['backend_us']:>15.1f} "
                   f"{r['overhead_us']:>12.1f} {r['rtf']:>8.4f} {verdict:>10}  {r['runner']}".rstrip())
+    if args.fused:
+        fused_loops(data, args.backends)
     if args.loop:
         whole_loop(data)
+
+
+def fused_loops(data: tuple, backends: list[str]) -> None:
+    """Both of the demo's front-ends on one stream feeding one backend that takes both, for each backend: the
+    demo's own fused configuration where it has one for that type (``fused-ekf``, ``fused-isam2``), else the
+    type's defaults with the neural sigma scaled as the demo's fused backends scale it."""
+    from mono_ssl import scene as scenes
+    from mono_ssl.config import load_config
+    from mono_ssl.paths import find_config
+    from mono_ssl.pipeline import localize_recording
+
+    audio, times, poses, t0, _ = data
+    seconds = len(audio) / 16000
+    plan = scenes.parse_demo(load_config(find_config("demo")), "configs/demo.yaml")
+    demo_fused = {cfg["type"]: (name, cfg) for name, cfg in plan["backends"].items() if "fused" in name}
+    scale = next(iter(plan["routes"][name] for name, _ in demo_fused.values()))
+    print(f"\nboth front-ends ({', '.join(plan['frontends'])}) feeding one backend ({seconds:.0f} s):")
+    head = (f"{'backend':<8} {'config':<12} {'neural ms/seg':>14} {'toa ms/seg':>11} {'backend us/hop':>15} "
+            f"{'RTF':>8} {'goal 0.02':>10}")
+    print(head)
+    print("-" * len(head))
+    for backend in backends:
+        name, cfg = demo_fused.get(backend, (f"fused-{backend}", {"type": backend}))
+        frontends = scenes.build_frontends(plan["frontends"])
+        built = scenes.build_backends({name: cfg})
+        tic = time.perf_counter()
+        result = localize_recording(frontends, built, audio, 16000, times, poses, start_time=t0,
+                                    routes={name: scale})
+        wall = time.perf_counter() - tic
+        per = {label: 1e3 * r.stats.frontend_seconds / max(r.stats.segments, 1) for label, r in result.reports.items()}
+        trace = result.traces[name]
+        hops = max(next(iter(result.reports.values())).stats.segments, 1)
+        rtf = wall / seconds
+        print(f"{backend:<8} {name:<12} {per.get('neural', float('nan')):>14.3f} {per.get('toa', float('nan')):>11.3f} "
+              f"{1e6 * float(np.sum(trace.update_seconds)) / hops:>15.1f} {rtf:>8.4f} "
+              f"{'ok' if rtf <= 0.02 else 'over':>10}", flush=True)
 
 
 def whole_loop(data: tuple) -> None:

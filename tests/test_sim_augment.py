@@ -145,6 +145,32 @@ def test_directivity_scales_only_the_direct_path():
 # --- the device response ----------------------------------------------------------------------------------
 
 
+def test_a_crossover_makes_the_loudspeaker_omnidirectional_below_it_and_leaves_other_draws_alone():
+    base = {"directivity": [0.25, 0.25], "aim_probability": 1.0}
+    broadband = DistanceDataset(spec(augment=base), "train")
+    crossed = DistanceDataset(spec(augment={**base, "directivity_hz": [1000.0, 1000.0]}), "train")
+    omni = DistanceDataset(spec(), "train")
+    info = crossed.geometry(1)
+    assert info["directivity_hz"] == pytest.approx(1000.0) and info["direct_gain"] > 1.9  # aimed: about +6 dB
+    assert broadband.geometry(1)["direct_gain"] == info["direct_gain"]  # the crossover draws from its own stream
+    spectra = {}
+    for name, ds in (("broadband", broadband), ("crossed", crossed), ("omni", omni)):
+        spectra[name] = np.fft.rfft(ds.response(ds.geometry(1)))
+    f = np.fft.rfftfreq(1600, 1 / 16000)
+    w = aug.directivity_weight(16000, 1600, 1000.0)
+    assert w[f == 1000.0] == pytest.approx(0.5) and w[0] == 0.0 and w[-1] > 0.98
+    # the response is linear in the direct path: crossed = omni + w (broadband - omni) at every bin
+    expect = spectra["omni"] + w * (spectra["broadband"] - spectra["omni"])
+    np.testing.assert_allclose(spectra["crossed"], expect, atol=1e-9 * np.abs(spectra["omni"]).max())
+    low, high = f < 200, f > 5000
+    assert np.abs(spectra["crossed"][low] - spectra["omni"][low]).max() < 0.05 * np.abs(
+        spectra["broadband"][low] - spectra["omni"][low]).max()
+    assert np.abs(spectra["crossed"][high] - spectra["broadband"][high]).max() < 0.05 * np.abs(
+        spectra["broadband"][high] - spectra["omni"][high]).max()
+    with pytest.raises(ConfigError, match="directivity_hz needs directivity"):
+        spec(augment={"directivity_hz": [500.0, 2000.0]})
+
+
 def test_minimum_phase_keeps_the_magnitude_and_is_causal():
     n = 1600
     f = np.arange(n // 2 + 1) * 10.0

@@ -13,7 +13,10 @@ Every draw takes an explicit ``numpy`` Generator, so a sample stays a pure funct
   microphone. The direct sound is scaled by ``g``, the diffuse
   reverberation by the pattern's root-mean-square over the sphere ``sqrt(a**2 + (1 - a)**2 / 3)``;
   rendered as one gain on the direct path, their ratio (:func:`direct_gain`), since a segment's level is
-  set afterwards anyway.
+  set afterwards anyway. A real loudspeaker is omnidirectional at low frequencies and narrows as the
+  wavelength falls below its size; with a crossover frequency ``f_c`` (``directivity_hz``) the direct gain
+  ``g`` holds at high frequencies only: ``G(f) = 1 + (g - 1) w(f)``, ``w = x**2 / (1 + x**2)``,
+  ``x = f / f_c`` (:func:`directivity_weight`).
 * **Frequency response** of loudspeaker and microphone together (:func:`device_response`): a second-order
   Butterworth high-pass and low-pass at band edges drawn log-uniformly, times a random smooth equaliser:
   ``EQ_BUMPS`` Gaussian bumps in log-frequency (centres log-uniform in 100 Hz..``fs``/2, widths
@@ -64,6 +67,13 @@ def direct_gain(rng: np.random.Generator, omni_range: tuple[float, float], sourc
     axis = np.array([math.cos(azimuth), math.sin(azimuth), 0.0])
     cos_psi = float(axis @ to_mic / max(np.linalg.norm(to_mic), 1e-9))
     return (a + (1.0 - a) * cos_psi) / math.sqrt(a * a + (1.0 - a) ** 2 / 3.0)
+
+
+def directivity_weight(fs: int, n: int, crossover_hz: float) -> np.ndarray:
+    """How much of a loudspeaker's high-frequency pattern holds at each ``rfft`` bin of ``n`` points:
+    ``w = x**2 / (1 + x**2)``, ``x = f / crossover_hz`` (0 at DC, 1/2 at the crossover, -> 1 above)."""
+    x2 = (np.fft.rfftfreq(n, 1.0 / fs) / float(crossover_hz)) ** 2
+    return x2 / (1.0 + x2)
 
 
 def minimum_phase(log_magnitude: np.ndarray, n: int) -> np.ndarray:

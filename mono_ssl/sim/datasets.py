@@ -26,7 +26,7 @@ from mono_ssl.errors import ConfigError
 from mono_ssl.paths import find_config
 
 from . import augment, validate
-from .fram import HIGHPASS_HZ, as_rng, direct_delay_samples, draw_images, highpass_response, render
+from .fram import HIGHPASS_HZ, as_rng, direct_delay_samples, direct_path, draw_images, highpass_response, render
 from .signals import chirp, periodic_response, set_rms_dbfs
 
 SPLITS = ("train", "val", "test")
@@ -35,7 +35,7 @@ _SPLIT_CODE = {name: i for i, name in enumerate(SPLITS)}
 _ROOM, _SAMPLE, _CROP, _MIC_SPLIT, _ROOM_SPLIT, _DRAW = range(6)
 _MIC_HEIGHT, _AUGMENT, _NOISE = range(6, 9)
 # sub-streams of _AUGMENT, one per option, so that turning one on leaves the others' draws as they were
-_PHASE, _DIRECTIVITY, _RESPONSE = range(3)
+_PHASE, _DIRECTIVITY, _RESPONSE, _CROSSOVER = range(4)
 #: ``room_draw: log``: each dimension's place in its log range is a shared U(0, 1) plus U(-j, j), clipped.
 ROOM_ASPECT_JITTER = 0.2
 #: ``rt60_clip``: a room's T60 is drawn no shorter than this many times its fully absorbing Sabine T60.
@@ -84,6 +84,11 @@ _AUGMENT_PARAMS: dict[str, Param] = {
                                            "microphone (within AIM_JITTER_DEG in azimuth), as in a measurement "
                                            "setup, instead of a random direction", check=_fraction,
                              check_doc="in [0, 1]"),
+    "directivity_hz": Param(None, "vector", "with directivity: range of the crossover frequency (Hz, log-uniform "
+                                           "per sample) above which the pattern holds; below it the loudspeaker "
+                                           "is omnidirectional, as a real one is (null: the pattern at every "
+                                           "frequency)", length=2, check=_range(1e-9),
+                            check_doc="[low, high] with 0 < low <= high", nullable=True),
     "response_probability": Param(0.0, "float", "fraction of samples heard through a random loudspeaker-and-"
                                                 "microphone frequency response (0: all ideal)",
                                   check=_fraction, check_doc="in [0, 1]"),
@@ -111,6 +116,7 @@ class Augment:
     sweep_phase: float | str = 0.0
     directivity: tuple[float, float] | None = None
     aim_probability: float = 0.0
+    directivity_hz: tuple[float, float] | None = None
     response_probability: float = 0.0
     eq_db: float = 6.0
     highpass_hz: tuple[float, float] | None = None
@@ -122,6 +128,9 @@ class Augment:
     @classmethod
     def from_mapping(cls, config: Mapping[str, Any]) -> Augment:
         values = parse_params(_AUGMENT_PARAMS, config, owner="data-set spec 'augment'", ignore=())
+        if values["directivity_hz"] is not None and values["directivity"] is None:
+            raise ConfigError("data-set spec 'augment': directivity_hz needs directivity (the pattern that holds "
+                              "above the crossover)")
         values["noise_kinds"] = tuple((str(k), float(v)) for k, v in values["noise_kinds"].items())
         return cls(**values)
 
@@ -481,6 +490,9 @@ class DistanceDataset(Dataset):
         gain = 1.0 if a.directivity is None else augment.direct_gain(stream(_DIRECTIVITY), a.directivity,
                                                                      source_xyz, mic_xyz, a.aim_probability)
         out: dict[str, Any] = {"sweep_phase": phase, "direct_gain": gain, "device_response": False}
+        if a.directivity is not None and a.directivity_hz is not None:
+            low, high = a.directivity_hz
+            out["directivity_hz"] = float(math.exp(stream(_CROSSOVER).uniform(math.log(low), math.log(high))))
         if a.response_probability > 0:
             rng = stream(_RESPONSE)
             out["device_response"] = bool(rng.random() < a.response_probability)
@@ -514,9 +526,17 @@ class DistanceDataset(Dataset):
             device = augment.device_response(info["_response_rng"], s.fs, len(period), a.eq_db, a.highpass_hz,
                                              a.lowpass_hz)
             transfer = device if transfer is None else transfer * device
-        if s.method == "fram":
-            return periodic_response(self.rir(info, highpass=False), period, transfer)
-        return periodic_response(self.rir(info), period, transfer)
+        if s.method != "fram":
+            return periodic_response(self.rir(info), period, transfer)
+        out = periodic_response(self.rir(info, highpass=False), period, transfer)
+        gain, crossover = info.get("direct_gain", 1.0), info.get("directivity_hz")
+        if crossover is not None and gain != 1.0:
+            # the direct path was rendered with the high-frequency gain g; below the crossover it is
+            # omnidirectional: add (1 - g)(1 - w(f)) times the unit direct path, placed as render places it
+            unit = direct_path(info["source_xyz"][None], info["mic_xyz"][None], s.fs)[0]
+            low = (1.0 - gain) * (1.0 - augment.directivity_weight(s.fs, len(period), crossover))
+            out = out + periodic_response(unit, period, low if transfer is None else low * transfer)
+        return out
 
     def item(self, index: int) -> tuple[np.ndarray, dict[str, Any]]:
         """Sample ``index`` as float32 numpy audio and a dict of its ground truth (JSON-friendly values)."""
