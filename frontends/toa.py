@@ -47,11 +47,17 @@ smear the peak; a pause or a rejected segment restarts the average.
 **Sub-sample refinement**: the envelope is evaluated straight from the spectrum
 (``a(τ₀ + δ) = Σ_f 2 C(f) e^{2πi f (τ₀ + δ) / N} / N``) on a 1/4-sample grid over the search window, then on
 a 1/16-sample grid around that maximum, and a parabola through the three points at the finer maximum
-gives ``τ̂``.
+gives ``τ̂``. Refinement and tracking read the correlation weighted by a Tukey taper over the chirp's band
+(``refine_taper``: the tapered fraction, 0 none, 1 a Hann window). Untapered, the envelope's sidelobes fall
+off slowly (-13 dB first, about ``1 / (π k)`` at ``k`` lobes), and a reflection a few ms after the direct path
+lays its sidelobe across the direct peak, which moves it by a fraction of a sample, by an amount that turns
+slowly as the robot moves and so does not average out: millimetres of range. Tapered, the sidelobes fall
+faster (a Hann window's as ``k⁻³``) for a main lobe 1.6 times as wide (a larger ``σ_τ``, which the sigma
+below accounts for).
 
 **Sigma**: the delay's standard deviation from the envelope's curvature and the correlation's noise,
 ``σ_τ = σ_n / (A w)``, with ``A`` the peak, ``w² = -|a|²'' / (2 |a|²)`` its curvature (1/samples²) and
-``σ_n`` the noise sigma of the correlation's real part, ``median |Re a| / 0.6745`` (the reverberant tail
+``σ_n`` the noise sigma of the (tapered) correlation's real part, ``median |Re a| / 0.6745`` (the reverberant tail
 counts as noise, which makes it conservative), combined with ``sigma_floor``:
 ``σ = sqrt((c σ_τ / fs)² + sigma_floor²)`` m. The floor stands for model errors that the backends cannot
 see as such: nearby reflections and the transducers' responses bend the arrival by a millimetre or two,
@@ -123,6 +129,18 @@ NOISE_EVERY = 4
 RATE_SETTLE = 3
 
 
+def tukey_band(freqs: np.ndarray, f0: float, f1: float, alpha: float) -> np.ndarray:
+    """A Tukey window over ``f0..f1`` Hz at ``freqs``: 1 in the middle, raised-cosine edges over the fraction
+    ``alpha`` of the band (half each side; 0: flat, 1: Hann), 0 outside the band."""
+    x = (np.asarray(freqs, dtype=float) - f0) / (f1 - f0)
+    w = np.where((x >= 0.0) & (x <= 1.0), 1.0, 0.0)
+    if alpha > 0.0:
+        edge = np.minimum(x, 1.0 - x)
+        ramp = (edge >= 0.0) & (edge < alpha / 2)
+        w[ramp] = 0.5 - 0.5 * np.cos(2.0 * np.pi * edge[ramp] / alpha)
+    return w
+
+
 def chirp_period(fs: int, f0: float, f1: float, period: float) -> np.ndarray:
     """One period of the linear sweep ``f0 → f1`` Hz over ``period`` s at ``fs`` Hz (a sine sweep)."""
     n = int(round(period * fs))
@@ -164,6 +182,9 @@ class ToaFrontend(RangeFrontend):
                             check_doc=">= 1"),
         "reacquire_after": Param(1.0, "float", "re-acquire after a pause in the segments longer than this, s",
                                  check=positive, check_doc="> 0"),
+        "refine_taper": Param(1.0, "float", "refinement and tracking: fraction of the chirp's band tapered by a "
+                              "Tukey window (0: none, 1: Hann), which keeps nearby reflections' sidelobes off the "
+                              "direct path's peak", check=lambda x: 0.0 <= x <= 1.0, check_doc="in [0, 1]"),
         "sigma_floor": Param(0.006, "float", "added in quadrature to the stated sigma, m: model errors (nearby "
                              "reflections, the loudspeaker's and microphone's responses) that vary slowly "
                              "along the path, as their independent-equivalent",
@@ -179,8 +200,8 @@ class ToaFrontend(RangeFrontend):
     def __init__(self, *, period: float, f0: float, f1: float, speed_of_sound: float, periods: int,
                  threshold_db: float, track_threshold_db: float, peak_ratio_db: float, search_ms: float,
                  far_search_ms: float, far_threshold_db: float, track_window: float, max_misses: int,
-                 reacquire_after: float, sigma_floor: float, doppler_correction: bool, silence_level: float,
-                 clip_fraction: float) -> None:
+                 reacquire_after: float, refine_taper: float, sigma_floor: float, doppler_correction: bool,
+                 silence_level: float, clip_fraction: float) -> None:
         n = period * MODEL_FS
         if abs(n - round(n)) > 1e-6 or round(n) < 16:
             raise ConfigError(f"<config>: key 'period' of type 'toa' must be a whole number (>= 16) of samples "
@@ -216,6 +237,11 @@ class ToaFrontend(RangeFrontend):
         freqs = np.arange(len(spectrum)) * MODEL_FS / self.n
         inside = (freqs >= self.f0) & (freqs <= self.f1)
         self._taper = np.where(inside, 0.5 - 0.5 * np.cos(2 * np.pi * (freqs - self.f0) / (self.f1 - self.f0)), 0.0)
+        # The refinement's Tukey taper, and what it leaves of white noise's sigma in the correlation.
+        self.refine_taper = float(refine_taper)
+        self._refine_taper = tukey_band(freqs, self.f0, self.f1, self.refine_taper)
+        self._refine_weight = self._analytic_weight * self._refine_taper
+        self._refine_noise = float(np.sqrt(np.sum(self._refine_weight**2) / np.sum(self._analytic_weight**2)))
         half = math.ceil(self.track_window * COARSE_STEPS) + 1
         self._coarse_grid = np.arange(-half, half + 1) / COARSE_STEPS
         self._coarse = np.exp(2j * np.pi * np.outer(self._coarse_grid, self._bins) / self.n) / self.n
@@ -397,7 +423,7 @@ class ToaFrontend(RangeFrontend):
     def _noise(self, spectrum: np.ndarray) -> float:
         """The correlation's noise standard deviation, from the median absolute value of its real part
         (a Gaussian's is 0.6745 sigma; every fourth lag suffices)."""
-        real = np.fft.irfft(spectrum, n=self.n)
+        real = np.fft.irfft(spectrum * self._refine_taper, n=self.n)
         return float(np.median(np.abs(real[::4]))) / 0.6745
 
     def _envelope(self, spectrum: np.ndarray) -> np.ndarray:
@@ -409,8 +435,9 @@ class ToaFrontend(RangeFrontend):
                  ) -> tuple[float, float, float] | None:
         """``(τ̂ in [0, N), peak amplitude, delay sigma in samples)``: of the envelope's local maxima within
         ``track_window`` samples of ``tau0`` and within ``NEAR_PEAK_DB`` of the strongest of them, the one
-        nearest ``tau0``, given the correlation's noise sigma; None without one."""
-        weighted = spectrum * self._analytic_weight
+        nearest ``tau0``, given the (tapered) correlation's noise sigma; None without one. The envelope is the
+        tapered one (``refine_taper``)."""
+        weighted = spectrum * self._refine_weight
         if fine_first:  # a prediction good to a quarter sample: the fine grid alone, if it holds the maximum
             centre = float(round(tau0 * FINE_STEPS * COARSE_STEPS) / (FINE_STEPS * COARSE_STEPS))
             power = np.abs(np.einsum("ij,j->i", self._fine, weighted * self._ramp(-centre))) ** 2
@@ -456,7 +483,7 @@ class ToaFrontend(RangeFrontend):
     def _acquire(self, spectrum: np.ndarray, t_centre: float) -> tuple[float, float] | None:
         env = self._envelope(spectrum)
         floor = float(np.median(env))
-        noise = floor / math.sqrt(2.0 * math.log(2.0))
+        noise = floor / math.sqrt(2.0 * math.log(2.0)) * self._refine_noise  # in the tapered correlation
         main = int(np.argmax(env))
         if not env[main] > self.threshold * floor:
             return None

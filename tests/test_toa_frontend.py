@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 
 from mono_ssl import MeasurementError, build_frontend
+from mono_ssl.errors import ConfigError
 from mono_ssl.pipeline import RangeStream, replay
 from mono_ssl.types import PSEUDORANGE, SegmentContext
 
@@ -102,6 +103,27 @@ def test_a_drifting_source_clock_makes_a_linear_drift_of_minus_c_epsilon(ppm):
     assert slope == pytest.approx(-C * ppm * 1e-6, rel=0.02)
 
 
+@pytest.mark.parametrize("lag", [12, 20])
+def test_the_taper_keeps_a_nearby_reflections_sidelobes_off_the_direct_peak(lag):
+    # A reflection `lag` samples (0.75 or 1.25 ms) after the direct path, 3 dB weaker: untapered, the
+    # envelope's sidelobes fall off as 1 / k and the reflection's lays a slope across the direct peak that
+    # moves it; a Hann taper's fall off as k^-3. The shift turns with the reflection's fractional delay.
+    shifts = {0.0: [], 1.0: []}
+    for frac in (0.0, 0.25, 0.5, 0.75):
+        audio = received(1.0, lambda t: np.full_like(t, 0.006), paths=((0.0, 1.0), ((lag + frac) / FS, 0.7)))
+        for taper in shifts:
+            _, rho, _, _ = run(audio, refine_taper=taper)
+            shifts[taper].append(float(np.median(rho)) - C * 0.006)
+    untapered, hann = np.max(np.abs(shifts[0.0])), np.max(np.abs(shifts[1.0]))
+    assert untapered > 6e-4  # more than half a millimetre
+    assert hann < 0.1 * untapered
+
+
+def test_the_refinement_taper_is_a_fraction():
+    with pytest.raises(ConfigError, match=r"^<config>: key 'refine_taper' of type 'toa' must be in \[0, 1\], got 1.5$"):
+        build_frontend({"type": "toa", "refine_taper": 1.5})
+
+
 def test_the_first_arrival_is_taken_even_when_a_reflection_is_stronger():
     delay = 0.006
     paths = ((0.0, 0.5), (0.0025, 1.0), (0.011, 0.6))  # the direct path, then a stronger reflection 2.5 ms later
@@ -109,12 +131,24 @@ def test_the_first_arrival_is_taken_even_when_a_reflection_is_stronger():
     assert np.median(rho) == pytest.approx(C * delay, abs=1e-3)
 
 
+def taper_noise_factor(alpha: float) -> float:
+    """How much a Tukey taper of fraction ``alpha`` over the 0-8 kHz band raises the delay's noise std over an
+    untapered peak's: ``sqrt(Σ w² x² / (Σ w x²)²) / sqrt(1 / Σ x²)``, ``x`` the offset from the band's centre
+    (1.53 for a Hann window)."""
+    from frontends.toa import tukey_band
+
+    f = np.fft.rfftfreq(P, 1 / FS)
+    w, x2 = tukey_band(f, 0.0, 8000.0, alpha), (f - 4000.0) ** 2
+    return float(np.sqrt(np.sum(w**2 * x2) / np.sum(w * x2) ** 2 * np.sum(x2)))
+
+
+@pytest.mark.parametrize("taper", [0.0, 1.0])
 @pytest.mark.parametrize("periods", [1, 4, 8])
-def test_averaging_more_periods_lowers_the_noise_at_0_db(periods):
+def test_averaging_more_periods_lowers_the_noise_at_0_db(periods, taper):
     times, rho, sigma, _ = run(received(4.0, lambda t: np.full_like(t, 0.004), snr_db=-6.0, seed=3),
-                               periods=periods)
+                               periods=periods, refine_taper=taper)
     error = rho - C * 0.004
-    assert np.std(error) < {1: 3e-3, 4: 1.5e-3, 8: 1.2e-3}[periods]
+    assert np.std(error) < {1: 3e-3, 4: 1.5e-3, 8: 1.2e-3}[periods] * taper_noise_factor(taper)
     # the stated sigma is of the right size: the errors are within 3 sigma
     assert np.mean(np.abs(error) < 3 * sigma) > 0.95
 
