@@ -3,11 +3,12 @@ of ``../shared/data/real_rirs/`` with their direct sound attenuated by 0-12 dB, 
 ``mono-ssl evaluate --rirs`` does (20 segments of 0.2 s per RIR, 30 dB white noise, seed 0).
 
 The direct sound is the RIR from 1 ms before to 2 ms after its onset, the first sample whose magnitude reaches
--20 dB of the RIR's peak; the rest (the reflections and the reverberation) is left as measured. Attenuating it
-by ``x`` dB lowers the direct-to-reverberant ratio by ``x`` dB, which a distance read off that ratio
-(``DRR ∝ 1 / d²``) answers with ``10^(x / 20)`` times the distance. A model that under-reads a room by a factor
-``r`` and reads it right after ``x`` dB heard the direct sound ``x`` dB louder, relative to the reverberation,
-than in the rooms it learned. Prints MAE and the median predicted/true ratio per room. Usage::
+-20 dB of the RIR's peak (:func:`mono_ssl.datasets.real_rirs.direct_sound`); the rest (the reflections and the
+reverberation) is left as measured. Attenuating it by ``x`` dB lowers the direct-to-reverberant ratio by ``x``
+dB, which a distance read off that ratio (``DRR ∝ 1 / d²``) answers with ``10^(x / 20)`` times the distance. A
+model that under-reads a room by a factor ``r`` and reads it right after ``x`` dB heard the direct sound ``x`` dB
+louder, relative to the reverberation, than in the rooms it learned. Prints MAE and the median predicted/true
+ratio per room. Usage::
 
     python benchmarks/real_rirs_direct_sound.py [--rirs ../shared/data/real_rirs] [--models shipped paper-room]
                                                 [--checkpoints PATH ...]
@@ -26,17 +27,14 @@ import numpy as np
 sys.path[:] = [p for p in sys.path if Path(p or ".").resolve() != Path(__file__).resolve().parent]
 
 ATTENUATIONS_DB = (0.0, 3.0, 6.0, 9.0, 12.0)
-ONSET_DB = -20.0
-BEFORE_S, AFTER_S = 0.001, 0.002
 
 
-def attenuate_direct(rir: np.ndarray, db: float, fs: int = 16000) -> np.ndarray:
-    """``rir`` with the samples from ``BEFORE_S`` before to ``AFTER_S`` after its onset scaled by -``db`` dB."""
+def attenuate_direct(rir: np.ndarray, db: float) -> np.ndarray:
+    """``rir`` with its direct sound (:func:`mono_ssl.datasets.real_rirs.direct_sound`) scaled by -``db`` dB."""
+    from mono_ssl.datasets.real_rirs import direct_sound
+
     h = np.asarray(rir, dtype=np.float64).copy()
-    magnitude = np.abs(h)
-    onset = int(np.nonzero(magnitude >= magnitude.max() * 10 ** (ONSET_DB / 20))[0][0])
-    lo, hi = max(onset - int(round(BEFORE_S * fs)), 0), onset + int(round(AFTER_S * fs))
-    h[lo:hi] *= 10 ** (-db / 20)
+    h[direct_sound(h)] *= 10 ** (-db / 20)
     return h
 
 

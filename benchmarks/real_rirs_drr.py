@@ -8,8 +8,8 @@ source nearer than it is. The band-by-band difference tells the causes apart: a 
 simulator gets wrong shifts every band alike, while a loudspeaker that beams its treble at the microphone raises
 the upper bands only.
 
-Direct sound: from 1 ms before to 2 ms after the onset (the first sample within 20 dB of the RIR's peak, as in
-``benchmarks/real_rirs_direct_sound.py``); reverberation: everything after it. Bands: octaves at 0.25-4 kHz and
+Direct sound: from 1 ms before to 2 ms after the onset (the first sample within 20 dB of the RIR's peak:
+:func:`mono_ssl.datasets.real_rirs.direct_sound`); reverberation: everything after it. Bands: octaves at 0.25-4 kHz and
 5.7-7.9 kHz, fourth-order Butterworth, zero phase. Simulated rooms: shoeboxes with the dimensions published with
 the AIR database (booth 3.0 x 1.8 x 2.2 m, meeting room 8.0 x 5.0 x 3.1 m; the Aula Carolina, a former church,
 approximated as 19 x 30 x 12 m), the file's T30 as the T60, source and microphone 1.5 m high, placed about the
@@ -40,18 +40,17 @@ FS = 16000
 BANDS_HZ = ((177.0, 354.0), (354.0, 707.0), (707.0, 1414.0), (1414.0, 2828.0), (2828.0, 5657.0), (5657.0, 7900.0))
 ROOMS_M = {"booth": (3.0, 1.8, 2.2), "meeting": (8.0, 5.0, 3.1), "aula_carolina": (19.0, 30.0, 12.0)}
 HEIGHT_M = 1.5
-ONSET_DB = -20.0
-BEFORE_S, AFTER_S = 0.001, 0.002
 
 
 def band_drr(rir: np.ndarray) -> np.ndarray:
     """Broadband and per-band DRR (dB) of ``rir``: (1 + len(BANDS_HZ),)."""
     from scipy.signal import butter, sosfiltfilt
 
+    from mono_ssl.datasets.real_rirs import direct_sound
+
     h = np.asarray(rir, dtype=np.float64)
-    magnitude = np.abs(h)
-    onset = int(np.nonzero(magnitude >= magnitude.max() * 10 ** (ONSET_DB / 20))[0][0])
-    lo, hi = max(onset - int(round(BEFORE_S * FS)), 0), onset + int(round(AFTER_S * FS))
+    window = direct_sound(h, FS)
+    lo, hi = window.start, window.stop
 
     def ratio(x: np.ndarray) -> float:
         return float(10 * np.log10(np.sum(x[lo:hi] ** 2) / np.sum(x[hi:] ** 2)))

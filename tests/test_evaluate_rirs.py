@@ -151,3 +151,16 @@ def test_the_shared_measured_rirs_are_three_rooms_and_play():
     assert all(0.5 <= r.distance <= 5.0 for r in rirs)
     audio = play(rirs[0].rir, 0.2, 30.0, seed=0)
     assert audio.shape == (3200,) and np.max(np.abs(audio)) < 0.06
+
+
+def test_direct_sound_spans_1_ms_before_to_2_ms_after_the_onset():
+    from mono_ssl.datasets.real_rirs import direct_sound
+
+    rir = np.zeros(4000)
+    rir[100] = 0.05  # pre-ringing 26 dB below the peak: not the onset
+    rir[300] = 0.2  # the onset: within 20 dB of the peak
+    rir[302] = 1.0
+    rir[900:] = 0.3 * np.exp(-np.arange(3100) / 800.0)  # the reverberation
+    window = direct_sound(rir, 16000)
+    assert (window.start, window.stop) == (300 - 16, 300 + 32)
+    assert direct_sound(rir[290:], 16000) == slice(0, 10 + 32)  # no samples before the start

@@ -164,6 +164,21 @@ def _read_listed_wavs(folder: str | Path, columns: tuple[str, ...], noun: str
     return out
 
 
+#: The direct sound of a measured RIR (:func:`direct_sound`): its onset is the first sample within this many dB
+#: of the RIR's peak magnitude, and it lasts from ``DIRECT_BEFORE_S`` before to ``DIRECT_AFTER_S`` after it.
+DIRECT_ONSET_DB = -20.0
+DIRECT_BEFORE_S, DIRECT_AFTER_S = 0.001, 0.002
+
+
+def direct_sound(rir: np.ndarray, fs: int = FS) -> slice:
+    """The samples of ``rir`` that hold its direct sound: from ``DIRECT_BEFORE_S`` before to ``DIRECT_AFTER_S``
+    after the onset, the first sample whose magnitude is within ``DIRECT_ONSET_DB`` of the peak; everything after
+    it is the reflections and the reverberation."""
+    magnitude = np.abs(np.asarray(rir, dtype=np.float64))
+    onset = int(np.nonzero(magnitude >= magnitude.max() * 10 ** (DIRECT_ONSET_DB / 20))[0][0])
+    return slice(max(onset - int(round(DIRECT_BEFORE_S * fs)), 0), onset + int(round(DIRECT_AFTER_S * fs)))
+
+
 def segment_starts(total: int, n: int, count: int, seed: Any) -> np.ndarray:
     """``count`` start samples of ``n``-sample windows in a ``total``-sample signal, uniform over the places a
     whole window fits, from ``numpy.random.default_rng(seed)``."""
