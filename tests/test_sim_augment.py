@@ -77,6 +77,22 @@ def test_calibrated_fraction_sets_the_mix_of_rir_modes(fraction, expected):
     assert 0.35 < np.mean([half.geometry(i)["calibrate_t60"] for i in range(len(half))]) < 0.65
 
 
+
+def test_rooms_above_calibrated_above_take_the_calibrated_mode_and_the_rest_keep_their_draws():
+    base = {"rooms": 40, "rt60": [0.3, 1.5], "calibrate_t60": "mix", "calibrated_fraction": 0.2}
+    mixed = DistanceDataset(spec(**base), "train")
+    split = DistanceDataset(spec(**base, calibrated_above=0.9), "train")
+    a = [mixed.geometry(i) for i in range(len(mixed))]
+    b = [split.geometry(i) for i in range(len(split))]
+    long = np.array([g["rt60"] > 0.9 for g in b])
+    assert 0.2 < long.mean() < 0.8
+    assert all(g["calibrate_t60"] for g, is_long in zip(b, long) if is_long)
+    assert [g["calibrate_t60"] for g, is_long in zip(b, long) if not is_long] == \
+        [g["calibrate_t60"] for g, is_long in zip(a, long) if not is_long]
+    assert np.mean([g["calibrate_t60"] for g, is_long in zip(a, long) if is_long]) < 0.5  # unlike the mix alone
+    with pytest.raises(ConfigError, match="key 'calibrated_above' of data-set spec must be > 0"):
+        spec(**base, calibrated_above=0.0)
+
 # --- the source: sweep phase and directivity -------------------------------------------------------------
 
 

@@ -194,6 +194,9 @@ SPEC_PARAMS: dict[str, Param] = {
                            check=_t60_mode, check_doc="true, false or 'mix'"),
     "calibrated_fraction": Param(0.5, "float", "with calibrate_t60 mix: the fraction of samples in the "
                                                "T60-calibrated mode", check=_fraction, check_doc="in [0, 1]"),
+    "calibrated_above": Param(None, "float", "with calibrate_t60 mix: rooms whose T60 exceeds this (s) take the "
+                                           "T60-calibrated mode in every sample (null: the drawn mix in every room)",
+                              nullable=True, check=lambda x: x > 0, check_doc="> 0"),
     "method": Param("fram", "str", "RIR simulator", choices=("fram", "ism")),
     "signal": Param({}, "mapping", "the source chirp: f0, f1, period, level_dbfs"),
     "augment": Param({}, "mapping", "variations beyond the room: " + ", ".join(_AUGMENT_PARAMS)),
@@ -226,6 +229,7 @@ class DatasetSpec:
     segment_seconds: float
     calibrate_t60: bool | str
     calibrated_fraction: float
+    calibrated_above: float | None
     method: str
     augment: Augment
     f0: float
@@ -468,7 +472,8 @@ class DistanceDataset(Dataset):
         rng = np.random.default_rng([s.seed, _SAMPLE, room, mic, src])
         mode_draw = rng.random()
         if self.calibrate_t60 == "mix":
-            calibrated = bool(mode_draw < s.calibrated_fraction)
+            calibrated = bool(mode_draw < s.calibrated_fraction
+                              or (s.calibrated_above is not None and rt60 > s.calibrated_above))
         else:
             calibrated = bool(self.calibrate_t60)
         source_xyz = place_source(rng, s, dims, mic_xyz)
