@@ -1,6 +1,8 @@
 """The direct-to-reverberant ratio by octave band: the measured RIRs of ``../shared/data/real_rirs/`` beside the
 project's FRAM-RIR simulation of the same rooms, distances and T30s, with an omnidirectional loudspeaker and with
-an aimed directional one that is omnidirectional below a crossover (``augment: directivity_hz``).
+an aimed directional one that is omnidirectional below a crossover (``augment: directivity_hz``); beside them
+each RIR's early decay time and T20 (Schroeder integral from the direct sound, fits over 0 to -10 and -5 to
+-25 dB).
 
 A learned distance estimator reads, above all, how loud the direct sound is against the reverberation. Where a
 real room's ratio is above the simulation's at the same distance, a model trained on the simulation hears the
@@ -61,6 +63,26 @@ def band_drr(rir: np.ndarray) -> np.ndarray:
     return np.array(out)
 
 
+def decay_times(rir: np.ndarray) -> tuple[float, float]:
+    """(EDT, T20) of ``rir`` in seconds from its Schroeder integral from the direct sound's start: the line fitted
+    over 0 to -10 dB and over -5 to -25 dB, extrapolated to -60 dB (nan where the integral does not reach it)."""
+    from mono_ssl.datasets.real_rirs import direct_sound
+
+    h = np.asarray(rir, dtype=np.float64)
+    energy = h[direct_sound(h, FS).start:] ** 2
+    edc = 10 * np.log10(np.maximum(np.cumsum(energy[::-1])[::-1] / energy.sum(), 1e-30))
+    t = np.arange(len(edc)) / FS
+
+    def fit(lo: float, hi: float) -> float:
+        inside = (edc <= lo) & (edc >= hi)
+        if inside.sum() < 8:
+            return float("nan")
+        slope = np.polyfit(t[inside], edc[inside], 1)[0]
+        return float(-60.0 / slope) if slope < 0 else float("nan")
+
+    return fit(-0.01, -10.0), fit(-5.0, -25.0)
+
+
 def positions(dims: tuple[float, float, float], distance: float) -> tuple[np.ndarray, np.ndarray]:
     """(source, microphone) ``distance`` apart at ``HEIGHT_M``, about the centre along the long axis, or along
     the floor's diagonal from 0.3 m off a corner where the long axis leaves less than 0.2 m to a wall."""
@@ -105,23 +127,28 @@ def main() -> None:
     bands = " | ".join(f"{math.sqrt(a * b) / 1000:.2g} kHz" for a, b in BANDS_HZ)
     print(f"# DRR (dB) of {len(rirs)} measured RIRs and their simulations, {platform.machine()}; simulated: mean of "
           f"{args.seeds} FRAM draws; directional: a = {args.pattern:g} aimed, crossover {args.crossover_hz:g} Hz")
-    print(f"\n| room | distance (m) | T30 (s) | RIR | broadband | {bands} |")
-    print("|---|---|---|---|---|" + "---|" * len(BANDS_HZ))
+    print(f"\n| room | distance (m) | T30 (s) | RIR | EDT (s) | T20 (s) | broadband | {bands} |")
+    print("|---|---|---|---|---|---|---|" + "---|" * len(BANDS_HZ))
     excess = {}
     for r in rirs:
         dims = ROOMS_M.get(r.room)
         rows = {"measured": band_drr(r.rir)}
+        times = {"measured": decay_times(r.rir)}
         if dims is not None:
             source, mic = positions(dims, r.distance)
             for name, calibrated in (("FRAM faithful, omni", False), ("FRAM calibrated, omni", True)):
                 hs = fram_rirs(dims, t30[r.file], np.repeat(source[None], args.seeds, 0),
                                np.repeat(mic[None], args.seeds, 0), fs=FS, seed=0, calibrate_t60=calibrated)
                 rows[name] = np.mean([band_drr(h) for h in hs], axis=0)
+                times[name] = tuple(np.nanmean([decay_times(h) for h in hs], axis=0))
             rows["FRAM faithful, directional"] = rows["FRAM faithful, omni"] + directional
+            times["FRAM faithful, directional"] = times["FRAM faithful, omni"]
             excess.setdefault(r.room, []).append(rows["measured"] - rows["FRAM faithful, omni"])
         for i, (name, values) in enumerate(rows.items()):
             head = f"| {r.room} | {r.distance:g} | {t30[r.file]:.2f}" if i == 0 else "| | |"
-            print(f"{head} | {name} | " + " | ".join(f"{v:+.1f}" for v in values) + " |", flush=True)
+            edt, t20 = times[name]
+            print(f"{head} | {name} | {edt:.2f} | {t20:.2f} | " + " | ".join(f"{v:+.1f}" for v in values) + " |",
+                  flush=True)
     print(f"\n| room | measured − FRAM faithful omni, mean over distances (dB): broadband | {bands} |")
     print("|---|---|" + "---|" * len(BANDS_HZ))
     for room, rows in excess.items():
