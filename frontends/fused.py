@@ -58,6 +58,14 @@ def _per_frame(values: Tensor, heads: int, bins: int) -> Tensor:
     return values.view(heads, 1, 1, c).expand(heads, 1, bins, c).reshape(heads, 1, -1)
 
 
+def _bin_norm(x: Tensor, mean: Tensor, eps: float) -> Tensor:
+    """Layer norm (no affine) over each group of columns that the averaging matrix ``mean`` joins
+    (``M[i, j] = 1 / n`` for the ``n`` columns ``i, j`` of one group, else 0): ``d = x - x M``,
+    ``d / sqrt((d * d) M + eps)``."""
+    d = x - torch.matmul(x, mean)
+    return d * torch.rsqrt(torch.matmul(d * d, mean) + eps)
+
+
 class FusedFilterAttentionNet(nn.Module):
     """The folded inference network; ``forward(audio)`` (batch, samples) -> distances (batch,) in m.
 
@@ -106,6 +114,15 @@ class FusedFilterAttentionNet(nn.Module):
         # The authors' front: x / (peak + eps), then this much more reflect padding (0: the project's front).
         self.extra_pad = authors_pad(self.n_fft, self.hop) if model.front == "authors" else 0
         self.per_bin_norm = model.attention_norm == "bin"
+        # Per-bin attention norms as matrix products on the rows of Q, K, V before the heads are gathered: a
+        # row is one (frame, bin), its columns (channel, head), so a head's channel mean, broadcast back over
+        # its channels, is the row times an averaging matrix that joins the columns of one head.
+        # onnxruntime's LayerNormalization over 4 or 8 values per row costs several times more.
+        heads, att_c, val_c = self.n_heads, self.att_channels, self.value_channels
+        qk_head = torch.arange(2 * heads * att_c) % (2 * heads)
+        v_head = torch.arange(heads * val_c) % heads
+        self.register_buffer("qk_bin_mean", (qk_head[:, None] == qk_head[None, :]).float() / att_c)
+        self.register_buffer("v_bin_mean", (v_head[:, None] == v_head[None, :]).float() / val_c)
         # Scalar PReLU slopes become leaky-ReLU slopes (plain numbers, fast kernels).
         self.in_a = float(model.input_act.weight.detach())
         self.pw_a, self.dw_a, self.pr_a = [], [], []
@@ -329,14 +346,15 @@ class FusedFilterAttentionNet(nn.Module):
             # PReLU with slopes <= 1 is max(a, slope * a): as fast in torch, and onnxruntime's PRelu
             # with per-channel slopes is several times slower than Mul + Max.
             a = torch.maximum(a, a * self.qkv_s[i]) if self.slopes_below_one else F.prelu(a, self.qkv_s[i])
+            qk, v = a[:, :nqk], a[:, nqk:]
+            if self.per_bin_norm:  # over each head's channels at every (frame, bin): one row's columns
+                qk = _bin_norm(qk, self.qk_bin_mean, self.norm_eps)
+                v = _bin_norm(v, self.v_bin_mean, self.norm_eps)
             # Columns are (channel, head): a transpose of (B, T * F * channels, heads) gives each head's
             # (T, F * channels) block, its vectors in (bin, channel) order.
-            qk = a[:, :nqk].reshape(b, t * f * att_c, 2 * heads).transpose(1, 2).reshape(b, 2 * heads, t, f * att_c)
-            v = a[:, nqk:].reshape(b, t * f * val_c, heads).transpose(1, 2).reshape(b, heads, t, f * val_c)
-            if self.per_bin_norm:  # over each bin's channels: the last dim seen as (bin, channel)
-                qk = F.layer_norm(qk.view(b, 2 * heads, t, f, att_c), (att_c,), eps=self.norm_eps).view(qk.shape)
-                v = F.layer_norm(v.view(b, heads, t, f, val_c), (val_c,), eps=self.norm_eps).view(v.shape)
-            else:
+            qk = qk.reshape(b, t * f * att_c, 2 * heads).transpose(1, 2).reshape(b, 2 * heads, t, f * att_c)
+            v = v.reshape(b, t * f * val_c, heads).transpose(1, 2).reshape(b, heads, t, f * val_c)
+            if not self.per_bin_norm:
                 qk = F.layer_norm(qk, (f * att_c,), eps=self.norm_eps)
                 v = F.layer_norm(v, (f * val_c,), eps=self.norm_eps)
             q = torch.addcmul(self.q_h[i], qk[:, :heads], self.q_g[i])
