@@ -40,6 +40,15 @@ def chirp_train(seconds: float, fs: int = 16000, period: float = 0.1) -> np.ndar
     return 0.1 * np.tile(one, reps)[: int(round(seconds * fs))]
 
 
+def demo_plan() -> dict:
+    """The parsed ``configs/demo.yaml`` (scene, front-ends, backends and their routes)."""
+    from mono_ssl import scene as scenes
+    from mono_ssl.config import load_config
+    from mono_ssl.paths import find_config
+
+    return scenes.parse_demo(load_config(find_config("demo")), "configs/demo.yaml")
+
+
 def scene(kind: str, seconds: float) -> tuple[np.ndarray, np.ndarray, np.ndarray, float, tuple[float, float]]:
     """(audio, pose times, poses, start time, source) of the benchmark run.
 
@@ -54,10 +63,8 @@ def scene(kind: str, seconds: float) -> tuple[np.ndarray, np.ndarray, np.ndarray
         traj = circle(laps=min(1.0, seconds * 0.04 / (2 * np.pi)))
         return chirp_train(traj.duration), traj.times, traj.poses, 0.0, (2.0, 2.5)
     from mono_ssl import scene as scenes
-    from mono_ssl.config import load_config
-    from mono_ssl.paths import find_config
 
-    plan = scenes.parse_demo(load_config(find_config("demo")), "configs/demo.yaml")
+    plan = demo_plan()
     rec = scenes.simulate(plan["room"], plan["frame_origin"], plan["source"], plan["microphone"], plan["audio"],
                         plan["trajectory"], plan["seed"])
     n = min(len(rec.audio), int(round(seconds * rec.fs)))
@@ -143,15 +150,13 @@ def fused_loops(data: tuple, backends: list[str]) -> None:
     demo's own fused configuration where it has one for that type (``fused-ekf``, ``fused-isam2``), else the
     type's defaults with the neural sigma scaled as the demo's fused backends scale it."""
     from mono_ssl import scene as scenes
-    from mono_ssl.config import load_config
-    from mono_ssl.paths import find_config
     from mono_ssl.pipeline import localize_recording
 
     audio, times, poses, t0, _ = data
     seconds = len(audio) / 16000
-    plan = scenes.parse_demo(load_config(find_config("demo")), "configs/demo.yaml")
+    plan = demo_plan()
     demo_fused = {cfg["type"]: (name, cfg) for name, cfg in plan["backends"].items() if "fused" in name}
-    scale = next(iter(plan["routes"][name] for name, _ in demo_fused.values()))
+    default_route = plan["routes"][next(iter(demo_fused.values()))[0]]
     print(f"\nboth front-ends ({', '.join(plan['frontends'])}) feeding one backend ({seconds:.0f} s):")
     head = (f"{'backend':<8} {'config':<12} {'neural ms/seg':>14} {'toa ms/seg':>11} {'backend us/hop':>15} "
             f"{'RTF':>8} {'goal 0.02':>10}")
@@ -163,7 +168,7 @@ def fused_loops(data: tuple, backends: list[str]) -> None:
         built = scenes.build_backends({name: cfg})
         tic = time.perf_counter()
         result = localize_recording(frontends, built, audio, 16000, times, poses, start_time=t0,
-                                    routes={name: scale})
+                                    routes={name: plan["routes"].get(name, default_route)})
         wall = time.perf_counter() - tic
         per = {label: 1e3 * r.stats.frontend_seconds / max(r.stats.segments, 1) for label, r in result.reports.items()}
         trace = result.traces[name]
@@ -177,12 +182,10 @@ def fused_loops(data: tuple, backends: list[str]) -> None:
 def whole_loop(data: tuple) -> None:
     """The default demo's loop: its front-ends and routed backends on one stream, in 0.1 s chunks."""
     from mono_ssl import scene as scenes
-    from mono_ssl.config import load_config
-    from mono_ssl.paths import find_config
     from mono_ssl.pipeline import localize_recording
 
     audio, times, poses, t0, _ = data
-    plan = scenes.parse_demo(load_config(find_config("demo")), "configs/demo.yaml")
+    plan = demo_plan()
     frontends = scenes.build_frontends(plan["frontends"])
     backends = scenes.build_backends(plan["backends"])
     tic = time.perf_counter()

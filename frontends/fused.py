@@ -117,7 +117,8 @@ class FusedFilterAttentionNet(nn.Module):
         # Per-bin attention norms as matrix products on the rows of Q, K, V before the heads are gathered: a
         # row is one (frame, bin), its columns (channel, head), so a head's channel mean, broadcast back over
         # its channels, is the row times an averaging matrix that joins the columns of one head.
-        # onnxruntime's LayerNormalization over 4 or 8 values per row costs several times more.
+        # onnxruntime's LayerNormalization over 4 or 8 values per row costs several times more. Registered for
+        # either norm: TorchScript compiles both branches of from_features.
         heads, att_c, val_c = self.n_heads, self.att_channels, self.value_channels
         qk_head = torch.arange(2 * heads * att_c) % (2 * heads)
         v_head = torch.arange(heads * val_c) % heads

@@ -235,8 +235,7 @@ class ToaFrontend(RangeFrontend):
             self._analytic_weight[-1] = 1.0
         # A Hann taper over the chirp's band for acquisition: sidelobes of the correlation fall to ~-31 dB.
         freqs = np.arange(len(spectrum)) * MODEL_FS / self.n
-        inside = (freqs >= self.f0) & (freqs <= self.f1)
-        self._taper = np.where(inside, 0.5 - 0.5 * np.cos(2 * np.pi * (freqs - self.f0) / (self.f1 - self.f0)), 0.0)
+        self._taper = tukey_band(freqs, self.f0, self.f1, 1.0)
         # The refinement's Tukey taper, and what it leaves of white noise's sigma in the correlation.
         self.refine_taper = float(refine_taper)
         self._refine_taper = tukey_band(freqs, self.f0, self.f1, self.refine_taper)
