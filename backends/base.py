@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import math
 from abc import ABC, abstractmethod
+from collections.abc import Sequence
 from typing import Any
 
 from mono_ssl.config import Param
@@ -68,6 +69,37 @@ class Backend(Configurable, ABC):
         estimate = self._update(measurement)
         self._last_time = max(self._last_time, measurement.time)
         return estimate
+
+    def update_many(self, measurements: Sequence[RangeMeasurement]) -> Estimate:
+        """Fuse measurements that arrive together (one segment's, from several front-ends), in the given order;
+        return the estimate of the last one's landmark.
+
+        Every measurement is checked first, as :meth:`update` checks one (and the times must not decrease
+        within the group unless :meth:`accepts_unsorted`), so a refused one leaves the state untouched. The
+        result is that of :meth:`update` on each in turn; here it is exactly that, while a backend whose
+        solve costs more than taking a measurement in (the smoothers) solves once for the group.
+        """
+        group = self._check_many(measurements)
+        estimate = None
+        for m in group:
+            estimate = self._update(m)
+            self._last_time = max(self._last_time, m.time)
+        return estimate
+
+    def _check_many(self, measurements: Sequence[RangeMeasurement]) -> list[RangeMeasurement]:
+        """:meth:`_check` each of ``measurements``, each against the times before it; the list, or the first
+        refusal (MeasurementError) with no state changed."""
+        group = list(measurements)
+        if not group:
+            raise MeasurementError("update_many needs at least one measurement, got none")
+        latest = self._last_time
+        try:
+            for m in group:
+                self._check(m)
+                self._last_time = max(self._last_time, m.time)
+        finally:
+            self._last_time = latest
+        return group
 
     def _check(self, measurement: RangeMeasurement) -> None:
         """Reject a non-measurement, or one earlier than the latest one unless :meth:`accepts_unsorted`,

@@ -132,7 +132,7 @@ from __future__ import annotations
 import math
 import warnings
 from abc import abstractmethod
-from collections.abc import Callable, Mapping
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -356,6 +356,20 @@ class FactorGraphBackend(Backend):
         self._ingest(measurement)
         self._flush()
         return self._estimate(measurement.landmark, self._states[measurement.landmark])
+
+    def update_many(self, measurements: Sequence[RangeMeasurement]) -> Estimate:
+        """Fuse measurements that arrive together and solve once (:meth:`Backend.update_many`): the solver
+        runs once instead of once per measurement. ``batch`` then gives exactly the separate updates' last
+        estimate; iSAM2 the same to within its relinearisation schedule, which counts one step for the
+        group. The consistency check tests every range of the group against the estimate before it."""
+        group = self._check_many(measurements)
+        for m in group:
+            self._observe(m)
+        for m in group:
+            self._ingest(m)
+            self._last_time = max(self._last_time, m.time)
+        self._flush()
+        return self._estimate(group[-1].landmark, self._states[group[-1].landmark])
 
     def _observe(self, m: RangeMeasurement) -> None:
         """The consistency check of a known-pose range against its landmark's last estimate (module docstring)."""

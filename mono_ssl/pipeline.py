@@ -379,7 +379,8 @@ def _piece_bounds(pieces: Sequence[tuple[int, float]], n_samples: int, fs: int) 
 def replay(stream: RangeStream | OnlineLocalizer | MultiStream, audio: np.ndarray, pose_times: np.ndarray,
            poses: np.ndarray, start_time: float = 0.0, chunk_seconds: float | None = None,
            pieces: Sequence[tuple[int, float]] | None = None) -> Iterator[Any]:
-    """Feed a whole recording to ``stream`` as a live system would, yielding what it returns.
+    """Feed a whole recording to ``stream`` as a live system would, yielding what it returns, item by item
+    (:func:`replay_calls` yields each feed call's list instead; same arguments).
 
     The audio (mono, at the stream's rate, first sample at ``start_time`` s) goes in chunks of
     ``chunk_seconds`` (default: the hop); before each chunk, every pose stamped up to that chunk's end
@@ -391,6 +392,15 @@ def replay(stream: RangeStream | OnlineLocalizer | MultiStream, audio: np.ndarra
     the piece starting at index ``i`` and time ``t`` is at ``t + (n - i) / fs``. A piece's chunks never
     straddle its end, so a stream whose ``time_tolerance`` is 0 restarts its buffer at every gap.
     """
+    for returned in replay_calls(stream, audio, pose_times, poses, start_time, chunk_seconds, pieces):
+        yield from returned
+
+
+def replay_calls(stream: RangeStream | OnlineLocalizer | MultiStream, audio: np.ndarray, pose_times: np.ndarray,
+                 poses: np.ndarray, start_time: float = 0.0, chunk_seconds: float | None = None,
+                 pieces: Sequence[tuple[int, float]] | None = None) -> Iterator[list[Any]]:
+    """:func:`replay`, yielding the list each ``feed_audio`` or ``feed_pose`` call returns (empty ones
+    skipped): what a live system gets at once, e.g. every front-end's measurement of one segment."""
     audio = np.asarray(audio, dtype=float)
     pose_times = np.asarray(pose_times, dtype=float)
     poses = np.asarray(poses, dtype=float)
@@ -405,11 +415,14 @@ def replay(stream: RangeStream | OnlineLocalizer | MultiStream, audio: np.ndarra
             chunk = audio[i0:min(i0 + n, end)]
             chunk_end = piece_start + (i0 - first + len(chunk)) / fs
             while k < len(pose_times) and pose_times[k] <= chunk_end:
-                yield from stream.feed_pose(pose_times[k], poses[k])
+                if returned := stream.feed_pose(pose_times[k], poses[k]):
+                    yield returned
                 k += 1
-            yield from stream.feed_audio(chunk, piece_start + (i0 - first) / fs)
+            if returned := stream.feed_audio(chunk, piece_start + (i0 - first) / fs):
+                yield returned
     while k < len(pose_times):
-        yield from stream.feed_pose(pose_times[k], poses[k])
+        if returned := stream.feed_pose(pose_times[k], poses[k]):
+            yield returned
         k += 1
 
 
@@ -519,6 +532,27 @@ class BackendTrace:
         """Feed ``measurement`` to ``backend`` and record the outcome: its update's wall time, and the
         estimate (kept in the history when ``keep``), or, when the backend raises a mono-ssl error (it then
         keeps its state, by the Backend contract), the failure; returns the estimate or None."""
+        return self.record_many(backend, [measurement], keep)
+
+    def record_many(self, backend: Any, measurements: Sequence[RangeMeasurement], keep: bool = True) -> Estimate | None:
+        """:meth:`record` for measurements that arrive together: one ``backend.update_many``, one estimate and
+        one update time. If the backend refuses the group (it then keeps its state), or has no such method,
+        each goes in with its own update, recorded as :meth:`record` records it, so that one refused
+        measurement does not take the others with it; returns the last estimate or None."""
+        if len(measurements) > 1 and hasattr(backend, "update_many"):
+            tic = _time.perf_counter()
+            try:
+                est = backend.update_many(measurements)
+            except MonoSSLError:
+                self.failed_seconds += _time.perf_counter() - tic
+            else:
+                return self._recorded(est, _time.perf_counter() - tic, keep)
+        est = None
+        for m in measurements:
+            est = self._record_one(backend, m, keep) or est
+        return est
+
+    def _record_one(self, backend: Any, measurement: RangeMeasurement, keep: bool) -> Estimate | None:
         tic = _time.perf_counter()
         try:
             est = backend.update(measurement)
@@ -527,7 +561,10 @@ class BackendTrace:
             self.last_error = str(exc)
             self.failed_seconds += _time.perf_counter() - tic
             return None
-        self.update_seconds.append(_time.perf_counter() - tic)
+        return self._recorded(est, _time.perf_counter() - tic, keep)
+
+    def _recorded(self, est: Estimate, seconds: float, keep: bool) -> Estimate:
+        self.update_seconds.append(seconds)
         self.final_info = dict(est.info)
         if keep:
             self.times.append(est.time)
@@ -592,6 +629,16 @@ class MultiStream:
         return pairs
 
 
+def _same_time(pairs: list[tuple[str, RangeMeasurement]]) -> Iterator[list[tuple[str, RangeMeasurement]]]:
+    """The ``(label, measurement)`` pairs of one feed call (in time order) as runs of equal time: one
+    segment's measurements from every front-end."""
+    start = 0
+    for i in range(1, len(pairs) + 1):
+        if i == len(pairs) or pairs[i][1].time != pairs[start][1].time:
+            yield pairs[start:i]
+            start = i
+
+
 def _sigma_scale(backend: str, route: Mapping[str, Any], label: str) -> float:
     factor = route[label]
     if isinstance(factor, bool) or not isinstance(factor, (int, float)) or not (math.isfinite(factor) and factor > 0):
@@ -615,7 +662,9 @@ def localize_recording(frontend: Any, backends: Mapping[str, Any], audio: np.nda
     ``sqrt(tau / hop)`` states errors correlated over ``tau`` seconds (a learned range's room-dependent
     bias) as the independent ones a backend assumes: ``n`` measurements then carry the information of the
     ``n hop / tau`` independent ones they are worth. The backends see their measurement sequences side by
-    side, as each would online; a backend that raises a mono-ssl error on a measurement keeps its state,
+    side, as each would online; a backend that takes several front-ends gets each segment's measurements
+    together (:meth:`BackendTrace.record_many`: one solve, one estimate per segment). A backend that raises a
+    mono-ssl error on a measurement keeps its state,
     the failure is counted in its trace and the run goes on. ``pieces`` places a recording with gaps
     (see :func:`replay`); the streams then take every piece boundary with a positive gap as a gap (time
     tolerance 0, as the pieces' times are exact), so no segment spans missing audio.
@@ -638,12 +687,17 @@ def localize_recording(frontend: Any, backends: Mapping[str, Any], audio: np.nda
                  for label in frontends}
     measurements: list[RangeMeasurement] = []
     sources: list[str] = []
-    for label, m in replay(stream, audio, pose_times, poses, start_time=start_time, chunk_seconds=chunk_seconds,
-                             pieces=pieces):
-        measurements.append(m)
-        sources.append(label)
-        for name, backend, trace in listeners[label]:
-            factor = scales.get(name, {}).get(label, 1.0)
-            trace.record(backend, m if factor == 1.0 else replace(m, sigma=m.sigma * factor))
+    for returned in replay_calls(stream, audio, pose_times, poses, start_time=start_time,
+                                 chunk_seconds=chunk_seconds, pieces=pieces):
+        for group in _same_time(returned):
+            taken: dict[str, list[RangeMeasurement]] = {}
+            for label, m in group:
+                measurements.append(m)
+                sources.append(label)
+                for name, _, _ in listeners[label]:
+                    factor = scales.get(name, {}).get(label, 1.0)
+                    taken.setdefault(name, []).append(m if factor == 1.0 else replace(m, sigma=m.sigma * factor))
+            for name, ms in taken.items():
+                traces[name].record_many(backends[name], ms)
     reports = stream.close()
     return RecordingResult(traces, measurements, next(iter(reports.values())), len(audio) / fs, reports, sources)

@@ -95,6 +95,42 @@ def test_several_frontends_run_side_by_side_and_each_backend_takes_the_ones_it_n
                            routes={"near-only": ["nope"]})
 
 
+class GroupingBackend(RecordingBackend):
+    """A stand-in that takes a segment's measurements together, and refuses any group holding a far one."""
+
+    def __init__(self) -> None:
+        super().__init__()
+        self.groups = []
+
+    def update_many(self, ms):
+        if any(m.range > 10.0 for m in ms):
+            raise MeasurementError("a far one")
+        self.groups.append(list(ms))
+        self.measurements.extend(ms)
+        return Estimate(np.zeros(2), np.eye(2), ms[-1].time)
+
+
+def test_a_backend_taking_several_frontends_gets_each_segments_measurements_together():
+    traj = circle(speed=0.4, laps=0.5)
+    frontends = {"near": oracle(noise_std=0.01), "far": oracle(noise_std=0.01, bias=1.0)}
+    backends = {"one-by-one": RecordingBackend(), "grouped": GroupingBackend(),
+                "isam2": build_backend({"type": "isam2"})}
+    result = localize_recording(frontends, backends, noise_audio(traj.duration), FS, traj.times, traj.poses)
+    grouped = backends["grouped"]
+    assert len(grouped.groups) == 78 and all(len(g) == 2 for g in grouped.groups)
+    assert all(a.time == b.time for a, b in grouped.groups)
+    assert grouped.measurements == backends["one-by-one"].measurements == result.measurements
+    # one estimate and one update time per segment
+    assert len(result.traces["grouped"].times) == len(result.traces["isam2"].update_seconds) == 78
+    assert result.traces["isam2"].times[-1] == result.measurements[-1].time
+    # a refused group goes in one measurement at a time (this stand-in takes each of them then)
+    far = {"near": oracle(noise_std=0.01), "far": oracle(noise_std=0.01, bias=20.0)}
+    backends = {"grouped": GroupingBackend()}
+    result = localize_recording(far, backends, noise_audio(traj.duration), FS, traj.times, traj.poses)
+    assert backends["grouped"].groups == [] and len(backends["grouped"].measurements) == 156
+    assert len(result.traces["grouped"].times) == 156
+
+
 def test_a_route_with_sigma_factors_scales_the_sigmas_its_backend_receives():
     traj = circle(speed=0.4, laps=0.5)
     frontends = {"near": oracle(noise_std=0.01, sigma=0.2), "far": oracle(noise_std=0.01, sigma=0.05)}

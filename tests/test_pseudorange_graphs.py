@@ -27,7 +27,7 @@ from backends.factors import (
 from backends.graph_params import robust_noise
 from backends.pseudorange_init import clock_from_position, initialise_pseudoranges
 from backends.range_arrays import PseudorangeBuffer, pseudorange_curvature, pseudorange_gaussian
-from mono_ssl import PSEUDORANGE, ConfigError, RangeMeasurement, build_backend
+from mono_ssl import PSEUDORANGE, ConfigError, MeasurementError, RangeMeasurement, build_backend
 from mono_ssl.errors import EstimationError
 from mono_ssl.geometry import between, sensor_positions
 from mono_ssl.trajectories import circle, lawnmower, through_waypoints
@@ -651,3 +651,47 @@ def test_a_clock_random_walk_is_refused_with_a_config_error(kind):
         build_backend({"type": kind, "clock_noise": 0.01})
     with pytest.raises(ConfigError, match=f"key 'clock_drift_sigma_ppm' of type '{kind}' must be > 0"):
         build_backend({"type": kind, "clock_drift_sigma_ppm": 0.0})
+
+
+# ------------------------------------------------------------------------------------ one segment, one solve
+@pytest.mark.parametrize("kind", ("ekf", "ukf", *SMOOTHERS))
+def test_update_many_gives_the_separate_updates_estimate(kind):
+    # one segment's neural-like range and pseudo-range at a time, as the pipeline hands them to a fused backend
+    source = SOURCES["A"]
+    pairs = list(zip(neural_like_ranges(source, seed=1), pseudoranges(source, -60.0, noise=0.002, seed=1)))[:900]
+    config = {"type": kind, "calibration": "scale"}
+    separate, grouped = build_backend(config), build_backend(config)
+    gaps = []
+    for r, p in pairs:
+        separate.update(r)
+        a = separate.update(p)
+        b = grouped.update_many([r, p])
+        assert b.time == a.time and b.info["measurements"] == a.info["measurements"]
+        gaps.append(float(np.hypot(*(np.asarray(b.position) - np.asarray(a.position)))))
+    assert b.info["initialised"] and b.error_to(source) < 0.02
+    # the filters compute the same thing, batch to its solver's tolerance; iSAM2 counts one relinearisation step
+    # per group, which moves its path while it converges (0.026 m at most here, 0.13 m from the source)
+    bound = {"ekf": 1e-9, "ukf": 1e-9, "batch": 1e-5, "isam2": 0.05}[kind]
+    assert max(gaps) <= bound, max(gaps)
+    assert gaps[-1] <= min(bound, 1e-3)
+
+
+@pytest.mark.parametrize("kind", ("ekf", *SMOOTHERS))
+def test_update_many_refuses_a_group_with_a_bad_measurement_and_keeps_the_state(kind):
+    ms = pseudoranges(SOURCES["C"], 40.0, noise=0.002, seed=2)
+    backend = build_backend({"type": kind})
+    for m in ms[:500]:
+        backend.update(m)
+    before = backend.estimate(0)
+    with pytest.raises(MeasurementError, match=r"^expected a RangeMeasurement, got str$"):
+        backend.update_many([ms[500], "nope"])
+    with pytest.raises(MeasurementError, match=r"^update_many needs at least one measurement, got none$"):
+        backend.update_many([])
+    if kind == "ekf":  # a filter takes time order within the group too
+        with pytest.raises(MeasurementError, match=rf"^time went backwards: measurement at t={ms[400].time:.6f} s "
+                                                   rf"after t={ms[500].time:.6f} s; the state is unchanged$"):
+            backend.update_many([ms[500], ms[400]])
+    after = backend.estimate(0)
+    assert after.info["measurements"] == before.info["measurements"] == 500
+    np.testing.assert_array_equal(after.position, before.position)
+    assert backend.update_many([ms[500], ms[501]]).info["measurements"] == 502
