@@ -9,7 +9,12 @@ error over the locations, the median over locations of the time to 0.1 m of toa 
 isam2 and for the EKF), and the final NEES. Usage::
 
     python benchmarks/toa.py [--scenario faithful calibrated ism zero_db] [--locations A B C D]
-                             [--snr 10] [--laps 1] [--workers 2] [--csv out/toa.csv]
+                             [--snr 10] [--laps 1] [--workers 2] [--csv out/toa.csv] [--neural-scales 3 5 10]
+
+``--neural-scales`` also runs the demo's two fused backends with the neural ranges' sigma scaled by each given
+factor instead of the demo's (``fused-ekf-x5``, ...), and prints their median time to 0.1 m per scenario beside
+toa alone: how much the neural ranges' weight decides what fusion gains. Those runs are not counted among the
+toa-fed backends of the summary.
 
 Backends (labels as in ``configs/demo.yaml``): toa-{ekf,ukf,isam2,batch} take pseudo-ranges only,
 fused-{ekf,isam2} take neural ranges and pseudo-ranges, isam2-scale the neural ranges only.
@@ -41,9 +46,9 @@ TOA_BACKENDS = ("toa-ekf", "toa-ukf", "toa-isam2", "toa-batch", "fused-ekf", "fu
 RADIUS = 0.1
 
 
-def run_one(job: tuple[str, str, float, float, int]) -> list[dict[str, Any]]:
+def run_one(job: tuple[str, str, float, float, int, tuple[float, ...]]) -> list[dict[str, Any]]:
     """One recording of ``scenario`` at ``location``; a row per backend."""
-    scenario, location, snr, laps, periods = job
+    scenario, location, snr, laps, periods, neural_scales = job
     import torch
 
     from mono_ssl import scene as scenes
@@ -79,6 +84,11 @@ def run_one(job: tuple[str, str, float, float, int]) -> list[dict[str, Any]]:
     frontends = scenes.build_frontends(frontend_cfgs)
     backend_cfgs = {k: v for k, v in plan["backends"].items() if k in (*TOA_BACKENDS, "isam2-scale")}
     routes = {k: v for k, v in plan["routes"].items() if k in backend_cfgs}
+    for factor in neural_scales:
+        for name in ("fused-ekf", "fused-isam2"):
+            label = f"{name}-x{factor:g}"
+            backend_cfgs[label] = plan["backends"][name]
+            routes[label] = {**dict(routes[name]), "neural": float(factor)}
     backends = scenes.build_backends(backend_cfgs)
     t0 = float(recording.trajectory.times[0])
     result = localize_recording(frontends, backends, recording.audio, recording.fs, recording.trajectory.times,
@@ -114,11 +124,14 @@ def main() -> None:
     parser.add_argument("--periods", type=int, default=None, help="toa averaging (default: the front-end's)")
     parser.add_argument("--workers", type=int, default=min(2, os.cpu_count() or 1))
     parser.add_argument("--csv", default=None, help="also write every row here")
+    parser.add_argument("--neural-scales", type=float, nargs="*", default=[],
+                        help="also run the fused backends with the neural sigma scaled by each of these")
     args = parser.parse_args()
     from frontends.toa import ToaFrontend
 
     periods = args.periods or ToaFrontend.params["periods"].default
-    jobs = [(sc, loc, args.snr, args.laps, periods) for sc in args.scenario for loc in args.locations]
+    jobs = [(sc, loc, args.snr, args.laps, periods, tuple(args.neural_scales)) for sc in args.scenario
+            for loc in args.locations]
     tic = time.perf_counter()
     with ProcessPoolExecutor(args.workers) as pool:
         rows = [row for rows in pool.map(run_one, jobs) for row in rows]
@@ -148,12 +161,38 @@ def main() -> None:
         print(f"| {sc} | {best:.4f} | {worst:.4f} | {conv['toa-isam2']:.1f} / {conv['fused-isam2']:.1f} | "
               f"{conv['toa-ekf']:.1f} / {conv['fused-ekf']:.1f} | {max(nees):.2f} | "
               f"{sum(n <= 5.99 for n in nees)}/{len(nees)} |")
+    if args.neural_scales:
+        demo = {name: dict(demo_routes).get("neural") for name, demo_routes in _demo_routes().items()}
+        print("\nmedian time to 0.1 m over the locations (s), by the neural ranges' sigma factor "
+              f"(the demo's: fused-ekf x{demo['fused-ekf']:g}, fused-isam2 x{demo['fused-isam2']:g}); "
+              "in brackets the worst final error (mm):\n")
+        labels = [("toa-ekf", "toa-ekf"), ("toa-isam2", "toa-isam2")] + [
+            (f"{name} x{f:g}", f"{name}-x{f:g}") for name in ("fused-ekf", "fused-isam2") for f in args.neural_scales]
+        print("| backend | " + " | ".join(args.scenario) + " |")
+        print("|---|" + "---|" * len(args.scenario))
+        for text, label in labels:
+            cells = []
+            for sc in args.scenario:
+                sel = [r for r in rows if r["scenario"] == sc and r["backend"] == label]
+                cells.append(f"{np.median([_num(r['convergence_0.1m_s']) for r in sel]):.1f} "
+                             f"({1e3 * max(_num(r['final_error_m']) for r in sel):.1f})")
+            print(f"| {text} | " + " | ".join(cells) + " |")
     if args.csv:
         Path(args.csv).parent.mkdir(parents=True, exist_ok=True)
         with open(args.csv, "w", newline="") as fh:
             writer = csv.DictWriter(fh, fieldnames=list(rows[0]))
             writer.writeheader()
             writer.writerows(rows)
+
+
+def _demo_routes() -> dict[str, Any]:
+    """The routes of the demo's fused backends (front-end label -> sigma factor)."""
+    from mono_ssl import scene as scenes
+    from mono_ssl.config import load_config
+    from mono_ssl.paths import find_config
+
+    plan = scenes.parse_demo(load_config(find_config("demo")), "configs/demo.yaml")
+    return {name: plan["routes"][name] for name in ("fused-ekf", "fused-isam2")}
 
 
 def _num(value: Any) -> float:
