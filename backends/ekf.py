@@ -97,6 +97,7 @@ from .clock import (
     spread_geometry,
 )
 from .consistency import CONSISTENCY_PARAMS, InnovationMonitor
+from .pseudorange_init import initialise_pseudoranges
 
 #: Below this sensor-to-estimate distance (m) the Jacobian of eq. 10 has no direction; the correction
 #: is skipped (and counted) instead of dividing by zero.
@@ -165,6 +166,10 @@ FIT_ITERATIONS = 10
 SETTLE_FIT_ITERATIONS = 100
 #: A clock fit has converged when Gauss-Newton predicts a smaller decrease of its cost (a chi-square).
 FIT_TOLERANCE = 1e-6
+#: Fewest buffered pseudo-ranges for a clock fit's third start, from the pseudo-ranges alone, and the most it
+#: reads (evenly spaced over the buffer).
+GLOBAL_START_MIN = 32
+GLOBAL_START_ROWS = 256
 
 #: Index of each clock quantity in the augmented state ``(x, y, b, β, q)``; the latency ``δ``, when
 #: estimated, follows at :attr:`ClockSettings.latency` (5, or 4 with ``q`` fixed).
@@ -339,8 +344,9 @@ class ClockFit:
     ``β ~ N(0, drift²)``, ``q ~ N(0, q_sigma²)``, ``δ ~ N(0, latency_sigma²)``), ``z_k`` every buffered
     pseudo-range (``r + b + β τ``, ``r = sqrt(|l − m + δ ṁ|² + q)`` with the sensor velocity ``ṁ`` it was
     buffered with, :func:`pseudorange_offset`) and range (``d``, without latency), each with its ``sigma``.
-    Levenberg-Marquardt (:meth:`fit`) starts from the filter's mean and from the prior's mean and keeps the
-    cheaper; the result is the Laplace approximation ``N(ŝ, (JᵀJ + Π)⁻¹)`` at the optimum (whitened Jacobian
+    Levenberg-Marquardt (:meth:`fit`) starts from the filter's mean, from the prior's mean and, with enough
+    pseudo-ranges, from where the pseudo-ranges alone put the landmark (:meth:`_global_start`), and keeps the
+    cheapest; the result is the Laplace approximation ``N(ŝ, (JᵀJ + Π)⁻¹)`` at the optimum (whitened Jacobian
     ``J``, prior information ``Π``). Positions are taken relative to the first pseudo-range's sensor and ``b``
     relative to its value, so the normal equations stay well scaled far from the origin or with a large offset.
 
@@ -351,7 +357,7 @@ class ClockFit:
     """
 
     __slots__ = ("clock", "anchor", "rho0", "t0", "prior_mean", "prior_info", "pseudo", "xs", "ys", "zs",
-                 "weights", "times", "vxs", "vys", "next_fit", "last", "fits", "last_pseudo", "cal")
+                 "weights", "times", "vxs", "vys", "next_fit", "last", "fits", "last_pseudo", "cal", "guess")
 
     def __init__(self, s: np.ndarray, position_cov: np.ndarray, sensor: tuple[float, float], rho: float,
                  sigma: float, time: float, clock: ClockSettings,
@@ -379,6 +385,7 @@ class ClockFit:
         self.vys: list[float] = []
         self.next_fit = 1 + MIN_FIT_INTERVAL
         self.last: np.ndarray | None = None
+        self.guess: tuple[np.ndarray, np.ndarray] | None = None  # the last global start (position, clock)
         self.fits = 0
         self.last_pseudo = -1
         self.cal: int | None = None
@@ -559,22 +566,54 @@ class ClockFit:
                    or len(self.zs) >= MAX_FIT_MEASUREMENTS)
         return cov, settled
 
+    def _global_start(self, data: tuple[np.ndarray, ...]) -> np.ndarray | None:
+        """A start (centred state) from the buffered pseudo-ranges alone, by the smoothers' initialiser
+        (:func:`backends.pseudorange_init.initialise_pseudoranges`: linear over a profile of the drift, then
+        polished), continued from its previous result; None with too few pseudo-ranges or where it finds
+        nothing finite. The latency starts at 0, a calibration where the last fit left it."""
+        pseudo, xs, ys, zs, w, ts, _, _ = data
+        rows = np.flatnonzero(pseudo)
+        if len(rows) < GLOBAL_START_MIN:
+            return None
+        if len(rows) > GLOBAL_START_ROWS:  # a start needs the path's shape, not every row: the fit polishes it
+            rows = rows[np.linspace(0, len(rows) - 1, GLOBAL_START_ROWS).round().astype(int)]
+        sensors = np.column_stack([xs[rows] + self.anchor[0], ys[rows] + self.anchor[1]])
+        found = initialise_pseudoranges(sensors, zs[rows] + self.rho0, ts[rows], 1.0 / w[rows],
+                                        self.clock.drift_sigma, self.clock.q_fixed, self.clock.q_sigma, math.inf,
+                                        self.guess)
+        if not (np.all(np.isfinite(found.position)) and np.all(np.isfinite(found.clock))):
+            return None
+        self.guess = (found.position, found.clock)
+        s = np.zeros(len(self.prior_mean))
+        s[:2] = found.position
+        s[B], s[BETA] = found.clock[0], found.clock[-1]
+        if self.clock.q_fixed is None:
+            s[Q] = max(float(found.clock[1]), 0.0)
+        if self.cal is not None:
+            s[self.cal:self.cal + 2] = self.last[self.cal:self.cal + 2] if self.last is not None else (1.0, 0.0)
+        return self._centre(s)
+
     def fit(self, start: np.ndarray) -> tuple[np.ndarray, np.ndarray, bool] | None:
         """Refit; ``(mean, covariance, settled)`` in absolute coordinates, or None if the fit failed.
 
-        A fit runs :data:`FIT_ITERATIONS` from ``start`` (the filter's mean) and from the prior's mean, and
-        if the cheaper cost is still implausible for a chi-square with as many degrees of freedom as rows
-        (beyond 10 standard deviations) also from the previous fit; it keeps the cheapest. Both first
-        starts are needed: early on, when the posterior is a long curved valley, the filter's mean can be
-        many iterations from the optimum that the prior's mean reaches at once (from the filter's mean alone,
-        the UKF with a known height once settled 1.9 m from the source), while later the filter's mean is
-        the one next to it. A fit that would settle the clock is first run to convergence
+        A fit runs :data:`FIT_ITERATIONS` from ``start`` (the filter's mean), from the prior's mean and from
+        :meth:`_global_start`, and if the cheapest cost is still implausible for a chi-square with as many
+        degrees of freedom as rows (beyond 10 standard deviations) also from the previous fit; it keeps the
+        cheapest. Early on, when the posterior is a long curved valley, the filter's mean can be many
+        iterations from the optimum that the prior's mean reaches at once (from the filter's mean alone, the
+        UKF with a known height once settled 1.9 m from the source), while later the filter's mean is the one
+        next to it. Along a flat valley the paper's prior at (1, 1) holds both where a half lap's
+        pseudo-ranges already say otherwise; the pseudo-ranges' own solution, which ignores the prior, starts
+        the fit there. A fit that would settle the clock is first run to convergence
         (:data:`SETTLE_FIT_ITERATIONS`).
         """
         data = self._arrays()
         try:
-            cost, c = min(self._minimise(self._centre(start), data), self._minimise(self.prior_mean, data),
-                          key=lambda pair: pair[0])
+            starts = [self._centre(start), self.prior_mean]
+            found = self._global_start(data)
+            if found is not None:
+                starts.append(found)
+            cost, c = min((self._minimise(c0, data) for c0 in starts), key=lambda pair: pair[0])
             rows = len(self.zs) + len(c) - 1
             if self.last is not None and not cost < rows + 10.0 * math.sqrt(2.0 * rows):
                 cost, c = min((cost, c), self._minimise(self.last, data), key=lambda pair: pair[0])
