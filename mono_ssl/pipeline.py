@@ -683,8 +683,7 @@ def localize_recording(frontend: Any, backends: Mapping[str, Any], audio: np.nda
     stream = MultiStream(frontends, fs=fs, window=window, hop=hop, sensor_offset=sensor_offset, landmark=landmark,
                          **exact)
     traces = {name: BackendTrace(name, frontends=takes[name]) for name in backends}
-    listeners = {label: [(name, backends[name], traces[name]) for name in backends if label in takes[name]]
-                 for label in frontends}
+    listeners = {label: [name for name in backends if label in takes[name]] for label in frontends}
     measurements: list[RangeMeasurement] = []
     sources: list[str] = []
     for returned in replay_calls(stream, audio, pose_times, poses, start_time=start_time,
@@ -694,7 +693,7 @@ def localize_recording(frontend: Any, backends: Mapping[str, Any], audio: np.nda
             for label, m in group:
                 measurements.append(m)
                 sources.append(label)
-                for name, _, _ in listeners[label]:
+                for name in listeners[label]:
                     factor = scales.get(name, {}).get(label, 1.0)
                     taken.setdefault(name, []).append(m if factor == 1.0 else replace(m, sigma=m.sigma * factor))
             for name, ms in taken.items():

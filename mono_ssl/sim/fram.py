@@ -356,8 +356,9 @@ def _check_reach(rt60: float, sources: np.ndarray, mics: np.ndarray) -> None:
 def direct_path(sources: Any, mics: Any, fs: int) -> np.ndarray:
     """The direct path alone of paired positions (P, 3), as :func:`render` places it with ``direct_gain`` 1:
     ``1 / d`` at delay ``d / c`` (band-limited) -> (P, n), ``n`` just past the latest tap."""
-    delays = direct_delay_samples(sources, mics, fs)
-    distance = np.maximum(delays * SPEED_OF_SOUND / fs, 1e-3)
+    distance = np.maximum(np.linalg.norm(np.asarray(mics, dtype=float) - np.asarray(sources, dtype=float), axis=1),
+                          1e-3)
+    delays = distance * (fs / SPEED_OF_SOUND)
     return place_impulses(delays[:, None], (1.0 / distance)[:, None], int(delays.max()) + _FD_TAPS + 1)
 
 
