@@ -6,8 +6,9 @@ the demo's simulated recording (the paper's room, Location A; the front-end's co
 the content, the backends' does), by default one lap of the paper's circle (157 s, 1,570 hops); the
 simulation itself is not timed. A backend whose update re-solves every measurement so far (``batch``)
 costs more the longer the run: its figure is the mean over the run. ``--fused`` also times the demo's two
-front-ends (neural and toa) feeding one backend that takes both, for each backend; ``--loop`` the default
-demo's whole loop (every front-end and backend of ``configs/demo.yaml`` on one stream). Usage::
+front-ends (neural and toa, each on the segments ``configs/demo.yaml`` gives it: ``every``) feeding one backend
+that takes both, for each backend; ``--loop`` the default demo's whole loop (every front-end and backend of
+``configs/demo.yaml`` on one stream). Usage::
 
     python benchmarks/pipeline.py [--frontend neural toa oracle] [--fused] [--loop] [--seconds 157] [--window 0.2]
                                   [--threads 1]
@@ -168,11 +169,11 @@ def fused_loops(data: tuple, backends: list[str]) -> None:
         built = scenes.build_backends({name: cfg})
         tic = time.perf_counter()
         result = localize_recording(frontends, built, audio, 16000, times, poses, start_time=t0,
-                                    routes={name: plan["routes"].get(name, default_route)})
+                                    routes={name: plan["routes"].get(name, default_route)}, every=plan["every"])
         wall = time.perf_counter() - tic
         per = {label: 1e3 * r.stats.frontend_seconds / max(r.stats.segments, 1) for label, r in result.reports.items()}
         trace = result.traces[name]
-        hops = max(next(iter(result.reports.values())).stats.segments, 1)
+        hops = max(max(r.stats.segments * plan["every"].get(label, 1) for label, r in result.reports.items()), 1)
         rtf = wall / seconds
         print(f"{backend:<8} {name:<12} {per.get('neural', float('nan')):>14.3f} {per.get('toa', float('nan')):>11.3f} "
               f"{1e6 * float(np.sum(trace.update_seconds)) / hops:>15.1f} {rtf:>8.4f} "
@@ -190,7 +191,7 @@ def whole_loop(data: tuple) -> None:
     backends = scenes.build_backends(plan["backends"])
     tic = time.perf_counter()
     result = localize_recording(frontends, backends, audio, 16000, times, poses, start_time=t0,
-                                routes=plan["routes"])
+                                routes=plan["routes"], every=plan["every"])
     wall = time.perf_counter() - tic
     seconds = len(audio) / 16000
     print(f"\nthe demo's whole loop ({len(frontends)} front-ends, {len(backends)} backends, {seconds:.0f} s): "

@@ -93,7 +93,7 @@ def run_one(job: tuple[str, str, float, float, int, tuple[float, ...]]) -> list[
     t0 = float(recording.trajectory.times[0])
     result = localize_recording(frontends, backends, recording.audio, recording.fs, recording.trajectory.times,
                                 recording.trajectory.poses, sensor_offset=plan["microphone"]["offset"],
-                                start_time=t0, routes=routes)
+                                start_time=t0, routes=routes, every=plan["every"])
     scores = scenes.score_traces(result, source["position"], RADIUS, start_time=t0)
     true_dh = source["height"] - plan["microphone"]["height"]
     rows = []

@@ -29,10 +29,12 @@ pipeline:
   window: 0.2                   # segment length fed to the front-end, s (the paper's default)
   hop: 0.1                      # a new segment every 0.1 s (the robot publishes 0.1 s of audio)
   chunk: null                   # audio chunk size fed to the pipeline, s; null: the hop
-frontends:                      # label: front-end; each runs on every segment
+frontends:                      # label: front-end; each runs on every segment (every: k, on every k-th)
   # The paper authors' Filter-Attention weights, fine-tuned in the paper's real room (this scene): a range
-  # from the reverberation. model: shipped is the project's own, trained on simulated rooms only.
-  neural: {type: neural, model: paper-room}
+  # from the reverberation. model: shipped is the project's own, trained on simulated rooms only. Its errors
+  # change over tens of seconds, so a range every 0.4 s (every: 4) says nearly what one every 0.1 s does, at
+  # a quarter of the network's cost.
+  neural: {type: neural, model: paper-room, every: 4}
   toa: {type: toa}              # the chirp's arrival time: a pseudo-range (distance + clock offset + drift)
 # label: a shipped configs/backends/<name>.yaml, a YAML path, or {type: ..., ...}; `frontends:` names the
 # front-ends whose measurements the backend takes (all of them when absent).
@@ -43,9 +45,9 @@ backends:
   batch: {type: batch, frontends: [neural]}
   # iSAM2 that also estimates a range scale shared by all ranges: a learned distance estimator in a room it
   # has not heard makes distance-proportional errors, which a shared scale absorbs (the filters have one per
-  # landmark: calibration: scale). The ranges' sigma is scaled by 20 (see the fused backends below): taken as
+  # landmark: calibration: scale). The ranges' sigma is scaled by 10 (see the fused backends below): taken as
   # independent, a lap of biased ranges outweighs the scale's prior and trades scale for distance.
-  isam2-scale: {type: isam2, calibration: scale, frontends: [neural], sigma_scale: {neural: 20}}
+  isam2-scale: {type: isam2, calibration: scale, frontends: [neural], sigma_scale: {neural: 10}}
   # On pseudo-ranges every backend estimates the loudspeaker's clock offset and drift and the height
   # difference next to the position.
   toa-ekf: {type: ekf, frontends: [toa]}
@@ -53,10 +55,10 @@ backends:
   toa-isam2: {type: isam2, frontends: [toa]}
   toa-batch: {type: batch, frontends: [toa]}
   # Both: the neural ranges (with their own scale) and the pseudo-ranges (with their clock). A learned
-  # range's error is a room- and position-dependent bias that changes slowly: over a lap its 1,570 ranges
+  # range's error is a room- and position-dependent bias that changes slowly: over a lap its 393 ranges
   # carry about as much information as 3-5 independent ones, so the fused backends take them with their
-  # sigma scaled by 20 (sqrt(1570 / 4)); as if independent, they would outweigh the pseudo-ranges' geometry.
-  fused-ekf: {type: ekf, frontends: [neural, toa], sigma_scale: {neural: 20}}
-  fused-isam2: {type: isam2, calibration: scale, frontends: [neural, toa], sigma_scale: {neural: 20}}
+  # sigma scaled by 10 (sqrt(393 / 4)); as if independent, they would outweigh the pseudo-ranges' geometry.
+  fused-ekf: {type: ekf, frontends: [neural, toa], sigma_scale: {neural: 10}}
+  fused-isam2: {type: isam2, calibration: scale, frontends: [neural, toa], sigma_scale: {neural: 10}}
 scoring:
   radius: 0.5                   # converged = error stays within this many metres, m

@@ -10,18 +10,19 @@ pipeline:
   window: 0.2                   # s
   hop: 0.1                      # s
   chunk: null                   # s; null: the hop
-frontends:                      # both run on every segment
+frontends:                      # each runs on every segment (every: k, on every k-th)
   # distance from reverberation: the paper authors' room model, whose sigma covered its errors on measured
-  # RIRs of three other rooms (100 % within 2 sigma; the project's shipped model: 74 %, the same MAE)
-  neural: {type: neural, model: paper-room}
+  # RIRs of three other rooms (100 % within 2 sigma; the project's shipped model: 74 %, the same MAE); a
+  # range every 0.4 s: its errors change slowly, so more often says little more, at the network's full cost
+  neural: {type: neural, model: paper-room, every: 4}
   toa: {type: toa}              # the chirp's arrival time (the source must play the known chirp)
 backends:                       # swap the estimator here: one line per backend; `frontends:` routes it
   ekf: {type: ekf, frontends: [neural]}                              # the paper's EKF on neural ranges
-  isam2-scale: {type: isam2, calibration: scale, frontends: [neural], sigma_scale: {neural: 20}}  # + a range scale
+  isam2-scale: {type: isam2, calibration: scale, frontends: [neural], sigma_scale: {neural: 10}}  # + a range scale
   toa-isam2: {type: isam2, frontends: [toa]}                         # pseudo-ranges: mm-level where measured
-  # both: the pseudo-ranges' precision, the neural ranges' absolute distance (their sigma scaled by 20, as
-  # a learned range's slowly varying bias makes them worth a few independent ones per lap)
-  fused-isam2: {type: isam2, calibration: scale, frontends: [neural, toa], sigma_scale: {neural: 20}}
+  # both: the pseudo-ranges' precision, the neural ranges' absolute distance (their sigma scaled by 10, as
+  # a learned range's slowly varying bias makes a lap of them at 2.5 Hz worth a few independent ones)
+  fused-isam2: {type: isam2, calibration: scale, frontends: [neural, toa], sigma_scale: {neural: 10}}
 truth: null                     # the true source (x, y), m, if known: errors are then reported
 scoring:
   radius: 0.5                   # m

@@ -86,10 +86,14 @@ def parse_plan(config: Mapping[str, Any], owner: str) -> dict[str, Any]:
 
 def _frontends_and_backends(config: Mapping[str, Any], owner: str, frontend_configs: Any, backend_configs: Any,
                             split_routes: Any) -> dict[str, Any]:
+    from .scene import EVERY_KEY, frontend_every
+
     frontends = frontend_configs(config, owner)
     backends, routes = split_routes(backend_configs(config, owner), list(frontends))
+    every = frontend_every(frontends)
+    frontends = {label: {k: v for k, v in cfg.items() if k != EVERY_KEY} for label, cfg in frontends.items()}
     return {"frontends": frontends, "frontend": next(iter(frontends.values())),
-            "backends": {k: dict(v) for k, v in backends.items()}, "routes": routes}
+            "backends": {k: dict(v) for k, v in backends.items()}, "routes": routes, "every": every}
 
 
 def _list(config: Mapping[str, Any], key: str, owner: str) -> list[Any]:
@@ -183,7 +187,8 @@ def run_unit(plan: Mapping[str, Any], unit: tuple[int, str, str, int]) -> list[d
                                     recording.trajectory.poses, window=window, hop=plan["pipeline"]["hop"],
                                     sensor_offset=plan["microphone"]["offset"],
                                     start_time=float(recording.trajectory.times[0]),
-                                    chunk_seconds=plan["pipeline"]["chunk"], routes=plan["routes"])
+                                    chunk_seconds=plan["pipeline"]["chunk"], routes=plan["routes"],
+                                    every=plan.get("every"))
         scores = score_traces(result, truth, plan["scoring"]["radius"],
                               start_time=float(recording.trajectory.times[0]))
         for name, sc in scores.items():

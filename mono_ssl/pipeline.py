@@ -89,6 +89,13 @@ class _Segment:
     audio: np.ndarray
 
 
+def check_every(every: Any, owner: str = "every") -> int:
+    """``every`` (segments per front-end run) as an int >= 1; MeasurementError naming ``owner`` otherwise."""
+    if isinstance(every, bool) or not isinstance(every, (int, np.integer)) or every < 1:
+        raise MeasurementError(f"{owner} must be a whole number of hops >= 1, got {every!r}")
+    return int(every)
+
+
 def _check_positive(name: str, value: Any) -> float:
     try:
         out = float(value)
@@ -110,12 +117,15 @@ class RangeStream:
     (the buffer restarts there); an earlier one is an error. ``max_wait`` (s, None: unbounded) drops
     segments that have waited for their pose longer than that much newer audio. Segments that become
     ready together (a long chunk, late poses) reach the front-end's ``estimate_batch`` in groups of at most
-    ``max_batch``; one ready segment goes to ``estimate``.
+    ``max_batch``; one ready segment goes to ``estimate``. ``every = k`` cuts a segment only every ``k`` hops
+    (at the same sample positions as every ``k``-th segment of a stream with ``every = 1``): a front-end
+    whose consecutive outputs are strongly correlated costs ``1 / k`` as much and says nearly as much.
     """
 
     def __init__(self, frontend: Any, fs: int = 16000, window: float = 0.2, hop: float = 0.1,
                  sensor_offset: Sequence[float] = (0.0, 0.0), landmark: LandmarkId = 0,
-                 time_tolerance: float = 0.02, max_wait: float | None = None, max_batch: int = 64) -> None:
+                 time_tolerance: float = 0.02, max_wait: float | None = None, max_batch: int = 64,
+                 every: int = 1) -> None:
         if not (callable(getattr(frontend, "estimate", None)) and callable(getattr(frontend, "estimate_batch", None))):
             raise MeasurementError(f"frontend must have the RangeFrontend methods estimate(audio, fs, context) and "
                                    f"estimate_batch(segments, fs, contexts), got {type(frontend).__name__}")
@@ -125,11 +135,13 @@ class RangeStream:
         self.fs = int(fs)
         self.window = _check_positive("window", window)
         self.hop = _check_positive("hop", hop)
+        self.every = check_every(every)
         self._win_n = int(round(self.window * self.fs))
         self._hop_n = int(round(self.hop * self.fs))
         if self._win_n < 1 or self._hop_n < 1:
             raise MeasurementError(f"window ({window} s) and hop ({hop} s) must each span at least one sample "
                                    f"at fs={fs} Hz")
+        self._hop_n *= self.every
         offset = np.asarray(sensor_offset, dtype=float)
         if offset.shape != (2,) or not np.all(np.isfinite(offset)):
             raise MeasurementError(f"sensor_offset must be two finite numbers (m), got {sensor_offset!r}")
@@ -603,12 +615,22 @@ class MultiStream:
     """Several front-ends over one audio stream: one :class:`RangeStream` each (same ``window``, ``hop``
     and clock), fed the same chunks and poses. ``feed_audio`` and ``feed_pose`` return ``(label,
     measurement)`` pairs of every front-end, in time order (front-ends in their given order at equal
-    times), so that a backend fed several of them sees non-decreasing times."""
+    times), so that a backend fed several of them sees non-decreasing times. ``every`` maps a label to its
+    stream's ``every`` (1 where not given): that front-end runs on every ``k``-th segment only, whose centre
+    times are those of the other front-ends' segments there."""
 
-    def __init__(self, frontends: Mapping[str, Any], **stream: Any) -> None:
+    def __init__(self, frontends: Mapping[str, Any], every: Mapping[str, int] | None = None, **stream: Any) -> None:
         if not frontends:
             raise MeasurementError("MultiStream needs at least one front-end")
-        self.streams = {str(label): RangeStream(frontend, **stream) for label, frontend in frontends.items()}
+        every = dict(every or {})
+        unknown = [label for label in every if label not in frontends]
+        if unknown:
+            raise MeasurementError(f"every: {', '.join(map(repr, unknown))} is not one of the front-ends "
+                                   f"{', '.join(map(repr, frontends))}")
+        self.every = {str(label): check_every(every.get(label, 1), f"every of front-end {label!r}")
+                      for label in frontends}
+        self.streams = {str(label): RangeStream(frontend, every=self.every[str(label)], **stream)
+                        for label, frontend in frontends.items()}
         first = next(iter(self.streams.values()))
         self.fs, self.hop, self.window = first.fs, first.hop, first.window
 
@@ -652,7 +674,8 @@ def localize_recording(frontend: Any, backends: Mapping[str, Any], audio: np.nda
                        sensor_offset: Sequence[float] = (0.0, 0.0), landmark: LandmarkId = 0,
                        start_time: float = 0.0, chunk_seconds: float | None = None,
                        routes: Mapping[str, Sequence[str] | Mapping[str, float]] | None = None,
-                       pieces: Sequence[tuple[int, float]] | None = None) -> RecordingResult:
+                       pieces: Sequence[tuple[int, float]] | None = None,
+                       every: Mapping[str, int] | None = None) -> RecordingResult:
     """Run the front-end(s) once over a recording, online, and feed every backend its measurements.
 
     ``frontend`` is one front-end or a mapping label -> front-end (several run side by side on the same
@@ -661,13 +684,15 @@ def localize_recording(frontend: Any, backends: Mapping[str, Any], audio: np.nda
     backend then receives those measurements with their sigma multiplied by the factor. A factor
     ``sqrt(tau / hop)`` states errors correlated over ``tau`` seconds (a learned range's room-dependent
     bias) as the independent ones a backend assumes: ``n`` measurements then carry the information of the
-    ``n hop / tau`` independent ones they are worth. The backends see their measurement sequences side by
-    side, as each would online; a backend that takes several front-ends gets each segment's measurements
-    together (:meth:`BackendTrace.record_many`: one solve, one estimate per segment). A backend that raises a
-    mono-ssl error on a measurement keeps its state,
-    the failure is counted in its trace and the run goes on. ``pieces`` places a recording with gaps
-    (see :func:`replay`); the streams then take every piece boundary with a positive gap as a gap (time
-    tolerance 0, as the pieces' times are exact), so no segment spans missing audio.
+    ``n hop / tau`` independent ones they are worth. ``every`` maps a front-end label to ``k``: it runs on
+    every ``k``-th segment only (:class:`MultiStream`), whose times its measurements then share with the
+    other front-ends'. The backends see their measurement sequences side by side, as each would online; a
+    backend that takes several front-ends gets each segment's measurements together
+    (:meth:`BackendTrace.record_many`: one solve, one estimate per segment). A backend that raises a mono-ssl
+    error on a measurement keeps its state, the failure is counted in its trace and the run goes on.
+    ``pieces`` places a recording with gaps (see :func:`replay`); the streams then take every piece boundary
+    with a positive gap as a gap (time tolerance 0, as the pieces' times are exact), so no segment spans
+    missing audio.
     """
     frontends = dict(frontend) if isinstance(frontend, Mapping) else {DEFAULT_FRONTEND: frontend}
     routes = dict(routes or {})
@@ -680,8 +705,8 @@ def localize_recording(frontend: Any, backends: Mapping[str, Any], audio: np.nda
     scales = {name: {label: _sigma_scale(name, route, label) for label in route}
               for name, route in routes.items() if isinstance(route, Mapping)}
     exact = {} if pieces is None else {"time_tolerance": 0.0}
-    stream = MultiStream(frontends, fs=fs, window=window, hop=hop, sensor_offset=sensor_offset, landmark=landmark,
-                         **exact)
+    stream = MultiStream(frontends, every=every, fs=fs, window=window, hop=hop, sensor_offset=sensor_offset,
+                         landmark=landmark, **exact)
     traces = {name: BackendTrace(name, frontends=takes[name]) for name in backends}
     listeners = {label: [name for name in backends if label in takes[name]] for label in frontends}
     measurements: list[RangeMeasurement] = []

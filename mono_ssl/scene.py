@@ -236,11 +236,34 @@ def split_routes(configs: Mapping[str, Mapping[str, Any]], frontends: Sequence[s
     return out, routes
 
 
+#: The key of a front-end entry that the pipeline reads (how often the front-end runs), not the front-end.
+EVERY_KEY = "every"
+
+
+def frontend_every(configs: Mapping[str, Mapping[str, Any]]) -> dict[str, int]:
+    """label -> ``every`` of the front-end entries that give it: the front-end runs on every ``k``-th
+    segment only (:class:`mono_ssl.pipeline.MultiStream`). ConfigError for anything but a whole number >= 1."""
+    from .config import where
+    from .errors import ConfigError
+
+    out: dict[str, int] = {}
+    for label, cfg in configs.items():
+        if EVERY_KEY not in cfg:
+            continue
+        k = cfg[EVERY_KEY]
+        if isinstance(k, bool) or not isinstance(k, int) or k < 1:
+            raise ConfigError(f"{where(cfg, EVERY_KEY)}: key 'every' of front-end {label!r} must be a whole number "
+                              f"of segments >= 1 (the front-end runs on every k-th segment), got {k!r}")
+        out[label] = k
+    return out
+
+
 def build_frontends(configs: Mapping[str, Mapping[str, Any]]) -> dict[str, Any]:
-    """Fresh front-ends from label -> config."""
+    """Fresh front-ends from label -> config (the pipeline's ``every`` key is not theirs: see
+    :func:`frontend_every`)."""
     from .registry import build_frontend
 
-    return {label: build_frontend(cfg) for label, cfg in configs.items()}
+    return {label: build_frontend({k: v for k, v in cfg.items() if k != EVERY_KEY}) for label, cfg in configs.items()}
 
 
 def frontend_runner(frontend: Any) -> str | None:
@@ -265,12 +288,20 @@ def frontend_seconds_per_segment(result: Any) -> dict[str, float]:
             for label, report in result.reports.items()}
 
 
-def add_rtf(scores: Mapping[str, dict[str, Any]], result: Any, per_segment: Mapping[str, float], hop: float) -> None:
-    """Each backend's real-time factor: (its front-ends' time + its update cost) per hop over the hop."""
+def add_rtf(scores: Mapping[str, dict[str, Any]], result: Any, hop: float, every: Mapping[str, int] | None = None
+            ) -> None:
+    """Each backend's real-time factor: its front-ends' time and its updates' time over the run, per hop,
+    over the hop. A front-end that runs on every ``k``-th segment only (``every``) has ``1 / k`` as many
+    segments as there are hops."""
+    every = every or {}
+    hops = max((r.stats.segments * every.get(label, 1) for label, r in result.reports.items()), default=0)
     for name, row in scores.items():
-        cost = row.get("update_cost_us")
-        frontend_s = sum(per_segment.get(label, 0.0) for label in result.traces[name].frontends)
-        row["rtf"] = None if cost is None else (frontend_s + cost * 1e-6) / hop
+        trace = result.traces[name]
+        if row.get("update_cost_us") is None or hops == 0:
+            row["rtf"] = None
+            continue
+        frontend_s = sum(result.reports[label].stats.frontend_seconds for label in trace.frontends)
+        row["rtf"] = (frontend_s + sum(trace.update_seconds) + trace.failed_seconds) / hops / hop
 
 
 def frontend_payload(configs: Mapping[str, Any], frontends: Mapping[str, Any], result: Any) -> dict[str, Any]:
@@ -513,6 +544,7 @@ def parse_demo(config: Mapping[str, Any], owner: str) -> dict[str, Any]:
         "frontends": frontend_configs(config, owner, truth=source["position"], seed=seed),
     }
     plan["backends"], plan["routes"] = split_routes(plan["backends"], list(plan["frontends"]))
+    plan["every"] = frontend_every(plan["frontends"])
     return plan
 
 

@@ -165,7 +165,8 @@ def test_shipped_configs_parse_and_every_key_is_declared():
     demo = parse_demo(load_config(configs_dir() / "demo.yaml"), "demo.yaml")
     assert {k: v["type"] for k, v in demo["frontends"].items()} == {"neural": "neural", "toa": "toa"}
     assert demo["room"]["rt60"] == 0.6 and demo["audio"]["source_clock_ppm"] == 40.0
-    assert demo["routes"]["toa-isam2"] == ["toa"] and demo["routes"]["fused-isam2"] == {"neural": 20.0, "toa": 1.0}
+    assert demo["routes"]["toa-isam2"] == ["toa"] and demo["routes"]["fused-isam2"] == {"neural": 10.0, "toa": 1.0}
+    assert demo["every"] == {"neural": 4}
     assert "frontends" not in demo["backends"]["fused-isam2"]
     assert demo["trajectory"].duration == pytest.approx(2 * np.pi / 0.04, abs=0.1)
     plan = parse_plan(load_config(configs_dir() / "compare.yaml"), "compare.yaml")
@@ -173,8 +174,8 @@ def test_shipped_configs_parse_and_every_key_is_declared():
     assert {"toa-ekf", "toa-isam2", "fused-isam2"} <= set(plan["backends"])
     shipped = load_config(configs_dir() / "localize.yaml")
     _, routes = split_routes(backend_configs(shipped, "localize.yaml"), list(frontend_configs(shipped, "x")))
-    assert routes == {"ekf": ["neural"], "isam2-scale": {"neural": 20.0}, "toa-isam2": ["toa"],
-                      "fused-isam2": {"neural": 20.0, "toa": 1.0}}
+    assert routes == {"ekf": ["neural"], "isam2-scale": {"neural": 10.0}, "toa-isam2": ["toa"],
+                      "fused-isam2": {"neural": 10.0, "toa": 1.0}}
     assert plan["sources"] == {"A": (2.0, 2.5), "B": (2.5, 2.5), "C": (1.5, 2.5), "D": (2.0, 2.0)}
     assert plan["windows"] == [0.2, 0.4, 0.6, 0.8]
 
@@ -538,6 +539,21 @@ def test_a_backend_config_scales_the_sigmas_of_the_frontends_it_names():
                           ("b: {type: ekf, frontends: [toa], sigma_scale: {toa: -1}}", "to factors > 0; got")):
         with pytest.raises(ConfigError, match=message):
             split_routes(parse_config_text(text, "x.yaml"), ["neural", "toa"])
+
+
+def test_a_frontend_entry_says_how_often_it_runs_and_the_frontend_never_sees_the_key():
+    from mono_ssl.config import parse_config_text
+    from mono_ssl.errors import ConfigError
+    from mono_ssl.scene import build_frontends, frontend_every
+
+    configs = {"neural": {"type": "oracle", "source": [2.0, 2.5], "every": 4}, "toa": {"type": "toa"}}
+    assert frontend_every(configs) == {"neural": 4}
+    built = build_frontends(configs)  # the oracle would refuse an unknown key 'every'
+    assert set(built) == {"neural", "toa"} and configs["neural"]["every"] == 4
+    for bad in ("0", "2.5", "true", "'4'"):
+        with pytest.raises(ConfigError, match=r"x.yaml.*key 'every' of front-end 'neural' must be a whole number of "
+                                              r"segments >= 1 \(the front-end runs on every k-th segment\), got"):
+            frontend_every(parse_config_text(f"neural: {{type: neural, every: {bad}}}", "x.yaml"))
 
 
 @pytest.mark.parametrize("truth", ["[2.0, 2.5]", "null"])

@@ -131,6 +131,44 @@ def test_a_backend_taking_several_frontends_gets_each_segments_measurements_toge
     assert len(result.traces["grouped"].times) == 156
 
 
+def test_a_frontend_run_every_k_segments_costs_a_kth_and_lands_on_the_others_segment_times():
+    traj = circle(speed=0.4, laps=0.5)
+    frontends = {"often": oracle(noise_std=0.01), "rare": CountingFrontend(noise_std=0.01)}
+    backends = {"both": GroupingBackend(), "rare-only": RecordingBackend()}
+    result = localize_recording(frontends, backends, noise_audio(traj.duration), FS, traj.times, traj.poses,
+                                routes={"rare-only": ["rare"]}, every={"rare": 3})
+    often, rare = result.reports["often"].stats, result.reports["rare"].stats
+    assert (often.segments, rare.segments, sum(frontends["rare"].calls)) == (78, 26, 26)
+    often_times = [m.time for m, label in zip(result.measurements, result.sources) if label == "often"]
+    rare_times = [m.time for m, label in zip(result.measurements, result.sources) if label == "rare"]
+    assert rare_times == often_times[::3]  # the same sample positions: every third segment
+    groups = backends["both"].groups
+    # together where both ran (a lone measurement goes to update), 104 measurements in all
+    assert len(groups) == 26 and all(len(g) == 2 and g[0].time == g[1].time for g in groups)
+    assert len(backends["both"].measurements) == 104 and len(result.traces["both"].times) == 78
+    assert len(backends["rare-only"].measurements) == 26 and len(result.traces["rare-only"].times) == 26
+    with pytest.raises(MeasurementError, match=r"every: 'slow' is not one of the front-ends 'often', 'rare'"):
+        localize_recording(frontends, backends, noise_audio(1.0), FS, traj.times, traj.poses, every={"slow": 2})
+    for bad in (0, 1.5, True):
+        with pytest.raises(MeasurementError, match=rf"every of front-end 'rare' must be a whole number of hops >= 1, "
+                                                   rf"got {bad!r}"):
+            localize_recording(frontends, backends, noise_audio(1.0), FS, traj.times, traj.poses, every={"rare": bad})
+
+
+def test_a_stream_cut_every_k_hops_restarts_on_the_same_grid_after_a_gap():
+    every1, every2 = RangeStream(CountingFrontend()), RangeStream(CountingFrontend(), every=2)
+    # (the oracle ranges from the interpolated pose; only the segment times matter here)
+    out = {1: [], 2: []}
+    for stream, k in ((every1, 1), (every2, 2)):
+        stream.feed_pose(0.0, (0, 0, 0))
+        stream.feed_pose(10.0, (1, 0, 0))
+        out[k] += stream.feed_audio(np.ones(16000), 0.0)  # 1 s: 9 segments, every other one at k = 2
+        out[k] += stream.feed_audio(np.ones(8000), 2.0)  # after a gap: 4 segments from t = 2 s
+    times1, times2 = [m.time for m in out[1]], [m.time for m in out[2]]
+    assert len(times1) == 13 and times2 == times1[0:9:2] + times1[9::2]
+    assert every2.stats.audio_gaps == 1 and every2.stats.segments == 7
+
+
 def test_a_route_with_sigma_factors_scales_the_sigmas_its_backend_receives():
     traj = circle(speed=0.4, laps=0.5)
     frontends = {"near": oracle(noise_std=0.01, sigma=0.2), "far": oracle(noise_std=0.01, sigma=0.05)}

@@ -44,6 +44,7 @@ def run(args: argparse.Namespace) -> int:
     routes = {name: labels for name, labels in plan["routes"].items() if name in backend_cfgs}
     scene.check_threads(args.threads)
     frontends = scene.build_frontends(scene.used_frontends(plan["frontends"], backend_cfgs, routes))
+    every = {label: k for label, k in plan["every"].items() if label in frontends}
     scene.limit_threads(args.threads)
     backends = scene.build_backends(backend_cfgs)
     setup_s = time.perf_counter() - tic
@@ -60,12 +61,12 @@ def run(args: argparse.Namespace) -> int:
     result = localize_recording(frontends, backends, recording.audio, recording.fs, recording.trajectory.times,
                                 recording.trajectory.poses, window=pipe["window"], hop=pipe["hop"],
                                 sensor_offset=plan["microphone"]["offset"], chunk_seconds=pipe["chunk"],
-                                start_time=t0, routes=routes)
+                                start_time=t0, routes=routes, every=every)
     loop_s = time.perf_counter() - tic
 
     scores = scene.score_traces(result, truth, radius, start_time=t0)
     per_segment = scene.frontend_seconds_per_segment(result)
-    scene.add_rtf(scores, result, per_segment, pipe["hop"])
+    scene.add_rtf(scores, result, pipe["hop"], every)
     payload = scene.demo_payload(plan, path, frontends, result, per_segment,
                                  {"setup_s": setup_s, "simulation_s": sim_s, "localisation_s": loop_s})
     robot_xy = sensor_positions(recording.trajectory.poses, plan["microphone"]["offset"])
