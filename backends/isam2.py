@@ -39,7 +39,13 @@ solution, even across a change of basin, and the error stays near ``summarize_er
 Gauss-Newton contracts: near the minimum a step maps an error e to ``-G⁻¹ M e`` (``G = JᵀWJ``, M the
 residual-curvature term of the Hessian over all the variables, the calibration's cross terms included),
 which needs the spectral radius of ``G⁻¹ M`` below 1; beyond it successive re-folds do not settle on the
-solution. A re-fold costs O(n), so its frequency sets the cost: once per D_max = the displacement at
+solution. So where a landmark's S reaches :data:`POLISH_SENSITIVITY` (one step then leaves at least half
+the error), a re-fold first moves its linearisation point to the Levenberg-Marquardt minimum of all the
+original factors from the estimate (:meth:`ISAM2Backend._polished`; ``polishes`` counts them), the
+minimum ``batch`` tracks: with ranges that hardly depend on the distance (a learned model in a room it does
+not know) the valley's lowest point moves metres as the lap goes on, and unpolished re-folds end metres
+behind it, where the cost's gradient is not zero.
+A re-fold costs O(n), so its frequency sets the cost: once per D_max = the displacement at
 which the estimate reaches the bound, about ``summarize_error / S``. The marginal sigma plays no part.
 A landmark that keeps moving (as biased ranges drift it) is re-folded every few updates; one on the
 trajectory (d ~ 0) is re-folded on every update, as plain iSAM2 relinearises everything.
@@ -77,7 +83,16 @@ from mono_ssl.config import Param, at_least_one, non_negative, positive
 from mono_ssl.errors import EstimationError
 from mono_ssl.types import PSEUDORANGE, RangeMeasurement
 
-from .factors import BLOCK_SIZE, PseudorangeSpec, RangeSpec, calibration_terms, pseudorange_block, range_block
+from .factors import (
+    BLOCK_SIZE,
+    PseudorangeSpec,
+    RangeSpec,
+    calibration_terms,
+    pseudorange_block,
+    pseudorange_block_arrays,
+    range_block,
+    range_block_arrays,
+)
 from .graph_params import GRAPH_PARAMS
 from .range_arrays import (
     PseudorangeArrays,
@@ -101,6 +116,13 @@ INIT_ITERATIONS = 3
 START_ITERATIONS = 100
 START_RELATIVE_TOLERANCE = 1e-10
 START_ABSOLUTE_TOLERANCE = 1e-12
+
+#: A re-fold first moves its linearisation point to the Levenberg-Marquardt minimum of all the original
+#: factors when a landmark's sensitivity ``S = |Sigma M|`` (the module docstring) reaches this: one
+#: Gauss-Newton step then shrinks the error by only about the factor S, and with S near 1 successive
+#: re-folds trail the minimum by metres. ``POLISH_ITERATIONS`` bounds LM's iterations there.
+POLISH_SENSITIVITY = 0.5
+POLISH_ITERATIONS = 20
 
 #: A solver of at most this many variables is copied before each update and restored from the copy if
 #: the update fails (a copy costs O(variables)); a larger one (range-only SLAM, whose poses accumulate) is
@@ -171,6 +193,7 @@ class ISAM2Backend(FactorGraphBackend):
         self._uncurved: list[tuple[dict[int, RangeArrays], dict[int, PseudorangeArrays]]] = []
         self.summaries = 0  # folds into a summary, re-folds included
         self.refolds = 0  # re-folds of all the original factors at a new linearisation point
+        self.polishes = 0  # re-folds moved to the LM minimum first (POLISH_SENSITIVITY)
         self._broken: str | None = None  # why the solver is empty after a failed update and rebuild (_restore)
 
     @property
@@ -496,6 +519,8 @@ class ISAM2Backend(FactorGraphBackend):
         fails, the solver then as it was."""
         moved_rows, moved_pseudoranges = self._fold_originals()
         self._uncurved.append((moved_rows, moved_pseudoranges))  # counted in the curvature once folded
+        if refold and max(self._sensitivity.values(), default=0.0) >= POLISH_SENSITIVITY:
+            estimate = self._polished(estimate)
         try:
             if refold:
                 linear, curvature = self._refold_linear(estimate)
@@ -532,6 +557,51 @@ class ISAM2Backend(FactorGraphBackend):
         self._next_check = self.summarize_every
         self.summaries += 1
         return True
+
+    def _original_graph(self) -> gtsam.NonlinearFactorGraph | None:
+        """Every original factor (all folded) as a nonlinear graph: the other factors as they are, each
+        landmark's ranges as one :func:`range_block_arrays` and its pseudo-ranges as one
+        :func:`pseudorange_block_arrays` factor; None with robust pseudo-ranges, whose m-estimator the array
+        blocks do not model."""
+        if self._folded_pseudoranges and self.robust != "none":
+            return None
+        graph = gtsam.NonlinearFactorGraph(self._folded_other)
+        cal_key = self._calibration_key if self.calibration != "none" else None
+        for key, buffer in self._folded_ranges.items():
+            rows = buffer.view([])
+            graph.add(range_block_arrays(key, cal_key, self.calibration, np.column_stack([rows.x, rows.y]),
+                                         rows.ranges, rows.sigmas))
+        for key, buffer in self._folded_pseudoranges.items():
+            rows = buffer.view([])
+            graph.add(pseudorange_block_arrays(key, self._clock_keys[key], self.height_q,
+                                               np.column_stack([rows.x, rows.y]), rows.taus, rows.ranges,
+                                               rows.sigmas, rows.velocities if self.latency else None,
+                                               self.latency))
+        return graph
+
+    def _polished(self, estimate: gtsam.Values) -> gtsam.Values:
+        """Where a re-fold linearises when Gauss-Newton contracts slowly (:data:`POLISH_SENSITIVITY`): the
+        Levenberg-Marquardt minimum of all the original factors from ``estimate`` (at most
+        :data:`POLISH_ITERATIONS` iterations), what ``batch`` solves; ``estimate`` itself if LM fails or
+        does not lower the cost. Called after :meth:`_fold_originals`, so every original factor is folded."""
+        graph = self._original_graph()
+        if graph is None:
+            return estimate
+        params = gtsam.LevenbergMarquardtParams()
+        params.setMaxIterations(POLISH_ITERATIONS)
+        params.setRelativeErrorTol(START_RELATIVE_TOLERANCE)
+        params.setAbsoluteErrorTol(START_ABSOLUTE_TOLERANCE)
+        try:
+            result = gtsam.LevenbergMarquardtOptimizer(graph, estimate, params).optimize()
+            better = graph.error(result) < graph.error(estimate)
+        except (RuntimeError, IndexError):
+            return estimate
+        if not better:
+            return estimate
+        self.polishes += 1
+        out = gtsam.Values(estimate)
+        out.update(result)
+        return out
 
     def _fold_originals(self) -> tuple[dict[int, RangeArrays], dict[int, PseudorangeArrays]]:
         """Move the committed active factors to the folded originals (a fold keeps them either way); the

@@ -346,6 +346,35 @@ def test_summarised_isam2_equals_batch_on_a_lap_of_neural_like_ranges():
     np.testing.assert_allclose(a.covariance, b.covariance, rtol=0.1, atol=0.1 * np.max(np.abs(b.covariance)))
 
 
+@pytest.mark.parametrize("polish", [True, False])
+def test_isam2_on_ranges_that_hardly_see_the_distance_ends_at_a_minimum_where_batch_does(polish, monkeypatch):
+    # A learned model in a room it does not know can read about 3 m whatever the distance (the paper-room
+    # model on T60-calibrated rooms: 0.09 d + 3.0): the cost's valley is a ring about the path whose lowest
+    # point moves as the lap goes on. Gauss-Newton contracts slowly there (S = |Sigma M| near 1), so re-folds
+    # of one step each trail the minimum by metres; polished re-folds (at LM's minimum of every factor) follow it.
+    import backends.isam2 as isam2_module
+
+    if not polish:
+        monkeypatch.setattr(isam2_module, "POLISH_SENSITIVITY", math.inf)
+    traj = circle(laps=1.0)
+    times, poses = traj.times[::4], traj.poses[::4]  # a range every 0.4 s, as the demo's neural front-end
+    sensors = sensor_positions(poses, OFFSET)
+    d = np.hypot(*(sensors - SOURCE).T)
+    ranges = 0.1 * d + 3.0 + 0.1 * np.random.default_rng(0).standard_normal(len(d))
+    isam, batch = build_backend({"type": "isam2"}), build_backend({"type": "batch"})
+    for t, p, r in zip(times, poses, ranges):
+        m = RangeMeasurement(float(t), tuple(p), float(r), 1.35, OFFSET)
+        a, b = isam.update(m), batch.update(m)
+    dist = np.hypot(*(sensors - a.position).T)
+    gradient = np.linalg.norm(((dist - ranges) / 1.35 ** 2) @ ((a.position - sensors) / dist[:, None]))
+    if polish:
+        assert isam.polishes > 0 and gradient < 0.05  # measured 0.008 (batch: 3e-14)
+        assert np.hypot(*(a.position - b.position)) < 0.03  # measured 0.008 m
+    else:
+        assert isam.polishes == 0 and gradient > 1.0  # measured 2.7: not at a minimum
+        assert np.hypot(*(a.position - b.position)) > 1.0  # measured 2.3 m
+
+
 def test_a_smaller_summarize_error_brings_isam2_closer_to_batch_on_neural_like_ranges():
     isam, a, b, largest = _lap_replay(_neural_like, lambda r: float(neural_sigma(r)), {"summarize_error": 5e-4})
     assert largest <= 51
