@@ -40,13 +40,15 @@ Gauss-Newton contracts: near the minimum a step maps an error e to ``-G⁻¹ M e
 residual-curvature term of the Hessian over all the variables, the calibration's cross terms included),
 which needs the spectral radius of ``G⁻¹ M`` below 1; beyond it successive re-folds do not settle on the
 solution. So where a landmark's S reaches :data:`POLISH_SENSITIVITY` (one step then leaves at least half
-the error), a re-fold first moves its linearisation point to the Levenberg-Marquardt minimum of all the
-original factors from the estimate (:meth:`ISAM2Backend._polished`; ``polishes`` counts them), the
-minimum ``batch`` tracks: with ranges that hardly depend on the distance (a learned model in a room it does
-not know) the valley's lowest point moves metres as the lap goes on, and unpolished re-folds end metres
-behind it, where the cost's gradient is not zero.
-A re-fold costs O(n), so its frequency sets the cost: once per D_max = the displacement at
-which the estimate reaches the bound, about ``summarize_error / S``. The marginal sigma plays no part.
+the error), a re-fold of a graph without pseudo-ranges first moves its linearisation point to the
+Levenberg-Marquardt minimum of all the original factors from the estimate (:meth:`ISAM2Backend._polished`;
+``polishes`` counts them), the minimum ``batch`` tracks: with ranges that hardly depend on the distance
+(a learned model in a room it does not know) the valley's lowest point moves metres as the lap goes on, and
+unpolished re-folds end metres behind it, where the cost's gradient is not zero. (Not with pseudo-ranges:
+there single steps follow ``batch``, and on the demo's toa recordings polished re-folds left it once for
+a step where ``batch`` stayed.) A re-fold
+costs O(n), so its frequency sets the cost: once per D_max = the displacement at which the estimate
+reaches the bound, about ``summarize_error / S``. The marginal sigma plays no part.
 A landmark that keeps moving (as biased ranges drift it) is re-folded every few updates; one on the
 trajectory (d ~ 0) is re-folded on every update, as plain iSAM2 relinearises everything.
 
@@ -89,7 +91,6 @@ from .factors import (
     RangeSpec,
     calibration_terms,
     pseudorange_block,
-    pseudorange_block_arrays,
     range_block,
     range_block_arrays,
 )
@@ -519,7 +520,8 @@ class ISAM2Backend(FactorGraphBackend):
         fails, the solver then as it was."""
         moved_rows, moved_pseudoranges = self._fold_originals()
         self._uncurved.append((moved_rows, moved_pseudoranges))  # counted in the curvature once folded
-        if refold and max(self._sensitivity.values(), default=0.0) >= POLISH_SENSITIVITY:
+        if (refold and not self._folded_pseudoranges
+                and max(self._sensitivity.values(), default=0.0) >= POLISH_SENSITIVITY):
             estimate = self._polished(estimate)
         try:
             if refold:
@@ -558,35 +560,25 @@ class ISAM2Backend(FactorGraphBackend):
         self.summaries += 1
         return True
 
-    def _original_graph(self) -> gtsam.NonlinearFactorGraph | None:
-        """Every original factor (all folded) as a nonlinear graph: the other factors as they are, each
-        landmark's ranges as one :func:`range_block_arrays` and its pseudo-ranges as one
-        :func:`pseudorange_block_arrays` factor; None with robust pseudo-ranges, whose m-estimator the array
-        blocks do not model."""
-        if self._folded_pseudoranges and self.robust != "none":
-            return None
+    def _original_graph(self) -> gtsam.NonlinearFactorGraph:
+        """Every original factor (all folded) of a graph without pseudo-ranges as a nonlinear graph: the
+        other factors as they are, each landmark's Gaussian known-pose ranges as one
+        :func:`range_block_arrays` factor."""
         graph = gtsam.NonlinearFactorGraph(self._folded_other)
         cal_key = self._calibration_key if self.calibration != "none" else None
         for key, buffer in self._folded_ranges.items():
             rows = buffer.view([])
             graph.add(range_block_arrays(key, cal_key, self.calibration, np.column_stack([rows.x, rows.y]),
                                          rows.ranges, rows.sigmas))
-        for key, buffer in self._folded_pseudoranges.items():
-            rows = buffer.view([])
-            graph.add(pseudorange_block_arrays(key, self._clock_keys[key], self.height_q,
-                                               np.column_stack([rows.x, rows.y]), rows.taus, rows.ranges,
-                                               rows.sigmas, rows.velocities if self.latency else None,
-                                               self.latency))
         return graph
 
     def _polished(self, estimate: gtsam.Values) -> gtsam.Values:
-        """Where a re-fold linearises when Gauss-Newton contracts slowly (:data:`POLISH_SENSITIVITY`): the
-        Levenberg-Marquardt minimum of all the original factors from ``estimate`` (at most
-        :data:`POLISH_ITERATIONS` iterations), what ``batch`` solves; ``estimate`` itself if LM fails or
-        does not lower the cost. Called after :meth:`_fold_originals`, so every original factor is folded."""
+        """Where a re-fold of a graph without pseudo-ranges linearises when Gauss-Newton contracts slowly
+        (:data:`POLISH_SENSITIVITY`): the Levenberg-Marquardt minimum of all the original factors from
+        ``estimate`` (at most :data:`POLISH_ITERATIONS` iterations), what ``batch`` solves; ``estimate`` itself
+        if LM fails or does not lower the cost. Called after :meth:`_fold_originals`, so every original factor
+        is folded."""
         graph = self._original_graph()
-        if graph is None:
-            return estimate
         params = gtsam.LevenbergMarquardtParams()
         params.setMaxIterations(POLISH_ITERATIONS)
         params.setRelativeErrorTol(START_RELATIVE_TOLERANCE)

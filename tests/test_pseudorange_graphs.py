@@ -247,16 +247,10 @@ def test_pseudoranges_fused_with_calibrated_neural_like_ranges(kind):
         assert abs(est.info["clock"]["drift_ppm"] + 60.0) < 1.0
 
 
-@pytest.mark.parametrize("kind", [*SMOOTHERS, "isam2 without polish"])
-def test_a_landmark_located_by_ranges_first_moves_to_its_pseudorange_solution(kind, monkeypatch):
+@pytest.mark.parametrize("kind", SMOOTHERS)
+def test_a_landmark_located_by_ranges_first_moves_to_its_pseudorange_solution(kind):
     # C's biased ranges put it near the path at first; its pseudo-ranges start 40 s later, each fitting the
     # clock at that (wrong) position, and the range-based basin is not the pseudo-ranges' one.
-    import backends.isam2
-
-    polish = kind == "isam2"
-    if kind == "isam2 without polish":  # re-folds at one Gauss-Newton step only: the reseed moves it
-        monkeypatch.setattr(backends.isam2, "POLISH_SENSITIVITY", float("inf"))
-        kind = "isam2"
     source = SOURCES["C"]
     ranges = neural_like_ranges(source, seed=1)
     late = pseudoranges(source, -60.0, noise=0.002, seed=1)[400:]
@@ -268,10 +262,8 @@ def test_a_landmark_located_by_ranges_first_moves_to_its_pseudorange_solution(ki
     for m in sorted(ranges[400:] + late, key=lambda m: m.time):  # batch: add(), then one solve
         backend.add(m) if kind == "batch" else backend.update(m)
     est = backend.estimate(0)
-    if kind == "isam2":
-        # one Gauss-Newton step per re-fold does not leave that basin (1.3 m off without the reseed); the
-        # polished re-folds, at the minimum of all the factors, leave it unaided
-        assert (backend.reseeds, backend.polishes > 0) == ((0, True) if polish else (1, False))
+    if kind == "isam2":  # one Gauss-Newton step per update does not leave that basin (1.3 m off without)
+        assert backend.reseeds == 1
     assert est.error_to(source) < 0.01
     assert abs(est.info["calibration"]["scale"] - 0.73) < 0.04
     assert est.info["clock"]["t0_s"] == pytest.approx(LAP.times[400])
