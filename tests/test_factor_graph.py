@@ -342,7 +342,7 @@ def test_summarised_isam2_equals_batch_on_a_lap_of_neural_like_ranges():
     isam, a, b, largest = _lap_replay(_neural_like, lambda r: float(neural_sigma(r)), {})
     assert isam.summaries >= 50 and isam.refolds >= 10  # the flat-cost path, re-folds included, was exercised
     assert largest <= 50 + 1  # summarize_every factors and the summary: each update's work is bounded
-    assert np.hypot(*(a.position - b.position)) < 5e-3  # measured 1.4e-3 m (summarize_error 2e-3)
+    assert np.hypot(*(a.position - b.position)) < 5e-3  # measured 2.4e-3 m (summarize_error 2e-3)
     np.testing.assert_allclose(a.covariance, b.covariance, rtol=0.1, atol=0.1 * np.max(np.abs(b.covariance)))
 
 
