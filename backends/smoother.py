@@ -82,7 +82,11 @@ Levenberg-Marquardt on the full model) once their sensor positions spread at lea
 both principal axes (:class:`backends.clock.SensorSpread`: a straight path leaves the mirror image as
 likely) and the polished solution converged with a condition number of at most ``max_condition``. The
 landmark variable then starts there and all its held-back factors enter the graph together with the
-calibration (with its first ranges) and its clock. No landmark prior is added unless ``prior: true`` asks
+calibration (with its first ranges) and its clock. With robust noise a landmark located by ranges starts
+from :func:`robust_guess` instead (the multilateration weighs gross outliers fully, and from its answer a
+redescending m-estimator can find no information at all); a landmark located by ranges alone whose first
+commit fails is guessed again that way from all its ranges so far (:meth:`FactorGraphBackend._guess_again`).
+No landmark prior is added unless ``prior: true`` asks
 for ``N(initial_position, initial_covariance)``: the multilateration both starts the landmark and makes the
 system determinate, and a prior at a guessed position (the paper's EKF starts at (1, 1) with σ = 1 m) would
 pull every landmark towards it, by metres for one tens of metres away. Until then the estimate is
@@ -160,7 +164,7 @@ from .factors import (
     pseudorange_factor,
     pseudorange_pose_factor,
 )
-from .graph_params import GRAPH_PARAMS, check_graph_config, robust_noise
+from .graph_params import DEFAULT_ROBUST_PARAM, GRAPH_PARAMS, check_graph_config, robust_noise
 from .pseudorange_init import PseudorangeInit, clock_from_position, initialise_pseudoranges, polish_pseudoranges
 
 #: Standard deviation of the anchor's prior (m and rad): tight enough to be a constant, loose enough
@@ -210,6 +214,9 @@ class LandmarkState:
     # (x, y, t - t0, range, sigma), until they alone fix the landmark (see FactorGraphBackend._check_clock)
     probation: list[tuple[float, float, float, float, float]] | None = None
     guess: tuple[np.ndarray, np.ndarray] | None = None  # the last pseudo-range attempt's (position, clock)
+    # while a landmark located by ranges waits for its first commit: its ranges' rows (x, y, range, sigma),
+    # to guess again after a failed commit (FactorGraphBackend._guess_again)
+    guess_rows: list[tuple[float, float, float, float]] | None = None
     last_estimate: Estimate | None = None  # the last estimate read from the solver (FactorGraphBackend._estimate)
     checkable: bool = False  # last_estimate is the current one (no measurement added since): the consistency check
 
@@ -558,6 +565,8 @@ class FactorGraphBackend(Backend):
                 self._check_clock(state)
             elif not pseudo and self.calibration != "none" and not self._calibration_in_graph:
                 self._queue_calibration()  # the first range of a landmark located by pseudo-ranges
+            if not pseudo and state.pending and state.guess_rows is not None:
+                state.guess_rows.append((*map(float, m.sensor_xy), float(m.range), float(m.sigma)))
             self._queue(factor, spec)
         else:
             state.waiting.append((m, factor, spec))
@@ -606,7 +615,13 @@ class FactorGraphBackend(Backend):
         sensors, ranges, weights = rows[:, :2], rows[:, 2], 1.0 / rows[:, 3] ** 2
         result = multilaterate(sensors, ranges, weights, min_spread=self.config["min_spread"],
                                max_condition=self.config["max_condition"])
-        return (np.asarray(result.position, dtype=float), None) if result.ok else None
+        if not result.ok:
+            return None
+        state.guess_rows = [tuple(map(float, row)) for row in rows]
+        position = np.asarray(result.position, dtype=float)
+        if self.robust != "none":  # the closed form weighs gross outliers fully
+            position = robust_guess(position, sensors, ranges, rows[:, 3])
+        return position, None
 
     def _initial_from_pseudoranges(self, state: LandmarkState) -> tuple[np.ndarray, np.ndarray] | None:
         """Position and clock from the held-back pseudo-ranges (:func:`initialise_pseudoranges`) once the
@@ -733,6 +748,7 @@ class FactorGraphBackend(Backend):
             warnings.warn(f"{self.type_name}: solver step failed ({self.failure}); the new factors are kept "
                           f"and retried with the next measurement, earlier estimates stand", RuntimeWarning,
                           stacklevel=3)
+            self._guess_again()
             return
         self.failure = None
         self._new_factors = gtsam.NonlinearFactorGraph()
@@ -742,7 +758,21 @@ class FactorGraphBackend(Backend):
         self._poses_in_graph = len(self._pose_times)
         for state in self._states.values():
             if state.pending:
-                state.pending, state.in_graph = False, True
+                state.pending, state.in_graph, state.guess_rows = False, True, None
+
+    def _guess_again(self) -> None:
+        """After a failed commit: each landmark located by ranges alone and not yet committed starts the next try
+        from :func:`robust_guess` over all its ranges so far, from where it started this one. A guess that a
+        solver step cannot start from (with a redescending m-estimator such as Tukey's, every range may lie
+        beyond its threshold there: no information at all) would otherwise be retried for good."""
+        for state in self._states.values():
+            if not (state.pending and state.guess_rows and not state.pseudoranges
+                    and self._new_values.exists(state.key)):
+                continue  # (a clock fitted at the old guess would not fit the new one)
+            rows = np.array(state.guess_rows)
+            start = np.asarray(self._new_values.atPoint2(state.key), dtype=float)
+            guess = robust_guess(start, rows[:, :2], rows[:, 2], rows[:, 3])
+            self._new_values.update(state.key, guess)
 
     # ------------------------------------------------------------------ read-outs
     def _calibration_info(self) -> dict[str, float]:
@@ -819,6 +849,52 @@ class FactorGraphBackend(Backend):
         if state.in_graph:
             covariance = self.monitor.report(state.landmark, covariance, info)
         return Estimate(position, covariance, state.last_time, state.landmark, info)
+
+
+#: :func:`robust_guess`: candidates per side of its grid, and Gauss-Newton iterations of its refinement.
+GUESS_GRID = 25
+GUESS_ITERATIONS = 20
+
+
+def robust_guess(start: np.ndarray, sensors: np.ndarray, ranges: np.ndarray, sigmas: np.ndarray) -> np.ndarray:
+    """A landmark's 2-D position (m) from ranges that may hold gross outliers: of ``start`` and a
+    ``GUESS_GRID`` × ``GUESS_GRID`` grid over the square about the sensors' centroid that holds every point
+    within the largest range of a sensor, the point of least Cauchy cost ``Σ log(1 + (e_i / k)²)`` (e_i the
+    whitened range errors, k = 2.3849), refined by ``GUESS_ITERATIONS`` steps of Gauss-Newton under the
+    Cauchy weights ``k² / (k² + e²)``. The Cauchy weights never vanish, so the refinement moves from any
+    start; the grid keeps it out of a basin that outliers made (multilateration weighs them fully)."""
+    k2 = DEFAULT_ROBUST_PARAM["cauchy"] ** 2
+    sensors = np.asarray(sensors, dtype=float).reshape(-1, 2)
+    ranges, sigmas = np.asarray(ranges, dtype=float), np.asarray(sigmas, dtype=float)
+
+    def cost(points: np.ndarray) -> np.ndarray:
+        d = np.hypot(points[:, None, 0] - sensors[None, :, 0], points[:, None, 1] - sensors[None, :, 1])
+        e = (d - ranges) / sigmas
+        return np.sum(np.log1p(e * e / k2), axis=1)
+
+    centre = sensors.mean(axis=0)
+    half = float(np.max(np.hypot(*(sensors - centre).T)) + np.max(ranges))
+    axis = np.linspace(-half, half, GUESS_GRID)
+    grid = np.stack(np.meshgrid(centre[0] + axis, centre[1] + axis), axis=-1).reshape(-1, 2)
+    start = np.asarray(start, dtype=float).reshape(2)
+    candidates = np.vstack([start[None] if np.all(np.isfinite(start)) else np.empty((0, 2)), grid])
+    p = candidates[int(np.argmin(cost(candidates)))].copy()
+    for _ in range(GUESS_ITERATIONS):
+        delta = p - sensors
+        d = np.hypot(delta[:, 0], delta[:, 1])
+        if np.any(d < MIN_DISTANCE):
+            break
+        e = (d - ranges) / sigmas
+        w = k2 / (k2 + e * e) / (sigmas * sigmas)
+        jac = delta / d[:, None]
+        info = (jac * w[:, None]).T @ jac
+        if np.linalg.cond(info) > 1e12:
+            break
+        step = np.linalg.solve(info, (jac * w[:, None]).T @ (d - ranges))
+        p = p - step
+        if np.hypot(*step) < 1e-9:
+            break
+    return p if np.all(np.isfinite(p)) else start
 
 
 def _attempt_due(n: int, least: int) -> bool:

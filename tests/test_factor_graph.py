@@ -76,6 +76,57 @@ def test_robust_isam2_with_ten_percent_gross_outliers_stays_within_twice_its_cle
     assert np.mean(robust_err) < 2 * np.mean(clean_err)
 
 
+def _outlier_lap(seed):
+    """The robust tests' lap: ranges with sigma 0.1 m, a tenth of them 1-3 m too long."""
+    traj = circle(rate=2.0)
+    rng = np.random.default_rng(seed)
+    clean = true_ranges(traj, SOURCE) + 0.1 * rng.standard_normal(len(traj))
+    dirty = clean.copy()
+    idx = rng.choice(len(dirty), len(dirty) // 10, replace=False)
+    dirty[idx] += rng.uniform(1.0, 3.0, len(idx))
+    return traj, dirty
+
+
+@pytest.mark.parametrize("kind", ["isam2", "batch"])
+def test_a_redescending_m_estimator_starts_from_a_guess_that_outliers_do_not_hold(kind):
+    # Multilateration weighs the outliers fully: on seeds 1, 3, 5 and 7 its guess lies metres off, where
+    # every range is beyond Tukey's threshold and a solver step finds no information; the smoother then
+    # kept its prior for good (3 seeds) or ended 3.7 m off. The Cauchy-weighted guess starts it near the inliers.
+    errors = []
+    for seed in range(8):
+        traj, dirty = _outlier_lap(seed)
+        backend = build_backend({"type": kind, "robust": "tukey"})
+        errors.append(feed(backend, traj, dirty, 0.1).error_to(SOURCE))
+        assert backend.failures == 0
+    assert max(errors) < 0.1 and np.mean(errors) < 0.04  # measured 0.056 and 0.027 m (isam2)
+
+
+@pytest.mark.parametrize("again", [True, False])
+def test_a_landmark_whose_first_commit_fails_is_guessed_again_from_all_its_ranges(again, monkeypatch):
+    import backends.smoother as smoother_module
+
+    real = smoother_module.robust_guess
+    calls = []
+
+    def first_plain(start, *args):  # the initialiser's guess stays multilateration's (7 m off on seed 1)
+        calls.append(1)
+        return np.asarray(start, dtype=float) if len(calls) == 1 else real(start, *args)
+
+    monkeypatch.setattr(smoother_module, "robust_guess", first_plain)
+    if not again:
+        monkeypatch.setattr(smoother_module.FactorGraphBackend, "_guess_again", lambda self: None)
+    traj, dirty = _outlier_lap(1)
+    backend = build_backend({"type": "isam2", "robust": "tukey"})
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)  # the failed step's warning
+        est = feed(backend, traj, dirty, 0.1)
+    assert backend.failures >= 1  # the first commit failed there
+    if again:
+        assert backend.failures == 1 and est.error_to(SOURCE) < 0.1 and est.info["initialised"]
+    else:  # retried at the same guess for good: still the prior
+        assert backend.failures > 100 and not est.info["initialised"]
+
+
 @pytest.mark.parametrize("kind", ["huber", "cauchy", "tukey"])
 def test_robust_noise_wraps_the_named_m_estimator(kind):
     model = robust_noise(0.1, kind, 2.0)
