@@ -859,10 +859,11 @@ GUESS_ITERATIONS = 20
 def robust_guess(start: np.ndarray, sensors: np.ndarray, ranges: np.ndarray, sigmas: np.ndarray) -> np.ndarray:
     """A landmark's 2-D position (m) from ranges that may hold gross outliers: of ``start`` and a
     ``GUESS_GRID`` × ``GUESS_GRID`` grid over the square about the sensors' centroid that holds every point
-    within the largest range of a sensor, the point of least Cauchy cost ``Σ log(1 + (e_i / k)²)`` (e_i the
-    whitened range errors, k = 2.3849), refined by ``GUESS_ITERATIONS`` steps of Gauss-Newton under the
-    Cauchy weights ``k² / (k² + e²)``. The Cauchy weights never vanish, so the refinement moves from any
-    start; the grid keeps it out of a basin that outliers made (multilateration weighs them fully)."""
+    within the median range of a sensor (the landmark, if most ranges are inliers), the point of least Cauchy
+    cost ``Σ log(1 + (e_i / k)²)`` (e_i the whitened range errors, k = 2.3849), refined by
+    ``GUESS_ITERATIONS`` steps of Gauss-Newton under the Cauchy weights ``k² / (k² + e²)``. The Cauchy
+    weights never vanish, so the refinement moves from any start; the grid keeps it out of a basin that
+    outliers made (multilateration weighs them fully)."""
     k2 = DEFAULT_ROBUST_PARAM["cauchy"] ** 2
     sensors = np.asarray(sensors, dtype=float).reshape(-1, 2)
     ranges, sigmas = np.asarray(ranges, dtype=float), np.asarray(sigmas, dtype=float)
@@ -873,7 +874,7 @@ def robust_guess(start: np.ndarray, sensors: np.ndarray, ranges: np.ndarray, sig
         return np.sum(np.log1p(e * e / k2), axis=1)
 
     centre = sensors.mean(axis=0)
-    half = float(np.max(np.hypot(*(sensors - centre).T)) + np.max(ranges))
+    half = float(np.max(np.hypot(*(sensors - centre).T)) + np.median(ranges))
     axis = np.linspace(-half, half, GUESS_GRID)
     grid = np.stack(np.meshgrid(centre[0] + axis, centre[1] + axis), axis=-1).reshape(-1, 2)
     start = np.asarray(start, dtype=float).reshape(2)

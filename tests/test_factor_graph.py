@@ -87,6 +87,22 @@ def _outlier_lap(seed):
     return traj, dirty
 
 
+def test_the_robust_guess_finds_the_inliers_fit_from_a_start_metres_off():
+    from backends.smoother import robust_guess
+
+    traj = circle(rate=2.0, laps=0.5)
+    sensors = sensor_positions(traj.poses, OFFSET)
+    rng = np.random.default_rng(0)
+    ranges = np.hypot(*(sensors - SOURCE).T) + 0.1 * rng.standard_normal(len(sensors))
+    bad = rng.choice(len(ranges), len(ranges) * 3 // 10, replace=False)
+    ranges[bad] += rng.uniform(1.0, 3.0, len(bad))  # 30 % gross outliers
+    sigmas = np.full(len(ranges), 0.1)
+    for start in ((-1.6, 9.1), (8.0, -4.0), (np.nan, np.nan)):
+        assert np.hypot(*(robust_guess(np.array(start), sensors, ranges, sigmas) - SOURCE)) < 0.1, start  # 0.021 m
+    plain = multilaterate(sensors, ranges, 1.0 / sigmas ** 2).position
+    assert np.hypot(*(plain - SOURCE)) > 0.2  # what the closed form makes of them: 0.95 m
+
+
 @pytest.mark.parametrize("kind", ["isam2", "batch"])
 def test_a_redescending_m_estimator_starts_from_a_guess_that_outliers_do_not_hold(kind):
     # Multilateration weighs the outliers fully: on seeds 1, 3, 5 and 7 its guess lies metres off, where
