@@ -15,7 +15,7 @@ from typing import Any
 import gtsam
 import numpy as np
 
-from mono_ssl.config import Param, positive, where
+from mono_ssl.config import Param, non_negative, positive, where
 from mono_ssl.errors import ConfigError
 
 from .base import LANDMARK_PRIOR_PARAMS
@@ -63,6 +63,10 @@ GRAPH_PARAMS: dict[str, Param] = {
                           length=3, nullable=True),
     "pose_prior_sigmas": Param((1e-3, 1e-3, 1e-3), "vector", "odometry mode: sigmas of the start-pose prior "
                                "(m, m, rad)", length=3, check=_positive_triple, check_doc="three numbers > 0"),
+    "solve_interval": Param(0.0, "float", "solve at most once per this many seconds of measurement time: an "
+                            "update in between queues its measurement and returns the last solved estimate "
+                            "(estimate() always solves); 0: every update", check=non_negative,
+                            check_doc=">= 0"),
     "min_spread": Param(0.05, "float", "multilateration: smallest principal spread of the sensor positions "
                         "before a landmark is initialised, m", check=positive, check_doc="> 0"),
     "max_condition": Param(1e4, "float", "multilateration: largest condition number accepted",

@@ -290,6 +290,8 @@ class FactorGraphBackend(Backend):
         sigmas = ([CLOCK_OFFSET_PRIOR_SIGMA] + ([self.q_sigma] if self.height_q is None else [])
                   + ([self.latency_sigma] if self.latency else []) + [self.drift_sigma])
         self._clock_prior_noise = gtsam.noiseModel.Diagonal.Sigmas(np.array(sigmas))
+        self.solve_interval = float(config["solve_interval"])  # s; 0: solve on every update
+        self._solved_at = -math.inf  # the latest measurement time when the solver last ran, s
         self.failure: str | None = None  # message of the last failed solver step, None after a success
         self.failures = 0
         self.reseeds = 0  # landmarks moved to their pseudo-range solution (_check_clock)
@@ -361,8 +363,21 @@ class FactorGraphBackend(Backend):
     def _update(self, measurement: RangeMeasurement) -> Estimate:
         self._observe(measurement)
         self._ingest(measurement)
+        return self._solve_or_last(measurement)
+
+    def _solve_or_last(self, last: RangeMeasurement) -> Estimate:
+        """After ingesting up to ``last``: solve and read the estimate of ``last``'s landmark, or, within
+        ``solve_interval`` of the previous solve and with that landmark already estimated, its last solved
+        estimate (the new measurements stay queued for the next solve)."""
+        state = self._states[last.landmark]
+        latest = max(self._last_time, last.time)
+        if (self.solve_interval > 0.0 and latest - self._solved_at < self.solve_interval - SOLVE_TIME_TOLERANCE
+                and state.in_graph
+                and state.last_estimate is not None and not state.pending):
+            return state.last_estimate
         self._flush()
-        return self._estimate(measurement.landmark, self._states[measurement.landmark])
+        self._solved_at = latest
+        return self._estimate(last.landmark, state)
 
     def update_many(self, measurements: Sequence[RangeMeasurement]) -> Estimate:
         """Fuse measurements that arrive together and solve once (:meth:`Backend.update_many`): the solver
@@ -375,8 +390,7 @@ class FactorGraphBackend(Backend):
         for m in group:
             self._ingest(m)
             self._last_time = max(self._last_time, m.time)
-        self._flush()
-        return self._estimate(group[-1].landmark, self._states[group[-1].landmark])
+        return self._solve_or_last(group[-1])
 
     def _observe(self, m: RangeMeasurement) -> None:
         """The consistency check of a known-pose range against its landmark's last estimate (module docstring)."""
@@ -402,6 +416,7 @@ class FactorGraphBackend(Backend):
         """The current estimate of ``landmark`` (solving first if needed); UnknownLandmarkError if unseen."""
         state = self._state(landmark)
         self._flush()
+        self._solved_at = self._last_time
         return self._estimate(landmark, state)
 
     def add_odometry(self, time: float, delta_pose: Any, sigmas: Any) -> None:
@@ -850,6 +865,10 @@ class FactorGraphBackend(Backend):
             covariance = self.monitor.report(state.landmark, covariance, info)
         return Estimate(position, covariance, state.last_time, state.landmark, info)
 
+
+#: Measurement times this close (s) to a full ``solve_interval`` after the last solve count as a full one: a
+#: 10 Hz stream's times are multiples of 0.1 s only to rounding.
+SOLVE_TIME_TOLERANCE = 1e-9
 
 #: :func:`robust_guess`: candidates per side of its grid, and Gauss-Newton iterations of its refinement.
 GUESS_GRID = 25

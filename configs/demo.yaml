@@ -38,27 +38,30 @@ frontends:                      # label: front-end; each runs on every segment (
   toa: {type: toa}              # the chirp's arrival time: a pseudo-range (distance + clock offset + drift)
 # label: a shipped configs/backends/<name>.yaml, a YAML path, or {type: ..., ...}; `frontends:` names the
 # front-ends whose measurements the backend takes (all of them when absent).
+# The smoothers solve once a second (solve_interval: 1.0, s): the source stands still, so an estimate up to a
+# second old loses nothing, and eleven backends solving ten times a second would cost more than the audio.
 backends:
   ekf: {type: ekf, frontends: [neural]}
   ukf: {type: ukf, frontends: [neural]}
-  isam2: {type: isam2, frontends: [neural]}
-  batch: {type: batch, frontends: [neural]}
+  isam2: {type: isam2, frontends: [neural], solve_interval: 1.0}
+  batch: {type: batch, frontends: [neural], solve_interval: 1.0}
   # iSAM2 that also estimates a range scale shared by all ranges: a learned distance estimator in a room it
   # has not heard makes distance-proportional errors, which a shared scale absorbs (the filters have one per
   # landmark: calibration: scale). The ranges' sigma is scaled by 10 (see the fused backends below): taken as
   # independent, a lap of biased ranges outweighs the scale's prior and trades scale for distance.
-  isam2-scale: {type: isam2, calibration: scale, frontends: [neural], sigma_scale: {neural: 10}}
+  isam2-scale: {type: isam2, calibration: scale, frontends: [neural], sigma_scale: {neural: 10}, solve_interval: 1.0}
   # On pseudo-ranges every backend estimates the loudspeaker's clock offset and drift and the height
   # difference next to the position.
   toa-ekf: {type: ekf, frontends: [toa]}
   toa-ukf: {type: ukf, frontends: [toa]}
-  toa-isam2: {type: isam2, frontends: [toa]}
-  toa-batch: {type: batch, frontends: [toa]}
+  toa-isam2: {type: isam2, frontends: [toa], solve_interval: 1.0}
+  toa-batch: {type: batch, frontends: [toa], solve_interval: 1.0}
   # Both: the neural ranges (with their own scale) and the pseudo-ranges (with their clock). A learned
   # range's error is a room- and position-dependent bias that changes slowly: over a lap its 393 ranges
   # carry about as much information as 3-5 independent ones, so the fused backends take them with their
   # sigma scaled by 10 (sqrt(393 / 4)); as if independent, they would outweigh the pseudo-ranges' geometry.
   fused-ekf: {type: ekf, frontends: [neural, toa], sigma_scale: {neural: 10}}
-  fused-isam2: {type: isam2, calibration: scale, frontends: [neural, toa], sigma_scale: {neural: 10}}
+  fused-isam2: {type: isam2, calibration: scale, frontends: [neural, toa], sigma_scale: {neural: 10},
+                solve_interval: 1.0}
 scoring:
   radius: 0.5                   # converged = error stays within this many metres, m

@@ -76,6 +76,29 @@ def test_robust_isam2_with_ten_percent_gross_outliers_stays_within_twice_its_cle
     assert np.mean(robust_err) < 2 * np.mean(clean_err)
 
 
+@pytest.mark.parametrize("kind", ["isam2", "batch"])
+def test_a_solve_interval_solves_once_per_interval_and_between_returns_the_last_solved_estimate(kind):
+    traj = circle()  # one lap at 10 Hz
+    ranges = true_ranges(traj, SOURCE) + 0.05 * np.random.default_rng(0).standard_normal(len(traj))
+    every, seldom = build_backend({"type": kind}), build_backend({"type": kind, "solve_interval": 1.0})
+    returned = []
+    for t, p, r in zip(traj.times, traj.poses, ranges):
+        m = RangeMeasurement(float(t), tuple(p), float(r), 0.05, OFFSET)
+        every.update(m)
+        returned.append(seldom.update(m))
+    solved = [a for a, b in zip(returned, returned[1:] + [None]) if a is not b]
+    ready = [e for e in solved if e.info["initialised"]]
+    gaps = np.diff([e.time for e in ready])
+    # once the landmark is in the graph, a solve every 1.0 s of measurement time (10 updates)
+    assert gaps.min() >= 1.0 - 1e-9 and gaps.max() < 1.1 and len(ready) <= traj.duration / 1.0 + 1
+    between = [b for a, b in zip(returned, returned[1:]) if a is b]  # the last solved estimate, as it was
+    assert len(between) >= 9 * (len(ready) - 1) and len(ready) > 100
+    # estimate() solves what is queued: the same answer as solving on every update
+    a, b = seldom.estimate(), every.estimate()
+    assert np.hypot(*(a.position - b.position)) < (1e-6 if kind == "batch" else 1e-3)
+    np.testing.assert_allclose(a.covariance, b.covariance, rtol=1e-3 if kind == "batch" else 0.05)
+
+
 def _outlier_lap(seed):
     """The robust tests' lap: ranges with sigma 0.1 m, a tenth of them 1-3 m too long."""
     traj = circle(rate=2.0)
@@ -878,6 +901,7 @@ def test_shipped_config_builds_and_matches_the_declared_defaults(kind):
         ("isam2", {"relinearize_threshold": 0}, "key 'relinearize_threshold' of type 'isam2' must be > 0"),
         ("isam2", {"relinearize_skip": 0}, "key 'relinearize_skip' of type 'isam2' must be >= 1"),
         ("isam2", {"summarize_every": -1}, "key 'summarize_every' of type 'isam2' must be >= 0"),
+        ("batch", {"solve_interval": -0.5}, "key 'solve_interval' of type 'batch' must be >= 0"),
         ("isam2", {"summarize_error": 0.0}, "key 'summarize_error' of type 'isam2' must be > 0"),
         ("isam2", {"summarize_error": None}, "key 'summarize_error' of type 'isam2' must be a number"),
         ("batch", {"max_iterations": 0}, "key 'max_iterations' of type 'batch' must be >= 1"),

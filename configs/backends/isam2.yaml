@@ -12,6 +12,8 @@ scale_prior_sigma: 0.2        # weak prior on scale around 1; null: none
 offset_prior_sigma: 1.0       # weak prior on offset around 0, m; null: none
 initial_pose: null            # odometry mode: start pose [x, y, theta]; null: first measurement's robot_pose
 pose_prior_sigmas: [0.001, 0.001, 0.001]  # odometry mode: start-pose prior sigmas (m, m, rad)
+solve_interval: 0.0           # s of measurement time between solves; an update in between queues its
+                              # measurement and returns the last solved estimate (0: solve every update)
 min_spread: 0.05              # multilateration: sensor spread needed to initialise a landmark, m
 max_condition: 10000.0        # multilateration: largest condition number accepted
 relinearize_threshold: 0.001  # ISAM2Params relinearisation threshold
