@@ -533,6 +533,7 @@ class BackendTrace:
     last_error: str | None = None
     final_info: dict[str, Any] = field(default_factory=dict)
     frontends: tuple[str, ...] = ()
+    _last: Estimate | None = field(default=None, repr=False, compare=False)  # the last estimate recorded
 
     def arrays(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """``(times (N,), positions (N, 2), covariances (N, 2, 2))`` as numpy arrays."""
@@ -577,6 +578,13 @@ class BackendTrace:
 
     def _recorded(self, est: Estimate, seconds: float, keep: bool) -> Estimate:
         self.update_seconds.append(seconds)
+        if est is self._last and keep and self.times:  # a smoother between solves returns its last estimate
+            self.times.append(self.times[-1])
+            self.positions.append(self.positions[-1])
+            self.covariances.append(self.covariances[-1])
+            self.initialised.append(self.initialised[-1])
+            return est
+        self._last = est
         self.final_info = dict(est.info)
         if keep:
             self.times.append(est.time)

@@ -169,6 +169,23 @@ def test_a_stream_cut_every_k_hops_restarts_on_the_same_grid_after_a_gap():
     assert every2.stats.audio_gaps == 1 and every2.stats.segments == 7
 
 
+def test_the_trace_of_a_smoother_solving_once_a_second_repeats_its_last_solved_estimate():
+    traj = circle(speed=0.4, laps=0.5)
+    backends = {"often": build_backend({"type": "isam2"}),
+                "seldom": build_backend({"type": "isam2", "solve_interval": 1.0})}
+    result = localize_recording(oracle(noise_std=0.05), backends, noise_audio(traj.duration), FS, traj.times,
+                                traj.poses)
+    often, seldom = result.traces["often"], result.traces["seldom"]
+    assert len(seldom.times) == len(often.times) == len(seldom.update_seconds) == 78
+    ready = [i for i, ok in enumerate(seldom.initialised) if ok]
+    changes = [i for i in ready[1:] if seldom.times[i] != seldom.times[i - 1]]
+    assert 0 < len(changes) <= (seldom.times[-1] - seldom.times[ready[0]]) / 1.0 + 1  # a new estimate per second
+    for i in ready[1:]:
+        if i not in changes:  # between solves: the last solved estimate, as it was
+            assert np.array_equal(seldom.positions[i], seldom.positions[i - 1])
+    assert np.hypot(*(backends["seldom"].estimate().position - often.positions[-1])) < 1e-3
+
+
 def test_a_route_with_sigma_factors_scales_the_sigmas_its_backend_receives():
     traj = circle(speed=0.4, laps=0.5)
     frontends = {"near": oracle(noise_std=0.01, sigma=0.2), "far": oracle(noise_std=0.01, sigma=0.05)}
