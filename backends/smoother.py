@@ -164,7 +164,7 @@ from .factors import (
     pseudorange_factor,
     pseudorange_pose_factor,
 )
-from .graph_params import DEFAULT_ROBUST_PARAM, GRAPH_PARAMS, check_graph_config, robust_noise
+from .graph_params import DEFAULT_ROBUST_PARAM, GRAPH_PARAMS, check_graph_config, robust_noise, robust_weights
 from .pseudorange_init import PseudorangeInit, clock_from_position, initialise_pseudoranges, polish_pseudoranges
 
 #: Standard deviation of the anchor's prior (m and rad): tight enough to be a constant, loose enough
@@ -904,8 +904,7 @@ def robust_guess(start: np.ndarray, sensors: np.ndarray, ranges: np.ndarray, sig
         d = np.hypot(delta[:, 0], delta[:, 1])
         if np.any(d < MIN_DISTANCE):
             break
-        e = (d - ranges) / sigmas
-        w = k2 / (k2 + e * e) / (sigmas * sigmas)
+        w = robust_weights("cauchy", None, (d - ranges) / sigmas) / (sigmas * sigmas)
         jac = delta / d[:, None]
         info = (jac * w[:, None]).T @ jac
         if np.linalg.cond(info) > 1e12:

@@ -57,7 +57,7 @@ def run_one(job: tuple[str, str, str]) -> dict[str, Any]:
                                 recording.trajectory.times, recording.trajectory.poses,
                                 sensor_offset=plan["microphone"]["offset"], start_time=t0,
                                 routes={name: plan["routes"][name] for name in backends},
-                                every={neural: plan["every"][neural]} if neural in plan["every"] else None)
+                                every={neural: plan["every"].get(neural, 1)})
     scores = scene.score_traces(result, source["position"], plan["scoring"]["radius"], start_time=t0)
     truth = np.asarray(source["position"])
     ranges = np.array([m.range for m in result.measurements])

@@ -173,7 +173,7 @@ def fused_loops(data: tuple, backends: list[str]) -> None:
         wall = time.perf_counter() - tic
         per = {label: 1e3 * r.stats.frontend_seconds / max(r.stats.segments, 1) for label, r in result.reports.items()}
         trace = result.traces[name]
-        hops = max(max(r.stats.segments * plan["every"].get(label, 1) for label, r in result.reports.items()), 1)
+        hops = max(result.hops, 1)
         rtf = wall / seconds
         print(f"{backend:<8} {name:<12} {per.get('neural', float('nan')):>14.3f} {per.get('toa', float('nan')):>11.3f} "
               f"{1e6 * float(np.sum(trace.update_seconds)) / hops:>15.1f} {rtf:>8.4f} "

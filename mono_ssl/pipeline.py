@@ -605,7 +605,8 @@ class BackendTrace:
 class RecordingResult:
     """What :func:`localize_recording` returns: one trace per backend, the measurements (of every
     front-end, in time order), the stream report of each front-end (``reports``; ``report`` is the first's)
-    and ``sources``, the front-end label of each measurement."""
+    and ``sources``, the front-end label of each measurement; ``hops``, the segments of the run's hop grid
+    (a front-end that ran on every ``k``-th segment only had ``1 / k`` of them)."""
 
     traces: dict[str, BackendTrace]
     measurements: list[RangeMeasurement]
@@ -613,6 +614,7 @@ class RecordingResult:
     audio_seconds: float
     reports: dict[str, StreamReport] = field(default_factory=dict)
     sources: list[str] = field(default_factory=list)
+    hops: int = 0
 
 
 #: The front-end label :func:`localize_recording` gives a single front-end passed on its own.
@@ -732,4 +734,6 @@ def localize_recording(frontend: Any, backends: Mapping[str, Any], audio: np.nda
             for name, ms in taken.items():
                 traces[name].record_many(backends[name], ms)
     reports = stream.close()
-    return RecordingResult(traces, measurements, next(iter(reports.values())), len(audio) / fs, reports, sources)
+    hops = max(r.stats.segments * stream.every[label] for label, r in reports.items())
+    return RecordingResult(traces, measurements, next(iter(reports.values())), len(audio) / fs, reports, sources,
+                           hops)

@@ -288,13 +288,10 @@ def frontend_seconds_per_segment(result: Any) -> dict[str, float]:
             for label, report in result.reports.items()}
 
 
-def add_rtf(scores: Mapping[str, dict[str, Any]], result: Any, hop: float, every: Mapping[str, int] | None = None
-            ) -> None:
-    """Each backend's real-time factor: its front-ends' time and its updates' time over the run, per hop,
-    over the hop. A front-end that runs on every ``k``-th segment only (``every``) has ``1 / k`` as many
-    segments as there are hops."""
-    every = every or {}
-    hops = max((r.stats.segments * every.get(label, 1) for label, r in result.reports.items()), default=0)
+def add_rtf(scores: Mapping[str, dict[str, Any]], result: Any, hop: float) -> None:
+    """Each backend's real-time factor: its front-ends' time and its updates' time over the run, per hop
+    (``result.hops``: a front-end that ran on every ``k``-th segment only has fewer segments), over the hop."""
+    hops = result.hops
     for name, row in scores.items():
         trace = result.traces[name]
         if row.get("update_cost_us") is None or hops == 0:

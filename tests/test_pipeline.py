@@ -139,6 +139,7 @@ def test_a_frontend_run_every_k_segments_costs_a_kth_and_lands_on_the_others_seg
                                 routes={"rare-only": ["rare"]}, every={"rare": 3})
     often, rare = result.reports["often"].stats, result.reports["rare"].stats
     assert (often.segments, rare.segments, sum(frontends["rare"].calls)) == (78, 26, 26)
+    assert result.hops == 78
     often_times = [m.time for m, label in zip(result.measurements, result.sources) if label == "often"]
     rare_times = [m.time for m, label in zip(result.measurements, result.sources) if label == "rare"]
     assert rare_times == often_times[::3]  # the same sample positions: every third segment

@@ -43,8 +43,8 @@ def run(args: argparse.Namespace) -> int:
     backend_cfgs = scene.select_backends(plan["backends"], args.backends)
     routes = {name: labels for name, labels in plan["routes"].items() if name in backend_cfgs}
     scene.check_threads(args.threads)
-    frontends = scene.build_frontends(scene.used_frontends(plan["frontends"], backend_cfgs, routes))
-    every = {label: k for label, k in plan["every"].items() if label in frontends}
+    used = scene.used_frontends(plan["frontends"], backend_cfgs, routes)
+    frontends, every = scene.build_frontends(used), scene.frontend_every(used)
     scene.limit_threads(args.threads)
     backends = scene.build_backends(backend_cfgs)
     setup_s = time.perf_counter() - tic
@@ -66,7 +66,7 @@ def run(args: argparse.Namespace) -> int:
 
     scores = scene.score_traces(result, truth, radius, start_time=t0)
     per_segment = scene.frontend_seconds_per_segment(result)
-    scene.add_rtf(scores, result, pipe["hop"], every)
+    scene.add_rtf(scores, result, pipe["hop"])
     payload = scene.demo_payload(plan, path, frontends, result, per_segment,
                                  {"setup_s": setup_s, "simulation_s": sim_s, "localisation_s": loop_s})
     robot_xy = sensor_positions(recording.trajectory.poses, plan["microphone"]["offset"])

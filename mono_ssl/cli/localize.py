@@ -104,8 +104,8 @@ def run(args: argparse.Namespace) -> int:
     audio, fs, trajectory, start, name, recording = _read_recording(args, plan)
     backend_cfgs = scene.select_backends(plan["backends"], args.backends)
     routes = {label: fes for label, fes in plan["routes"].items() if label in backend_cfgs}
-    frontends = scene.build_frontends(scene.used_frontends(plan["frontends"], backend_cfgs, routes))
-    every = {label: k for label, k in plan["every"].items() if label in frontends}
+    used = scene.used_frontends(plan["frontends"], backend_cfgs, routes)
+    frontends, every = scene.build_frontends(used), scene.frontend_every(used)
     scene.limit_threads(args.threads)
     backends = scene.build_backends(backend_cfgs)
 
@@ -120,7 +120,7 @@ def run(args: argparse.Namespace) -> int:
     truth, radius = plan["truth"], plan["scoring"]["radius"]
     scores = scene.score_traces(result, truth, radius, start_time=start)
     per_segment = scene.frontend_seconds_per_segment(result)
-    scene.add_rtf(scores, result, pipe["hop"], every)
+    scene.add_rtf(scores, result, pipe["hop"])
     payload = _payload(args, plan, fs, frontends, result, per_segment, loop_s, recording)
     written = scene.write_outputs(out_dir, result, scores, payload, sensor_positions(trajectory.poses, mic["offset"]),
                                   truth, radius,
@@ -164,7 +164,7 @@ def _parse_config(args: argparse.Namespace) -> dict[str, Any]:
         "frontends": scene.frontend_configs(config, owner, truth=truth),
     }
     plan["backends"], plan["routes"] = scene.split_routes(scene.backend_configs(config, owner), list(plan["frontends"]))
-    plan["every"] = scene.frontend_every(plan["frontends"])
+    scene.frontend_every(plan["frontends"])  # a bad 'every' fails before the recording is read
     return plan
 
 
