@@ -191,6 +191,14 @@ def _pseudorange(s: np.ndarray, sensor: tuple[float, float], tau: float, q_fixed
     return (pseudorange_distance(dx * dx + dy * dy, q) + s[B] + s[BETA] * tau,)
 
 
+class _UKF(UnscentedKalmanFilter):
+    """filterpy's filter, with the cross covariance ``Σ Wc_i (χ_i − x)(γ_i − z)ᵀ`` as one matrix product (filterpy
+    sums it point by point; these filters keep its default residuals, plain differences)."""
+
+    def cross_variance(self, x: np.ndarray, z: np.ndarray, sigmas_f: np.ndarray, sigmas_h: np.ndarray) -> np.ndarray:
+        return ((sigmas_f - x) * self.Wc[:, None]).T @ (sigmas_h - z)
+
+
 class _Clock:
     """A UKF landmark's clock bookkeeping: first pseudo-range time, counts per kind, sensor-path spread,
     the clock fit (None once settled), the number of fits and the calibration index."""
@@ -349,7 +357,7 @@ class UnscentedKalmanBackend(Backend):
             P = np.pad(P, ((0, 1), (0, 1)))
             P[2, 2] = RANGE_SCALE_SIGMA ** 2
         n = len(x)
-        ukf = UnscentedKalmanFilter(dim_x=n, dim_z=1, dt=0.0, hx=_range if n == 2 else _scaled_range, fx=_identity,
+        ukf = _UKF(dim_x=n, dim_z=1, dt=0.0, hx=_range if n == 2 else _scaled_range, fx=_identity,
                                     points=self.points if n == 2 else self._points_for(n))
         ukf.x, ukf.P = x, P
         ukf.Q = np.zeros((n, n))
@@ -437,7 +445,7 @@ class UnscentedKalmanBackend(Backend):
 
     def _clock_ukf(self, s: np.ndarray, P: np.ndarray) -> UnscentedKalmanFilter:
         n = len(s)
-        ukf = UnscentedKalmanFilter(dim_x=n, dim_z=1, dt=0.0, hx=_pseudorange, fx=_identity, points=self._points_for(n))
+        ukf = _UKF(dim_x=n, dim_z=1, dt=0.0, hx=_pseudorange, fx=_identity, points=self._points_for(n))
         ukf.x = np.array(s, dtype=float)
         ukf.P = np.array(P, dtype=float)
         ukf.Q = np.zeros((n, n))

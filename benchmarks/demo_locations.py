@@ -5,8 +5,8 @@ Per model, RIR mode and location: the front-end's range MAE over the lap and eac
 per model the mean final error per backend. The recordings are the demo's (its SNR and loudspeaker clock),
 seeded per location. Usage::
 
-    python benchmarks/demo_locations.py [--models shipped paper-room CKPT.pt] [--modes faithful calibrated]
-                                        [--locations A B C D] [--workers 2]
+    python benchmarks/demo_locations.py [--models shipped paper-room ensemble CKPT.pt] [--modes faithful calibrated]
+                                        [--locations A B C D] [--every K] [--workers 2]
 """
 
 from __future__ import annotations
@@ -28,12 +28,14 @@ sys.path[:] = [p for p in sys.path if Path(p or ".").resolve() != Path(__file__)
 
 LOCATIONS = {"A": (2.0, 2.5), "B": (2.5, 2.5), "C": (1.5, 2.5), "D": (2.0, 2.0)}
 MODES = ("faithful", "calibrated")
+#: ``--models`` name of the ``ensemble`` front-end with its default members (the shipped and paper-room models).
+ENSEMBLE = "ensemble"
 
 
-def run_one(job: tuple[str, str, str]) -> dict[str, Any]:
-    """One recording at ``location`` in RIR ``mode``, localised from ``model``'s ranges by every backend of the
-    demo config that takes only neural ranges."""
-    model, mode, location = job
+def run_one(job: tuple[str, str, str, int | None]) -> dict[str, Any]:
+    """One recording at ``location`` in RIR ``mode``, localised from ``model``'s ranges (on every ``every``-th
+    segment; None: the demo's) by every backend of the demo config that takes only neural ranges."""
+    model, mode, location, every = job
     import torch
 
     from mono_ssl import scene
@@ -50,14 +52,18 @@ def run_one(job: tuple[str, str, str]) -> dict[str, Any]:
     recording = scene.simulate(room, plan["frame_origin"], source, plan["microphone"], plan["audio"],
                                plan["trajectory"], plan["seed"] + ord(location))
     neural_cfg = {k: v for k, v in plan["frontends"][neural].items() if k not in ("model", "checkpoint")}
-    key = "checkpoint" if model.endswith(".pt") else "model"  # a checkpoint file, or a shipped model's name
-    frontend = scene.build_frontends({neural: dict(neural_cfg, **{key: model})})
+    if model == ENSEMBLE:  # the ensemble front-end's default members, on the same segments
+        neural_cfg = {k: v for k, v in neural_cfg.items() if k not in ("runner", "device")}
+        frontend = scene.build_frontends({neural: dict(neural_cfg, type="ensemble")})
+    else:
+        key = "checkpoint" if model.endswith(".pt") else "model"  # a checkpoint file, or a shipped model's name
+        frontend = scene.build_frontends({neural: dict(neural_cfg, **{key: model})})
     t0 = float(recording.trajectory.times[0])
     result = localize_recording(frontend, scene.build_backends(backends), recording.audio, recording.fs,
                                 recording.trajectory.times, recording.trajectory.poses,
                                 sensor_offset=plan["microphone"]["offset"], start_time=t0,
                                 routes={name: plan["routes"][name] for name in backends},
-                                every={neural: plan["every"].get(neural, 1)})
+                                every={neural: every or plan["every"].get(neural, 1)})
     scores = scene.score_traces(result, source["position"], plan["scoring"]["radius"], start_time=t0)
     truth = np.asarray(source["position"])
     ranges = np.array([m.range for m in result.measurements])
@@ -69,12 +75,17 @@ def run_one(job: tuple[str, str, str]) -> dict[str, Any]:
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--models", nargs="+", default=["shipped", "paper-room"],
-                        help="shipped model names, or checkpoint files (.pt)")
+                        help="shipped model names, checkpoint files (.pt), or 'ensemble' (the ensemble front-end "
+                             "of the shipped and paper-room models)")
     parser.add_argument("--modes", nargs="+", default=list(MODES), choices=MODES)
     parser.add_argument("--locations", nargs="+", default=list(LOCATIONS), choices=list(LOCATIONS))
+    parser.add_argument("--every", type=int, default=None,
+                        help="the neural front-end on every k-th segment (default: configs/demo.yaml's)")
     parser.add_argument("--workers", type=int, default=min(2, os.cpu_count() or 1))
     args = parser.parse_args()
-    jobs = [(m, mode, loc) for m in args.models for mode in args.modes for loc in args.locations]
+    if args.every is not None and args.every < 1:
+        parser.error(f"--every must be >= 1, got {args.every}")
+    jobs = [(m, mode, loc, args.every) for m in args.models for mode in args.modes for loc in args.locations]
     tic = time.perf_counter()
     with ProcessPoolExecutor(args.workers) as pool:
         rows = list(pool.map(run_one, jobs))

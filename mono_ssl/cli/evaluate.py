@@ -7,6 +7,10 @@ convolved with one period, tiled, white noise at ``--snr`` dB), ``--segments`` w
 cut at random offsets, and the ``neural`` (or ``seldnet``) front-end's ranges and sigmas are scored by room
 (:func:`mono_ssl.evaluation.grouped_errors`): MAE, median absolute error, mean predicted/true, the fractions
 within 1 and 2 stated sigmas, and beside them the MAE of the constant predictor that says the mean distance.
+
+``--frontend CONFIG`` evaluates any range front-end instead of a checkpoint's network (e.g. ``'{type:
+ensemble}'``): on ``--rirs`` as above, on ``--dataset`` through its ``estimate_batch`` on the split's segments
+(:func:`frontend_on_dataset`), the sigma being the front-end's own.
 """
 
 from __future__ import annotations
@@ -19,6 +23,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="a checkpoint written by mono-ssl train, or the paper authors' released file")
     parser.add_argument("--model", default=None, help="a model shipped in frontends/models/ instead of --checkpoint: "
                                                       "shipped (the default) or paper-room")
+    parser.add_argument("--frontend", default=None, metavar="CONFIG",
+                        help="instead of --checkpoint/--model: a front-end config, inline YAML (e.g. "
+                             "'{type: ensemble}') or a YAML file")
     parser.add_argument("--dataset", default=None, help="simulated data set name (sim1..sim4, or synthetic)")
     parser.add_argument("--rirs", default=None, metavar="DIR",
                         help="instead of --dataset: a folder of measured RIR WAVs with metadata.csv "
@@ -26,7 +33,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--split", default="test", choices=("train", "val", "test"), help="split (default test)")
     parser.add_argument("--limit", type=int, default=None, help="evaluate only the first N segments")
     parser.add_argument("--calibrate-t60", default="config", choices=("config", "false", "true", "mix"),
-                        help="RIR mode of the evaluation data (default: the training config's)")
+                        help="RIR mode of the evaluation data (default: the training config's; with --frontend, mix)")
     parser.add_argument("--segments", type=int, default=20, help="--rirs: segments per RIR (default 20)")
     parser.add_argument("--window", type=float, default=0.2, help="--rirs: segment length, s (default 0.2)")
     parser.add_argument("--seconds", type=float, default=3.0,
@@ -56,13 +63,94 @@ def _checkpoint_path(args: argparse.Namespace) -> str:
     return str(model_path(args.model or "shipped"))
 
 
+def frontend_config(text: str) -> dict:
+    """``--frontend``: a YAML file's contents when ``text`` names one, else ``text`` parsed as inline YAML."""
+    from pathlib import Path
+
+    from mono_ssl.config import load_config, parse_config_text
+
+    path = Path(text)
+    if text.endswith((".yaml", ".yml")) or path.is_file():
+        return load_config(path)
+    return parse_config_text(text, source="--frontend")
+
+
 def run(args: argparse.Namespace) -> int:
+    from frontends.ensemble import PSEUDORANGE_TYPES
     from mono_ssl.errors import UserError
 
     if (args.dataset is None) == (args.rirs is None):
         raise UserError("give --dataset (a simulated split) or --rirs DIR (measured RIRs), one of them")
+    if args.frontend is not None:
+        if args.checkpoint is not None or args.model is not None:
+            raise UserError("give --frontend or --checkpoint/--model, not both")
+        kind = frontend_config(args.frontend).get("type")
+        if kind in PSEUDORANGE_TYPES:
+            raise UserError(f"--frontend: the {kind!r} front-end gives pseudo-ranges (distance plus an unknown clock "
+                            f"offset), which evaluate cannot score against distances")
+        return _run_rirs(args, None) if args.rirs is not None else _run_frontend_dataset(args)
     checkpoint = _checkpoint_path(args)
     return _run_rirs(args, checkpoint) if args.rirs is not None else _run_dataset(args, checkpoint)
+
+
+def frontend_on_dataset(frontend: object, dataset: object, batch: int = 64, progress: bool = True
+                        ) -> tuple[object, object, object, int]:
+    """``(pred, sigma, truth, skipped)`` of ``frontend.estimate_batch`` over every item ``(audio, distance)``
+    of ``dataset`` (16 kHz), ``batch`` segments at a time; a segment that gives no range is skipped."""
+    import numpy as np
+    from tqdm import tqdm
+
+    pred, sigma, truth = [], [], []
+    skipped = 0
+    n = len(dataset)  # type: ignore[arg-type]
+    with tqdm(total=n, desc="segments", unit="seg", disable=not progress) as bar:
+        for start in range(0, n, batch):
+            items = [dataset[i] for i in range(start, min(start + batch, n))]  # type: ignore[index]
+            audio = [np.asarray(a, dtype=np.float32).reshape(-1) for a, _ in items]
+            for est, (_, d) in zip(frontend.estimate_batch(audio, 16000), items, strict=True):  # type: ignore[attr-defined]
+                if est is None:
+                    skipped += 1
+                    continue
+                pred.append(est.range)
+                sigma.append(est.sigma)
+                truth.append(float(np.asarray(d).reshape(-1)[0]))
+            bar.update(len(items))
+    return np.array(pred), np.array(sigma), np.array(truth), skipped
+
+
+def _run_frontend_dataset(args: argparse.Namespace) -> int:
+    from pathlib import Path
+
+    from mono_ssl.errors import UserError
+    from mono_ssl.evaluation import distance_metrics, format_metrics, plot_error_distribution
+    from mono_ssl.registry import build_frontend
+    from mono_ssl.training import make_dataset, write_json
+
+    if args.limit is not None and args.limit <= 0:
+        raise UserError(f"--limit must be > 0, got {args.limit}")
+    config = frontend_config(args.frontend)
+    frontend = build_frontend(config)
+    mode = {"config": "mix", "false": False, "true": True, "mix": "mix"}[args.calibrate_t60]
+    data = make_dataset(args.dataset, args.split, args.window, args.limit, mode, 0)
+    if args.limit is not None and len(data) > args.limit:
+        from torch.utils.data import Subset
+
+        data = Subset(data, range(args.limit))
+    pred, sigma, truth, skipped = frontend_on_dataset(frontend, data, progress=not args.quiet)
+    if pred.size == 0:
+        raise UserError(f"the front-end returned no range for any segment of split {args.split!r} of {args.dataset!r}")
+    metrics = distance_metrics(pred, truth, sigma)
+    title = f"{config.get('type')} front-end on {args.dataset} {args.split}"
+    print(format_metrics(metrics, title))
+    if skipped:
+        print(f"({skipped} segments gave no range and are left out)")
+    if args.out:
+        out = Path(args.out)
+        write_json(out / "metrics.json", {"frontend": dict(config), "dataset": args.dataset, "split": args.split,
+                                          "limit": args.limit, "skipped": skipped, **metrics.summary()})
+        png = plot_error_distribution(metrics, out / "error_distribution.png", f"{args.dataset} {args.split}")
+        print(f"wrote {out / 'metrics.json'} and {png}")
+    return 0
 
 
 def _run_dataset(args: argparse.Namespace, checkpoint: str) -> int:
@@ -106,7 +194,7 @@ def _run_dataset(args: argparse.Namespace, checkpoint: str) -> int:
     return 0
 
 
-def _run_rirs(args: argparse.Namespace, checkpoint: str) -> int:
+def _run_rirs(args: argparse.Namespace, checkpoint: str | None) -> int:
     import math
     from dataclasses import asdict
     from pathlib import Path
@@ -124,26 +212,33 @@ def _run_rirs(args: argparse.Namespace, checkpoint: str) -> int:
         raise UserError(f"--snr must be a finite number of dB, got {args.snr}")
     rirs = load_rir_set(args.rirs)
     period = source_period(args.source_wav)
-    kind = {"FilterAttentionNet": "neural", "SeldNet": "seldnet"}[read_checkpoint(checkpoint)["model_class"]]
-    device = "cpu" if args.device == "auto" else args.device
-    frontend = build_frontend({"type": kind, "checkpoint": checkpoint, "device": device})
+    if checkpoint is None:  # --frontend
+        config = frontend_config(args.frontend)
+        frontend = build_frontend(config)
+        name = f"the {config.get('type')} front-end"
+    else:
+        kind = {"FilterAttentionNet": "neural", "SeldNet": "seldnet"}[read_checkpoint(checkpoint)["model_class"]]
+        device = "cpu" if args.device == "auto" else args.device
+        frontend = build_frontend({"type": kind, "checkpoint": checkpoint, "device": device})
+        name = Path(checkpoint).name
     result = predict_rirs(frontend, rirs, segments=args.segments, window=args.window, seconds=args.seconds,
                           snr_db=args.snr, seed=args.seed, one_period=period, progress=not args.quiet)
     if result.pred.size == 0:
         raise UserError(f"the front-end returned no range for any segment of {args.rirs}")
     rows = grouped_errors(result.pred, result.truth, result.sigma, result.room)
     source = Path(args.source_wav).name if args.source_wav else "the project's chirp"
-    title = (f"{Path(checkpoint).name} on {len(rirs)} measured RIRs in {args.rirs} ({source}, {args.snr:g} dB SNR, "
+    title = (f"{name} on {len(rirs)} measured RIRs in {args.rirs} ({source}, {args.snr:g} dB SNR, "
              f"{args.segments} segments of {args.window:g} s per RIR)")
     print(format_grouped_errors(rows, title))
-    if not frontend.sigma_calibrated:
+    if not getattr(frontend, "sigma_calibrated", True):
         print(f"(the checkpoint has no sigma calibration: the coverage is of the constant fallback sigma "
               f"{frontend.fallback_sigma:g} m)")
     if result.skipped:
         print(f"({result.skipped} segments gave no range and are left out)")
     if args.out:
         out = Path(args.out)
-        write_json(out / "metrics.json", {"checkpoint": str(checkpoint), "rirs": str(args.rirs), "source": source,
+        what = {"frontend": dict(config)} if checkpoint is None else {"checkpoint": str(checkpoint)}
+        write_json(out / "metrics.json", {**what, "rirs": str(args.rirs), "source": source,
                                           "snr_db": args.snr, "segments_per_rir": args.segments,
                                           "window_s": args.window, "seed": args.seed, "skipped": result.skipped,
                                           "rooms": [asdict(r) for r in rows]})
