@@ -61,7 +61,9 @@ A landmark moved to its pseudo-range solution (:meth:`FactorGraphBackend._check_
 A landmark entering the graph does not start at its initialiser's guess but, with what enters with it
 (the calibration, its clock), at the Levenberg-Marquardt minimum of the committed graph and the new factors
 from that guess (:meth:`ISAM2Backend._damped_start`; the committed variables keep their linearisation
-points): Gauss-Newton from a guess metres off can diverge, LM's steps never raise the cost.
+points): Gauss-Newton from a guess metres off can diverge, LM's steps never raise the cost. For the same
+reason an update that moves a landmark more than :data:`GUARD_STEP` and raises the committed graph's cost
+is replaced by the LM minimum of that graph (:meth:`ISAM2Backend._guard_step`; ``guarded`` counts them).
 
 Failures: a failed iSAM2 update leaves that iSAM2 object half-eliminated (values whose Bayes-tree cliques
 are gone). A solver of at most ``COPY_LIMIT`` variables (known poses: the anchor, the calibration, the
@@ -124,6 +126,9 @@ START_ABSOLUTE_TOLERANCE = 1e-12
 #: re-folds trail the minimum by metres. ``POLISH_ITERATIONS`` bounds LM's iterations there.
 POLISH_SENSITIVITY = 0.5
 POLISH_ITERATIONS = 20
+
+#: An update that moves a landmark farther than this (m) has its cost checked (:meth:`ISAM2Backend._guard_step`).
+GUARD_STEP = 0.1
 
 #: A solver of at most this many variables is copied before each update and restored from the copy if
 #: the update fails (a copy costs O(variables)); a larger one (range-only SLAM, whose poses accumulate) is
@@ -195,6 +200,7 @@ class ISAM2Backend(FactorGraphBackend):
         self.summaries = 0  # folds into a summary, re-folds included
         self.refolds = 0  # re-folds of all the original factors at a new linearisation point
         self.polishes = 0  # re-folds moved to the LM minimum first (POLISH_SENSITIVITY)
+        self.guarded = 0  # updates whose Gauss-Newton steps raised the cost, replaced by the LM minimum
         self._broken: str | None = None  # why the solver is empty after a failed update and rebuild (_restore)
 
     @property
@@ -219,6 +225,8 @@ class ISAM2Backend(FactorGraphBackend):
         # taken before it replaces the solver on failure: the solver, and every variable it holds, is then
         # exactly as before (the factor graph's contract). Too large to copy, it is rebuilt instead.
         backup = gtsam.ISAM2(self._isam) if self._theta.size() <= COPY_LIMIT else None
+        guard = self.poses_mode == "known" and bool(self._factors)
+        before = self._isam.calculateEstimate() if guard else None
         try:
             result = self._isam.update(graph, values, removed)
             for _ in range(INIT_ITERATIONS if landmark_keys else 0):
@@ -252,10 +260,48 @@ class ISAM2Backend(FactorGraphBackend):
         self._unfolded_pseudoranges.extend(pseudo)
         self._theta.insert(values)
         self._active += factors.size()
+        if before is not None:
+            self._guard_step(before, values)
         if len(self._singles) >= BLOCK_SIZE:
             self._merge_singles()
         if self.poses_mode == "known" and self.summarize_every > 0:
             self._fold_or_refold()
+
+    def _guard_step(self, before: gtsam.Values, values: gtsam.Values) -> None:
+        """After an update: if it moved a landmark more than :data:`GUARD_STEP` and its Gauss-Newton steps
+        raised the committed graph's cost above that at ``before`` (the estimate before it, with the new
+        ``values``), a step Levenberg-Marquardt would refuse, restart the solver at the LM minimum of the
+        committed graph from there (``guarded`` counts them). Before the first summary no re-fold checks
+        iSAM2's steps: where Gauss-Newton does not contract (a learned model's ranges that hardly depend on
+        the distance, on a short arc), each update's step overshoots the last, and the estimate runs off by
+        kilometres while ``batch`` stays put."""
+        after = self._isam.calculateEstimate()
+        moved = max((float(np.linalg.norm(np.asarray(after.atPoint2(state.key))
+                                          - np.asarray(before.atPoint2(state.key))))
+                     for state in self._states.values() if before.exists(state.key) and after.exists(state.key)),
+                    default=0.0)
+        if moved <= GUARD_STEP:
+            return
+        graph = self._committed_graph()
+        start, new = gtsam.Values(before), gtsam.Values(values)
+        for key in new.keys():
+            if start.exists(key):
+                new.erase(key)
+        start.insert(new)
+        params = gtsam.LevenbergMarquardtParams()
+        params.setMaxIterations(START_ITERATIONS)
+        params.setRelativeErrorTol(START_RELATIVE_TOLERANCE)
+        params.setAbsoluteErrorTol(START_ABSOLUTE_TOLERANCE)
+        try:
+            if graph.error(after) <= graph.error(start):
+                return
+            minimum = gtsam.LevenbergMarquardtOptimizer(graph, start, params).optimize()
+            if not graph.error(minimum) < graph.error(after):
+                return
+            self._rebuild(minimum)
+        except (RuntimeError, IndexError, EstimationError):  # the update's estimate stands
+            return
+        self.guarded += 1
 
     def _blocked(self, graph: gtsam.NonlinearFactorGraph, kept: list[RangeSpec | PseudorangeSpec | None],
                  tails: int) -> tuple[gtsam.NonlinearFactorGraph, list[RangeSpec | PseudorangeSpec | None],

@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import math
 import warnings
+from pathlib import Path
 
 import gtsam
 import numpy as np
@@ -463,6 +464,28 @@ def test_isam2_on_ranges_that_hardly_see_the_distance_ends_at_a_minimum_where_ba
     else:
         assert isam.polishes == 0 and gradient > 1.0  # measured 2.7: not at a minimum
         assert np.hypot(*(a.position - b.position)) > 1.0  # measured 2.3 m
+
+
+@pytest.mark.parametrize("guard", [True, False])
+def test_isam2_steps_that_raise_the_cost_are_replaced_before_the_first_summary(guard, monkeypatch):
+    # Learned ranges of a model that reads this room badly (tests/data/flat_ranges_isam2.csv): the landmark
+    # enters at 28.9 s, (9.4, 3.8) m, where Gauss-Newton does not contract; before any summary no re-fold
+    # checks iSAM2's steps, and each update overshot the last (9 m, -11 m, 72 m, ...) to kilometres off.
+    import backends.isam2 as isam2_module
+
+    if not guard:
+        monkeypatch.setattr(isam2_module, "GUARD_STEP", math.inf)
+    rows = np.loadtxt(Path(__file__).parent / "data" / "flat_ranges_isam2.csv", delimiter=",", skiprows=2)
+    isam, batch = build_backend({"type": "isam2"}), build_backend({"type": "batch"})
+    for t, x, y, th, r, sigma in rows:
+        m = RangeMeasurement(float(t), (float(x), float(y), float(th)), float(r), float(sigma))
+        isam.update(m)
+        batch.update(m)
+    gap = np.hypot(*(isam.estimate().position - batch.estimate().position))
+    if guard:
+        assert isam.guarded > 0 and gap < 0.01  # measured 1e-5 m, batch 6 mm from the source
+    else:
+        assert isam.guarded == 0 and gap > 100.0  # measured 14 km
 
 
 def test_a_smaller_summarize_error_brings_isam2_closer_to_batch_on_neural_like_ranges():
