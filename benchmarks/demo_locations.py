@@ -45,19 +45,17 @@ def run_one(job: tuple[str, str, str, int | None]) -> dict[str, Any]:
 
     torch.set_num_threads(1)
     plan = scene.parse_demo(load_config(find_config("demo")), "configs/demo.yaml")
-    neural = [label for label, cfg in plan["frontends"].items() if cfg.get("type") == "neural"][0]
+    neural = [label for label, cfg in plan["frontends"].items() if cfg.get("type") in ("neural", "ensemble")][0]
     backends = {name: cfg for name, cfg in plan["backends"].items() if list(plan["routes"].get(name, ())) == [neural]}
     source = dict(plan["source"], position=LOCATIONS[location])
     room = dict(plan["room"], calibrate_t60=mode == "calibrated")
     recording = scene.simulate(room, plan["frame_origin"], source, plan["microphone"], plan["audio"],
                                plan["trajectory"], plan["seed"] + ord(location))
-    neural_cfg = {k: v for k, v in plan["frontends"][neural].items() if k not in ("model", "checkpoint")}
-    if model == ENSEMBLE:  # the ensemble front-end's default members, on the same segments
-        neural_cfg = {k: v for k, v in neural_cfg.items() if k not in ("runner", "device")}
-        frontend = scene.build_frontends({neural: dict(neural_cfg, type="ensemble")})
-    else:
-        key = "checkpoint" if model.endswith(".pt") else "model"  # a checkpoint file, or a shipped model's name
-        frontend = scene.build_frontends({neural: dict(neural_cfg, **{key: model})})
+    if model == ENSEMBLE:  # the ensemble front-end with its default members
+        config: dict[str, Any] = {"type": "ensemble"}
+    else:  # a checkpoint file, or a shipped model's name
+        config = {"type": "neural", "checkpoint" if model.endswith(".pt") else "model": model}
+    frontend = scene.build_frontends({neural: config})
     t0 = float(recording.trajectory.times[0])
     result = localize_recording(frontend, scene.build_backends(backends), recording.audio, recording.fs,
                                 recording.trajectory.times, recording.trajectory.poses,

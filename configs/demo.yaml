@@ -30,11 +30,12 @@ pipeline:
   hop: 0.1                      # a new segment every 0.1 s (the robot publishes 0.1 s of audio)
   chunk: null                   # audio chunk size fed to the pipeline, s; null: the hop
 frontends:                      # label: front-end; each runs on every segment (every: k, on every k-th)
-  # The paper authors' Filter-Attention weights, fine-tuned in the paper's real room (this scene): a range
-  # from the reverberation. model: shipped is the project's own, trained on simulated rooms only. Its errors
-  # change over tens of seconds, so a range every 0.4 s (every: 4) says nearly what one every 0.1 s does, at
-  # a quarter of the network's cost.
-  neural: {type: neural, model: paper-room, every: 4}
+  # A range from the reverberation: the mixture of two Filter-Attention models (type: ensemble), the project's
+  # (trained on simulated rooms) and the paper authors' (fine-tuned in the paper's real room, this scene),
+  # whose sigma widens where they disagree. Their errors change over tens of seconds, so a range every 0.8 s
+  # (every: 8) says nearly what one every 0.1 s does, at an eighth of the networks' cost. One model alone:
+  # {type: neural, model: paper-room} (or shipped).
+  neural: {type: ensemble, every: 8}
   toa: {type: toa}              # the chirp's arrival time: a pseudo-range (distance + clock offset + drift)
 # label: a shipped configs/backends/<name>.yaml, a YAML path, or {type: ..., ...}; `frontends:` names the
 # front-ends whose measurements the backend takes (all of them when absent).
@@ -57,9 +58,10 @@ backends:
   toa-isam2: {type: isam2, frontends: [toa], solve_interval: 1.0}
   toa-batch: {type: batch, frontends: [toa], solve_interval: 1.0}
   # Both: the neural ranges (with their own scale) and the pseudo-ranges (with their clock). A learned
-  # range's error is a room- and position-dependent bias that changes slowly: over a lap its 393 ranges
-  # carry about as much information as 3-5 independent ones, so the fused backends take them with their
-  # sigma scaled by 10 (sqrt(393 / 4)); as if independent, they would outweigh the pseudo-ranges' geometry.
+  # range's error is a room- and position-dependent bias that changes slowly (over 1-45 s here): a lap's 196
+  # ranges carry the information of a few independent ones, so the fused backends take them with their
+  # sigma scaled by 10 (about sqrt(196 / 2)); as if independent, they would outweigh the pseudo-ranges'
+  # geometry.
   fused-ekf: {type: ekf, frontends: [neural, toa], sigma_scale: {neural: 10}}
   fused-isam2: {type: isam2, calibration: scale, frontends: [neural, toa], sigma_scale: {neural: 10},
                 solve_interval: 1.0}

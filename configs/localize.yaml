@@ -11,10 +11,10 @@ pipeline:
   hop: 0.1                      # s
   chunk: null                   # s; null: the hop
 frontends:                      # each runs on every segment (every: k, on every k-th)
-  # distance from reverberation: the paper authors' room model, whose sigma covered its errors on measured
-  # RIRs of three other rooms (100 % within 2 sigma; the project's shipped model: 74 %, the same MAE); a
-  # range every 0.4 s: its errors change slowly, so more often says little more, at the network's full cost
-  neural: {type: neural, model: paper-room, every: 4}
+  # distance from reverberation: the mixture of the project's and the paper authors' models, the lowest error
+  # on measured RIRs of three rooms neither heard, with a sigma that covered it (100 % within 2 sigma); a
+  # range every 0.8 s: its errors change slowly, so more often says little more, at the networks' full cost
+  neural: {type: ensemble, every: 8}
   toa: {type: toa}              # the chirp's arrival time (the source must play the known chirp)
 backends:                       # swap the estimator here: one line per backend; `frontends:` routes it
   ekf: {type: ekf, frontends: [neural]}                              # the paper's EKF on neural ranges

@@ -163,10 +163,10 @@ def test_shipped_configs_parse_and_every_key_is_declared():
         assert plan["source"]["position"] == SOURCE and plan["room"]["dim"] == (5.9, 6.9, 2.9)
         assert list(plan["backends"]) == backends
     demo = parse_demo(load_config(configs_dir() / "demo.yaml"), "demo.yaml")
-    assert {k: v["type"] for k, v in demo["frontends"].items()} == {"neural": "neural", "toa": "toa"}
+    assert {k: v["type"] for k, v in demo["frontends"].items()} == {"neural": "ensemble", "toa": "toa"}
     assert demo["room"]["rt60"] == 0.6 and demo["audio"]["source_clock_ppm"] == 40.0
     assert demo["routes"]["toa-isam2"] == ["toa"] and demo["routes"]["fused-isam2"] == {"neural": 10.0, "toa": 1.0}
-    assert demo["every"] == {"neural": 4}
+    assert demo["every"] == {"neural": 8}
     assert "frontends" not in demo["backends"]["fused-isam2"]
     assert demo["trajectory"].duration == pytest.approx(2 * np.pi / 0.04, abs=0.1)
     plan = parse_plan(load_config(configs_dir() / "compare.yaml"), "compare.yaml")
