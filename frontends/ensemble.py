@@ -112,6 +112,9 @@ class EnsembleFrontend(RangeFrontend):
         return [self._combine(column) for column in zip(*per_member, strict=True)]
 
     def describe(self) -> dict[str, Any]:
-        """The members (each one's own description) and their weights."""
-        return {"type": self.type_name, "weights": self.weights.tolist(),
-                "members": [m.describe() if hasattr(m, "describe") else {"type": m.type_name} for m in self.members]}
+        """The members (each one's own description), their weights, and what runs their segments one at a
+        time (``small_batch_runner``: the members' runners joined by ``+``)."""
+        members = [m.describe() if hasattr(m, "describe") else {"type": m.type_name} for m in self.members]
+        runners = [str(d.get("small_batch_runner") or d.get("type")) for d in members]
+        return {"type": self.type_name, "weights": self.weights.tolist(), "members": members,
+                "small_batch_runner": "+".join(runners)}

@@ -96,6 +96,7 @@ def test_the_default_ensemble_mixes_the_shipped_and_paper_room_models():
     spread = 0.5 * abs(members[0].range - members[1].range)
     assert est.sigma == pytest.approx(math.sqrt(0.5 * (members[0].sigma ** 2 + members[1].sigma ** 2) + spread ** 2))
     assert fe.describe()["weights"] == [0.5, 0.5]
+    assert fe.describe()["small_batch_runner"] == "OnnxRunner+OnnxRunner"
 
 
 def test_evaluate_takes_a_frontend_config(tmp_path, capsys):
