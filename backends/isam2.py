@@ -288,10 +288,7 @@ class ISAM2Backend(FactorGraphBackend):
             if start.exists(key):
                 new.erase(key)
         start.insert(new)
-        params = gtsam.LevenbergMarquardtParams()
-        params.setMaxIterations(START_ITERATIONS)
-        params.setRelativeErrorTol(START_RELATIVE_TOLERANCE)
-        params.setAbsoluteErrorTol(START_ABSOLUTE_TOLERANCE)
+        params = _start_params()
         try:
             if graph.error(after) <= graph.error(start):
                 return
@@ -343,10 +340,7 @@ class ISAM2Backend(FactorGraphBackend):
         for index in sorted(set(self._factors) - set(removed)):
             full.add(self._factors[index])
         full.push_back(graph)
-        params = gtsam.LevenbergMarquardtParams()
-        params.setMaxIterations(START_ITERATIONS)
-        params.setRelativeErrorTol(START_RELATIVE_TOLERANCE)
-        params.setAbsoluteErrorTol(START_ABSOLUTE_TOLERANCE)
+        params = _start_params()
         try:
             start = self._isam.calculateEstimate() if self._factors else gtsam.Values()
             start.insert(values)
@@ -625,10 +619,7 @@ class ISAM2Backend(FactorGraphBackend):
         if LM fails or does not lower the cost. Called after :meth:`_fold_originals`, so every original factor
         is folded."""
         graph = self._original_graph()
-        params = gtsam.LevenbergMarquardtParams()
-        params.setMaxIterations(POLISH_ITERATIONS)
-        params.setRelativeErrorTol(START_RELATIVE_TOLERANCE)
-        params.setAbsoluteErrorTol(START_ABSOLUTE_TOLERANCE)
+        params = _start_params(POLISH_ITERATIONS)
         try:
             result = gtsam.LevenbergMarquardtOptimizer(graph, estimate, params).optimize()
             better = graph.error(result) < graph.error(estimate)
@@ -720,6 +711,15 @@ class ISAM2Backend(FactorGraphBackend):
         isam = self._isam
         return {"point": isam.calculateEstimatePoint2, "vector": isam.calculateEstimateVector,
                 "pose": isam.calculateEstimatePose2, "covariance": isam.marginalCovariance}[kind]
+
+
+def _start_params(iterations: int = START_ITERATIONS) -> gtsam.LevenbergMarquardtParams:
+    """Levenberg-Marquardt settings: at most ``iterations``, the start tolerances (``batch``'s defaults)."""
+    params = gtsam.LevenbergMarquardtParams()
+    params.setMaxIterations(iterations)
+    params.setRelativeErrorTol(START_RELATIVE_TOLERANCE)
+    params.setAbsoluteErrorTol(START_ABSOLUTE_TOLERANCE)
+    return params
 
 
 def _by_landmark(specs: list[Spec]) -> dict[int, list[Spec]]:
