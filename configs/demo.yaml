@@ -42,8 +42,12 @@ frontends:                      # label: front-end; each runs on every segment (
 # The smoothers solve once a second (solve_interval: 1.0, s): the source stands still, so an estimate up to a
 # second old loses nothing, and eleven backends solving ten times a second would cost more than the audio.
 backends:
-  ekf: {type: ekf, frontends: [neural]}
-  ukf: {type: ukf, frontends: [neural]}
+  # The paper's EKF and the UKF take the neural ranges with their sigma scaled by 3. A range's sigma is honest
+  # for one segment, but here the errors change over 1-18 s, so ranges 0.8 s apart are not independent: a
+  # filter that takes them as such grows overconfident and settles early on a wrong point. The factor is
+  # sqrt(2 tau / hop) for an exponential correlation, 1.4-6.7 in this room (benchmarks/toa_information.py).
+  ekf: {type: ekf, frontends: [neural], sigma_scale: {neural: 3}}
+  ukf: {type: ukf, frontends: [neural], sigma_scale: {neural: 3}}
   isam2: {type: isam2, frontends: [neural], solve_interval: 1.0}
   batch: {type: batch, frontends: [neural], solve_interval: 1.0}
   # iSAM2 that also estimates a range scale shared by all ranges: a learned distance estimator in a room it

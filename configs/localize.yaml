@@ -17,7 +17,8 @@ frontends:                      # each runs on every segment (every: k, on every
   neural: {type: ensemble, every: 8}
   toa: {type: toa}              # the chirp's arrival time (the source must play the known chirp)
 backends:                       # swap the estimator here: one line per backend; `frontends:` routes it
-  ekf: {type: ekf, frontends: [neural]}                              # the paper's EKF on neural ranges
+  ekf: {type: ekf, frontends: [neural], sigma_scale: {neural: 3}}   # the paper's EKF on neural ranges (their
+  # sigma scaled by 3: errors correlated over seconds make ranges 0.8 s apart worth fewer independent ones)
   isam2-scale: {type: isam2, calibration: scale, frontends: [neural], sigma_scale: {neural: 10}}  # + a range scale
   toa-isam2: {type: isam2, frontends: [toa]}                         # pseudo-ranges: mm-level where measured
   # both: the pseudo-ranges' precision, the neural ranges' absolute distance (their sigma scaled by 10, as

@@ -174,7 +174,7 @@ def test_shipped_configs_parse_and_every_key_is_declared():
     assert {"toa-ekf", "toa-isam2", "fused-isam2"} <= set(plan["backends"])
     shipped = load_config(configs_dir() / "localize.yaml")
     _, routes = split_routes(backend_configs(shipped, "localize.yaml"), list(frontend_configs(shipped, "x")))
-    assert routes == {"ekf": ["neural"], "isam2-scale": {"neural": 10.0}, "toa-isam2": ["toa"],
+    assert routes == {"ekf": {"neural": 3.0}, "isam2-scale": {"neural": 10.0}, "toa-isam2": ["toa"],
                       "fused-isam2": {"neural": 10.0, "toa": 1.0}}
     assert plan["sources"] == {"A": (2.0, 2.5), "B": (2.5, 2.5), "C": (1.5, 2.5), "D": (2.0, 2.0)}
     assert plan["windows"] == [0.2, 0.4, 0.6, 0.8]
