@@ -70,6 +70,37 @@ def test_tiny_training_lowers_the_loss_on_a_fixed_batch(tiny_run):
     assert result.history[1]["train_loss"] < result.history[0]["train_loss"]
 
 
+def test_distillation_trains_toward_the_teachers_mean(tiny_run, tmp_path):
+    # Two teachers (the tiny run's network and a random one of the same shape); the student starts from the
+    # first and barely moves (lr 1e-12; its batch norms' statistics still do), so its validation MAE against
+    # the teachers' mean is about half their mean gap, exactly its distance from that mean.
+    cfg, out, _ = tiny_run
+    torch.manual_seed(7)
+    other = build_network(cfg["model"], cfg["model_args"])
+    extra = {k: v for k, v in load_checkpoint(out / "best.pt").items()
+             if k not in ("format", "version", "model_class", "model_args", "state_dict")}
+    save_checkpoint_atomic(tmp_path / "other.pt", other, extra)
+    teachers = [str(out / "best.pt"), str(tmp_path / "other.pt")]
+    distil = dict(cfg, init=teachers[0], teachers=teachers, lr=1e-12, epochs=1)
+    result = train(distil, tmp_path / "student", progress=False, log=lambda msg: None, finalize_after=False)
+    first = load_checkpoint(out / "best.pt")
+    a = build_network(cfg["model"], cfg["model_args"])
+    a.load_state_dict(first["state_dict"])
+    val = SyntheticDistanceDataset("val", cfg["segment_seconds"], cfg["val_samples"], cfg["seed"])
+    audio = torch.stack([val[i][0] for i in range(len(val))])
+    truth = torch.stack([val[i][1] for i in range(len(val))]).reshape(-1)
+    with torch.no_grad():
+        pa, pb, ps = (net.eval()(audio).reshape(len(val), -1).mean(dim=1) for net in (a, other, result.model))
+    row = result.history[0]
+    assert row["target_mae"] == pytest.approx(float(torch.mean(torch.abs(ps - (pa + pb) / 2))), rel=1e-4)
+    assert row["target_mae"] == pytest.approx(float(torch.mean(torch.abs(pa - pb))) / 2, rel=0.1)
+    assert row["val_mae"] == pytest.approx(float(torch.mean(torch.abs(ps - truth))), rel=1e-4)
+    assert row["val_mae"] != pytest.approx(row["target_mae"], rel=0.05)  # the truth is another target
+    assert 0.0 < row["train_loss"] < 10 * row["target_mse"]
+    with pytest.raises(ConfigError, match="key 'teachers' of the training config must be a non-empty list"):
+        parse_train_config({**cfg, "teachers": "shipped"})
+
+
 def test_checkpoints_hold_what_resume_and_rebuild_need(tiny_run):
     cfg, out, result = tiny_run
     assert sorted(p.name for p in out.iterdir()) == ["best.pt", "last.pt"]  # no temporary files left

@@ -25,10 +25,18 @@ import numpy as np
 from mono_ssl.errors import ConfigError, UserError
 
 from .calibration import finalize
-from .checkpoints import Budget, DataPosition, machine_description, read_checkpoint, save_checkpoint_atomic, utc_now
+from .checkpoints import (
+    Budget,
+    DataPosition,
+    machine_description,
+    network_from_checkpoint,
+    read_checkpoint,
+    save_checkpoint_atomic,
+    utc_now,
+)
 from .data import EpochIndexed, EpochSubsetSampler, make_dataset, make_loader
 from .distributed import DistContext, all_reduce_max, all_reduce_sum, barrier, logger, place
-from .networks import build_network, load_initial_weights, predict
+from .networks import build_network, init_checkpoint_path, load_initial_weights, predict
 from .schema import parse_train_config
 
 
@@ -75,6 +83,8 @@ def train(config: Mapping[str, Any], out_dir: str | Path, *, resume: bool = Fals
     job = _Job.start(cfg, Path(out_dir), device, log, progress, steps, minutes)
     run = _Run.create(cfg, job.device)
     data = _Data.build(cfg, job.ctx, job.device)
+    if job.teachers is not None:
+        data.val_teachers = job.teachers.on_loader(data.val_loader, job.device)
     if resume:
         run.restore(job, data.batches_per_epoch)
     elif cfg["init"] is not None:
@@ -111,6 +121,7 @@ class _Job:
     progress: bool
     steps: int | None
     minutes: float | None
+    teachers: _Teachers | None = None  # the distillation targets (``teachers``), built by :meth:`start`
     started: float = field(default_factory=time.perf_counter)
     saved: float = field(default_factory=time.perf_counter)
 
@@ -127,7 +138,8 @@ class _Job:
             raise ConfigError(f"batch_size {cfg['batch_size']} must be divisible by the {ctx.world} processes")
         if ctx.is_main:
             out.mkdir(parents=True, exist_ok=True)
-        return cls(cfg, out, device, ctx, logger(log, ctx), progress, steps, minutes)
+        teachers = _Teachers(cfg["teachers"], device) if cfg["teachers"] else None
+        return cls(cfg, out, device, ctx, logger(log, ctx), progress, steps, minutes, teachers)
 
     @property
     def last_path(self) -> Path:
@@ -136,6 +148,28 @@ class _Job:
     @property
     def best_path(self) -> Path:
         return self.out / "best.pt"
+
+
+class _Teachers:
+    """Distillation targets (``teachers``): the mean over the teacher networks of each one's segment prediction
+    (the mean of its per-frame outputs), each network with its own input front, in inference mode."""
+
+    def __init__(self, names: list[str], device: str) -> None:
+        self.names = list(names)
+        self.nets = [network_from_checkpoint(read_checkpoint(init_checkpoint_path(name)), name).to(device).eval()
+                     for name in names]
+
+    def target(self, audio: Any) -> Any:
+        """The teachers' mean segment prediction (m) for a batch of audio (batch, samples), without gradient."""
+        import torch
+
+        with torch.no_grad():  # not inference_mode: the target enters the student's loss
+            preds = [net(audio).reshape(audio.shape[0], -1).mean(dim=1) for net in self.nets]
+            return torch.stack(preds).mean(dim=0)
+
+    def on_loader(self, loader: Any, device: str) -> np.ndarray:
+        """The teachers' mean prediction (m) of every sample of ``loader``, in loader order."""
+        return np.mean([predict(net, loader, device)[0] for net in self.nets], axis=0)
 
 
 @dataclass
@@ -148,6 +182,7 @@ class _Data:
     train_loader: Any
     val_loader: Any
     batches_per_epoch: int
+    val_teachers: np.ndarray | None = None  # the teachers' predictions of the validation samples (distillation)
 
     @classmethod
     def build(cls, cfg: Mapping[str, Any], ctx: DistContext, device: str) -> _Data:
@@ -201,7 +236,8 @@ class _Run:
 
     @property
     def best_mae(self) -> float:
-        return min((h["val_mae"] for h in self.history), default=math.inf)
+        """The lowest validation MAE against the training target (the true distances, or the teachers')."""
+        return min((h.get("target_mae", h["val_mae"]) for h in self.history), default=math.inf)
 
     def restore(self, job: _Job, batches_per_epoch: int) -> None:
         """Load the state of ``job``'s ``last.pt``."""
@@ -311,7 +347,8 @@ def _train_batches(job: _Job, run: _Run, data: _Data, net: Any, step_net: Any) -
     bar.update(pos.batch)
     for audio, dist in data.train_loader:
         audio = audio.to(job.device, non_blocking=True)
-        target = dist.to(job.device, non_blocking=True).reshape(-1)
+        target = (dist.to(job.device, non_blocking=True).reshape(-1) if job.teachers is None
+                  else job.teachers.target(audio))
         run.optimizer.zero_grad(set_to_none=True)
         loss = loss_fn(step_net(audio).reshape(audio.shape[0], -1).mean(dim=1), target)
         if not torch.isfinite(loss):
@@ -366,25 +403,33 @@ def _close_epoch(job: _Job, run: _Run, data: _Data) -> None:
     train_seconds = all_reduce_max(pos.seconds, ctx)
     loss_total, n_total = all_reduce_sum([pos.loss_sum, float(pos.n_seen)], ctx)
     val_mae, val_mse, n_val = _validate(run.model, data.val_loader, job.device, ctx)
+    target_mae, target_mse = val_mae, val_mse
+    if job.teachers is not None:  # the objective: the teachers' predictions
+        target_mae, target_mse, _ = _validate(run.model, data.val_loader, job.device, ctx, data.val_teachers)
     lr_used = run.optimizer.param_groups[0]["lr"]
-    run.scheduler.step(val_mse)
+    run.scheduler.step(target_mse)
     # Every rank must take the same stop decision (max_minutes), so they share the slowest time.
     seconds = all_reduce_max(time.perf_counter() - t0, ctx)
-    improved = val_mae < run.best_mae
+    improved = target_mae < run.best_mae
     row = {"epoch": pos.epoch, "train_loss": loss_total / max(n_total, 1), "val_mse": val_mse, "val_mae": val_mae,
            "lr": lr_used, "seconds": seconds, "samples_per_s": n_total / max(train_seconds, 1e-9), "time": utc_now()}
+    if job.teachers is not None:
+        row.update(target_mae=target_mae, target_mse=target_mse)
     run.history.append(row)
+    to_teachers = f"  to the teachers {target_mae:.4f} m" if job.teachers is not None else ""
     job.say(f"epoch {pos.epoch:>4}/{job.cfg['epochs']}  train loss {row['train_loss']:.4f} m²  val MAE {val_mae:.4f} m"
-            f"  val MSE {val_mse:.4f} m²  lr {lr_used:.2e}  {row['samples_per_s']:.0f} samples/s  "
+            f"{to_teachers}  val MSE {val_mse:.4f} m²  lr {lr_used:.2e}  {row['samples_per_s']:.0f} samples/s  "
             f"{seconds:.0f} s{'  *best*' if improved else ''}")
     pos.next_epoch()
     run.metrics = {"val_mae": val_mae, "val_mse": val_mse, "val_samples": n_val}
     run.save(job, best=improved)
 
 
-def _validate(model: Any, loader: Any, device: str, ctx: DistContext) -> tuple[float, float, int]:
+def _validate(model: Any, loader: Any, device: str, ctx: DistContext,
+              target: np.ndarray | None = None) -> tuple[float, float, int]:
+    """MAE, MSE and count of ``model`` on ``loader`` against the true distances, or ``target`` (one per sample)."""
     pred, truth = predict(model, loader, device)
-    err = pred - truth
+    err = pred - (truth if target is None else target)
     s_abs, s_sq, n = all_reduce_sum([float(np.abs(err).sum()), float((err**2).sum()), float(err.size)], ctx)
     n = max(int(n), 1)
     return s_abs / n, s_sq / n, n

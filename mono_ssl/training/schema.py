@@ -20,6 +20,13 @@ TRAIN_PARAMS: dict[str, Param] = {
     "model_args": Param({}, "mapping", "constructor arguments of the network (empty: the paper's sizes)"),
     "init": Param(None, "str", "start from the weights of this checkpoint file or shipped model name (shipped, "
                                "paper-room); null: random weights. Ignored when resuming", nullable=True),
+    "teachers": Param(None, "any", "distillation: train toward the mean of these models' segment predictions "
+                                   "(shipped model names or checkpoint files, e.g. [shipped, paper-room]) instead "
+                                   "of the true distances; validation and the best checkpoint then follow that "
+                                   "target too, the sigma calibration and the test metrics the true distances; "
+                                   "null: the true distances", nullable=True,
+                      check=lambda v: isinstance(v, list) and v and all(isinstance(x, str) for x in v),
+                      check_doc="a non-empty list of model names or checkpoint paths"),
     "dataset": Param("sim1", "str", "data set name for mono_ssl.sim.load_dataset_spec (sim1..sim4, wide, a "
                                     "YAML path), or synthetic"),
     "calibrate_t60": Param(False, "any", "RIR mode: false (faithful FRAM-RIR), true (T60-calibrated), mix, or "
