@@ -30,12 +30,12 @@ pipeline:
   hop: 0.1                      # a new segment every 0.1 s (the robot publishes 0.1 s of audio)
   chunk: null                   # audio chunk size fed to the pipeline, s; null: the hop
 frontends:                      # label: front-end; each runs on every segment (every: k, on every k-th)
-  # A range from the reverberation: the mixture of two Filter-Attention models (type: ensemble), the project's
-  # (trained on simulated rooms) and the paper authors' (fine-tuned in the paper's real room, this scene),
-  # whose sigma widens where they disagree. Their errors change over tens of seconds, so a range every 0.8 s
-  # (every: 8) says nearly what one every 0.1 s does, at an eighth of the networks' cost. One model alone:
-  # {type: neural, model: paper-room} (or shipped).
-  neural: {type: ensemble, every: 8}
+  # A range from the reverberation: the distilled model, the paper's network trained toward the mean of the
+  # project's model (simulated rooms) and the paper authors' (fine-tuned in the paper's real room, this
+  # scene). Its errors change over seconds, so a range every 0.8 s (every: 8) says nearly what one every
+  # 0.1 s does, at an eighth of the network's cost. Others: model: paper-room or shipped, or both mixed in
+  # {type: ensemble}.
+  neural: {type: neural, model: distilled, every: 8}
   toa: {type: toa}              # the chirp's arrival time: a pseudo-range (distance + clock offset + drift)
 # label: a shipped configs/backends/<name>.yaml, a YAML path, or {type: ..., ...}; `frontends:` names the
 # front-ends whose measurements the backend takes (all of them when absent).

@@ -197,7 +197,8 @@ class NeuralFrontend(_CheckpointFrontend):
     """The paper's Filter-Attention network (:class:`~frontends.filter_attention.FilterAttentionNet`).
 
     ``checkpoint: null`` loads a named model of ``frontends/models/`` (``model``: ``shipped``, the default,
-    ``frontends/models/filter_attention.pt``; ``paper-room``, the paper authors' weights); a ``checkpoint``
+    ``frontends/models/filter_attention.pt``; ``paper-room``, the paper authors' weights; ``distilled``, one
+    network trained toward the mean of the two); a ``checkpoint``
     may be a mono-ssl checkpoint or the authors' released file (converted on loading, no sigma calibration);
     ``runner`` chooses what runs batches of up to :data:`SMALL_BATCH` segments: the folded inference
     network (:mod:`frontends.fused`, the same outputs) as one onnxruntime graph (:mod:`frontends.onnxrt`,
@@ -213,7 +214,8 @@ class NeuralFrontend(_CheckpointFrontend):
         "checkpoint": Param(None, "str", "checkpoint path (a mono-ssl checkpoint or the paper authors' released "
                                          "file); null: the named model", nullable=True),
         "model": Param(None, "str", "a model shipped in frontends/models/ (with checkpoint null): shipped (the "
-                                    "project's, the default) or paper-room (the paper authors' weights)",
+                                    "project's, the default), paper-room (the paper authors' weights) or distilled (one network trained "
+                                    "toward the two models' mean)",
                        choices=tuple(NAMED_MODELS), nullable=True),
         **_COMMON_PARAMS,
         "runner": Param("auto", "str", "what runs batches of up to 4 segments (the online case): onnxruntime "

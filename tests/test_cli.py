@@ -163,7 +163,7 @@ def test_shipped_configs_parse_and_every_key_is_declared():
         assert plan["source"]["position"] == SOURCE and plan["room"]["dim"] == (5.9, 6.9, 2.9)
         assert list(plan["backends"]) == backends
     demo = parse_demo(load_config(configs_dir() / "demo.yaml"), "demo.yaml")
-    assert {k: v["type"] for k, v in demo["frontends"].items()} == {"neural": "ensemble", "toa": "toa"}
+    assert {k: v["type"] for k, v in demo["frontends"].items()} == {"neural": "neural", "toa": "toa"}
     assert demo["room"]["rt60"] == 0.6 and demo["audio"]["source_clock_ppm"] == 40.0
     assert demo["routes"]["toa-isam2"] == ["toa"] and demo["routes"]["fused-isam2"] == {"neural": 10.0, "toa": 1.0}
     assert demo["every"] == {"neural": 8}

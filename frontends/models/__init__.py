@@ -3,14 +3,17 @@
 * ``shipped`` -- ``filter_attention.pt``: the project's model, trained on Sim4 (``filter_attention.json``);
 * ``paper-room`` -- ``paper_room.pt``: the paper authors' released weights (simulation, then fine-tuned on
   recordings in the paper's 5.9 x 6.9 x 2.9 m room), converted to this format with a sigma calibration of
-  the project's (``paper_room.json``); MIT licence, © 2025 JiangWAV: see ``paper_room.LICENSE``.
+  the project's (``paper_room.json``); MIT licence, © 2025 JiangWAV: see ``paper_room.LICENSE``;
+* ``distilled`` -- ``distilled.pt``: the paper's network trained toward the mean of the two models above
+  (``configs/train/distilled.yaml``, ``distilled.json``), so derived from the paper-room weights' outputs too:
+  see ``distilled.LICENSE``.
 """
 
 from pathlib import Path
 
 MODELS_DIR = Path(__file__).resolve().parent
 #: Model name -> checkpoint file in this folder.
-NAMED_MODELS = {"shipped": "filter_attention.pt", "paper-room": "paper_room.pt"}
+NAMED_MODELS = {"shipped": "filter_attention.pt", "paper-room": "paper_room.pt", "distilled": "distilled.pt"}
 
 
 def model_path(name: str) -> Path:

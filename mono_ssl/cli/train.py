@@ -43,8 +43,10 @@ def run(args: argparse.Namespace) -> int:
     if int(os.environ.get("RANK", "0")) != 0:  # under torchrun only the first process reports and ships
         return 0
     if result.history:
-        best = min(result.history, key=lambda h: h["val_mae"])
-        print(f"best validation MAE {best['val_mae']:.4f} m at epoch {best['epoch']}; checkpoints in {out}")
+        best = min(result.history, key=lambda h: h.get("target_mae", h["val_mae"]))  # as best.pt was chosen
+        to_teachers = f" ({best['target_mae']:.4f} m to the teachers)" if "target_mae" in best else ""
+        print(f"best validation MAE {best['val_mae']:.4f} m{to_teachers} at epoch {best['epoch']}; checkpoints "
+              f"in {out}")
     if args.ship:
         pt, js = ship_model(result.best, args.ship)
         print(f"shipped {pt} and {js}")

@@ -1,6 +1,7 @@
 """The training loop (paper Section III-B): MSE on the mean of the per-frame distances, Adam, gradient-norm
 clipping, the learning rate cut on a validation plateau, ``last.pt`` every epoch (and every
-``checkpoint_minutes`` within one) and ``best.pt`` at every new best validation MAE.
+``checkpoint_minutes`` within one) and ``best.pt`` at every new best validation MAE (against the training
+target: the true distances, or the ``teachers``' mean).
 
 A run stops at the config's ``epochs``, before an epoch that would overrun ``max_minutes`` (counted over
 every call that trained it), after ``steps`` optimiser steps in all, or after ``minutes`` of the current
