@@ -43,9 +43,9 @@ frontends:                      # label: front-end; each runs on every segment (
 # second old loses nothing, and eleven backends solving ten times a second would cost more than the audio.
 backends:
   # The paper's EKF and the UKF take the neural ranges with their sigma scaled by 3. A range's sigma is honest
-  # for one segment, but here the errors change over 1-18 s, so ranges 0.8 s apart are not independent: a
+  # for one segment, but here the errors change over 0.4-18 s, so ranges 0.8 s apart are not independent: a
   # filter that takes them as such grows overconfident and settles early on a wrong point. The factor is
-  # sqrt(2 tau / hop) for an exponential correlation, 1.4-6.7 in this room (benchmarks/toa_information.py).
+  # sqrt(2 tau / hop) for an exponential correlation, 1.0-6.7 in this room (benchmarks/toa_information.py).
   ekf: {type: ekf, frontends: [neural], sigma_scale: {neural: 3}}
   ukf: {type: ukf, frontends: [neural], sigma_scale: {neural: 3}}
   isam2: {type: isam2, frontends: [neural], solve_interval: 1.0}
@@ -62,7 +62,7 @@ backends:
   toa-isam2: {type: isam2, frontends: [toa], solve_interval: 1.0}
   toa-batch: {type: batch, frontends: [toa], solve_interval: 1.0}
   # Both: the neural ranges (with their own scale) and the pseudo-ranges (with their clock). A learned
-  # range's error is a room- and position-dependent bias that changes slowly (over 1-45 s here): a lap's 196
+  # range's error is a room- and position-dependent bias that changes slowly (over 0.4-43 s here): a lap's 196
   # ranges carry the information of a few independent ones, so the fused backends take them with their
   # sigma scaled by 10 (about sqrt(196 / 2)); as if independent, they would outweigh the pseudo-ranges'
   # geometry.

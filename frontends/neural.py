@@ -214,8 +214,8 @@ class NeuralFrontend(_CheckpointFrontend):
         "checkpoint": Param(None, "str", "checkpoint path (a mono-ssl checkpoint or the paper authors' released "
                                          "file); null: the named model", nullable=True),
         "model": Param(None, "str", "a model shipped in frontends/models/ (with checkpoint null): shipped (the "
-                                    "project's, the default), paper-room (the paper authors' weights) or distilled (one network trained "
-                                    "toward the two models' mean)",
+                                    "project's, the default), paper-room (the paper authors' weights) or "
+                                    "distilled (one network trained toward the two models' mean)",
                        choices=tuple(NAMED_MODELS), nullable=True),
         **_COMMON_PARAMS,
         "runner": Param("auto", "str", "what runs batches of up to 4 segments (the online case): onnxruntime "

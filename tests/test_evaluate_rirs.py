@@ -138,8 +138,8 @@ def test_evaluate_refuses_both_or_neither_data_source(small_set, capsys):
                "one of them\n")
     assert capsys.readouterr().err == 2 * message
     assert main(["evaluate", "--rirs", str(small_set), "--model", "hall-9"]) == 1
-    assert capsys.readouterr().err == ("mono-ssl evaluate: error: --model must be one of shipped, paper-room, distilled; "
-                                       "got 'hall-9'\n")
+    assert capsys.readouterr().err == ("mono-ssl evaluate: error: --model must be one of shipped, paper-room, "
+                                       "distilled; got 'hall-9'\n")
 
 
 @pytest.mark.data
