@@ -74,3 +74,20 @@ def test_onnxruntime_and_torchscript_runners_give_the_eager_ranges_on_room_audio
         np.testing.assert_allclose(single, expected, rtol=0, atol=RUNNER_TOLERANCE)
     batch = np.array([e.range for e in ort.estimate_batch(audio[:8], 16000)])  # one onnxruntime call
     np.testing.assert_allclose(batch, expected[:8], rtol=0, atol=RUNNER_TOLERANCE)
+
+
+def test_the_distilled_model_follows_its_teachers_mean_with_a_calibrated_sigma(sim1_test):
+    # Trained toward the mean of the shipped and paper-room models (configs/train/distilled.yaml), it reads these
+    # segments 0.086 m from that mean, where either teacher is 0.375 m from it; its sigma covers 96 % within 2σ.
+    audio, truth = sim1_test
+    ranges = {}
+    for name in ("shipped", "paper-room", "distilled"):
+        fe = build_frontend({"type": "neural", "model": name})
+        assert fe.sigma_calibrated
+        ranges[name] = fe.estimate_batch(audio, 16000)
+    pred = {name: np.array([e.range for e in est]) for name, est in ranges.items()}
+    mean = 0.5 * (pred["shipped"] + pred["paper-room"])
+    assert np.abs(pred["distilled"] - mean).mean() < 0.15
+    assert np.abs(pred["shipped"] - mean).mean() > 0.3
+    sigma = np.array([e.sigma for e in ranges["distilled"]])
+    assert np.mean(np.abs(pred["distilled"] - truth) <= 2 * sigma) >= COVERAGE_2SIGMA_MIN
