@@ -84,11 +84,11 @@ def run(args: argparse.Namespace) -> int:
     if args.frontend is not None:
         if args.checkpoint is not None or args.model is not None:
             raise UserError("give --frontend or --checkpoint/--model, not both")
-        kind = frontend_config(args.frontend).get("type")
-        if kind in PSEUDORANGE_TYPES:
-            raise UserError(f"--frontend: the {kind!r} front-end gives pseudo-ranges (distance plus an unknown clock "
-                            f"offset), which evaluate cannot score against distances")
-        return _run_rirs(args, None) if args.rirs is not None else _run_frontend_dataset(args)
+        config = frontend_config(args.frontend)
+        if config.get("type") in PSEUDORANGE_TYPES:
+            raise UserError(f"--frontend: the {config.get('type')!r} front-end gives pseudo-ranges (distance plus an "
+                            f"unknown clock offset), which evaluate cannot score against distances")
+        return _run_rirs(args, None, config) if args.rirs is not None else _run_frontend_dataset(args, config)
     checkpoint = _checkpoint_path(args)
     return _run_rirs(args, checkpoint) if args.rirs is not None else _run_dataset(args, checkpoint)
 
@@ -118,17 +118,33 @@ def frontend_on_dataset(frontend: object, dataset: object, batch: int = 64, prog
     return np.array(pred), np.array(sigma), np.array(truth), skipped
 
 
-def _run_frontend_dataset(args: argparse.Namespace) -> int:
+def _report_dataset(args: argparse.Namespace, metrics: object, title: str, what: dict, note: str = "") -> None:
+    """Print ``metrics`` under ``title`` (then ``note``), and with ``--out`` write metrics.json (``what`` first)
+    and the error distribution plot."""
     from pathlib import Path
 
+    from mono_ssl.evaluation import format_metrics, plot_error_distribution
+    from mono_ssl.training import write_json
+
+    print(format_metrics(metrics, title))  # type: ignore[arg-type]
+    if note:
+        print(note)
+    if args.out:
+        out = Path(args.out)
+        write_json(out / "metrics.json", {**what, "dataset": args.dataset, "split": args.split, "limit": args.limit,
+                                          **metrics.summary()})  # type: ignore[attr-defined]
+        png = plot_error_distribution(metrics, out / "error_distribution.png", f"{args.dataset} {args.split}")  # type: ignore[arg-type]
+        print(f"wrote {out / 'metrics.json'} and {png}")
+
+
+def _run_frontend_dataset(args: argparse.Namespace, config: dict) -> int:
     from mono_ssl.errors import UserError
-    from mono_ssl.evaluation import distance_metrics, format_metrics, plot_error_distribution
+    from mono_ssl.evaluation import distance_metrics
     from mono_ssl.registry import build_frontend
-    from mono_ssl.training import make_dataset, write_json
+    from mono_ssl.training import make_dataset
 
     if args.limit is not None and args.limit <= 0:
         raise UserError(f"--limit must be > 0, got {args.limit}")
-    config = frontend_config(args.frontend)
     frontend = build_frontend(config)
     mode = {"config": "mix", "false": False, "true": True, "mix": "mix"}[args.calibrate_t60]
     data = make_dataset(args.dataset, args.split, args.window, args.limit, mode, 0)
@@ -139,17 +155,9 @@ def _run_frontend_dataset(args: argparse.Namespace) -> int:
     pred, sigma, truth, skipped = frontend_on_dataset(frontend, data, progress=not args.quiet)
     if pred.size == 0:
         raise UserError(f"the front-end returned no range for any segment of split {args.split!r} of {args.dataset!r}")
-    metrics = distance_metrics(pred, truth, sigma)
-    title = f"{config.get('type')} front-end on {args.dataset} {args.split}"
-    print(format_metrics(metrics, title))
-    if skipped:
-        print(f"({skipped} segments gave no range and are left out)")
-    if args.out:
-        out = Path(args.out)
-        write_json(out / "metrics.json", {"frontend": dict(config), "dataset": args.dataset, "split": args.split,
-                                          "limit": args.limit, "skipped": skipped, **metrics.summary()})
-        png = plot_error_distribution(metrics, out / "error_distribution.png", f"{args.dataset} {args.split}")
-        print(f"wrote {out / 'metrics.json'} and {png}")
+    note = f"({skipped} segments gave no range and are left out)" if skipped else ""
+    _report_dataset(args, distance_metrics(pred, truth, sigma), f"{config.get('type')} front-end on {args.dataset} "
+                    f"{args.split}", {"frontend": dict(config), "skipped": skipped}, note)
     return 0
 
 
@@ -157,14 +165,8 @@ def _run_dataset(args: argparse.Namespace, checkpoint: str) -> int:
     from pathlib import Path
 
     from mono_ssl.errors import UserError
-    from mono_ssl.evaluation import SigmaCalibration, distance_metrics, format_metrics, plot_error_distribution
-    from mono_ssl.training import (
-        evaluate_network,
-        network_from_checkpoint,
-        read_checkpoint,
-        resolve_device,
-        write_json,
-    )
+    from mono_ssl.evaluation import SigmaCalibration, distance_metrics
+    from mono_ssl.training import evaluate_network, network_from_checkpoint, read_checkpoint, resolve_device
 
     if args.limit is not None and args.limit <= 0:
         raise UserError(f"--limit must be > 0, got {args.limit}")
@@ -180,21 +182,14 @@ def _run_dataset(args: argparse.Namespace, checkpoint: str) -> int:
         raise UserError(f"split {args.split!r} of {args.dataset!r} has no segments")
     calib = ckpt.get("sigma_calibration")
     sigma = SigmaCalibration.from_dict(calib).sigma(pred) if calib else None
-    metrics = distance_metrics(pred, truth, sigma)
-    title = f"{Path(checkpoint).name} on {args.dataset} {args.split}"
-    print(format_metrics(metrics, title))
-    if sigma is None:
-        print("(the checkpoint has no sigma calibration: no coverage figures)")
-    if args.out:
-        out = Path(args.out)
-        write_json(out / "metrics.json", {"checkpoint": str(checkpoint), "dataset": args.dataset,
-                                          "split": args.split, "limit": args.limit, **metrics.summary()})
-        png = plot_error_distribution(metrics, out / "error_distribution.png", f"{args.dataset} {args.split}")
-        print(f"wrote {out / 'metrics.json'} and {png}")
+    note = "(the checkpoint has no sigma calibration: no coverage figures)" if sigma is None else ""
+    _report_dataset(args, distance_metrics(pred, truth, sigma), f"{Path(checkpoint).name} on {args.dataset} "
+                    f"{args.split}", {"checkpoint": str(checkpoint)}, note)
     return 0
 
 
-def _run_rirs(args: argparse.Namespace, checkpoint: str | None) -> int:
+def _run_rirs(args: argparse.Namespace, checkpoint: str | None, config: dict | None = None) -> int:
+    """``--rirs`` with the network of ``checkpoint``, or (None) the front-end ``config`` of ``--frontend``."""
     import math
     from dataclasses import asdict
     from pathlib import Path
@@ -213,7 +208,7 @@ def _run_rirs(args: argparse.Namespace, checkpoint: str | None) -> int:
     rirs = load_rir_set(args.rirs)
     period = source_period(args.source_wav)
     if checkpoint is None:  # --frontend
-        config = frontend_config(args.frontend)
+        assert config is not None
         frontend = build_frontend(config)
         name = f"the {config.get('type')} front-end"
     else:
@@ -237,7 +232,7 @@ def _run_rirs(args: argparse.Namespace, checkpoint: str | None) -> int:
         print(f"({result.skipped} segments gave no range and are left out)")
     if args.out:
         out = Path(args.out)
-        what = {"frontend": dict(config)} if checkpoint is None else {"checkpoint": str(checkpoint)}
+        what = {"frontend": dict(config or {})} if checkpoint is None else {"checkpoint": str(checkpoint)}
         write_json(out / "metrics.json", {**what, "rirs": str(args.rirs), "source": source,
                                           "snr_db": args.snr, "segments_per_rir": args.segments,
                                           "window_s": args.window, "seed": args.seed, "skipped": result.skipped,

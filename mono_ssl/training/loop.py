@@ -156,7 +156,6 @@ class _Teachers:
     (the mean of its per-frame outputs), each network with its own input front, in inference mode."""
 
     def __init__(self, names: list[str], device: str) -> None:
-        self.names = list(names)
         self.nets = [network_from_checkpoint(read_checkpoint(init_checkpoint_path(name)), name).to(device).eval()
                      for name in names]
 
@@ -403,10 +402,11 @@ def _close_epoch(job: _Job, run: _Run, data: _Data) -> None:
     t0 = time.perf_counter() - pos.seconds
     train_seconds = all_reduce_max(pos.seconds, ctx)
     loss_total, n_total = all_reduce_sum([pos.loss_sum, float(pos.n_seen)], ctx)
-    val_mae, val_mse, n_val = _validate(run.model, data.val_loader, job.device, ctx)
+    pred, truth = predict(run.model, data.val_loader, job.device)
+    val_mae, val_mse, n_val = _errors(pred - truth, ctx)
     target_mae, target_mse = val_mae, val_mse
     if job.teachers is not None:  # the objective: the teachers' predictions
-        target_mae, target_mse, _ = _validate(run.model, data.val_loader, job.device, ctx, data.val_teachers)
+        target_mae, target_mse, _ = _errors(pred - data.val_teachers, ctx)
     lr_used = run.optimizer.param_groups[0]["lr"]
     run.scheduler.step(target_mse)
     # Every rank must take the same stop decision (max_minutes), so they share the slowest time.
@@ -426,11 +426,8 @@ def _close_epoch(job: _Job, run: _Run, data: _Data) -> None:
     run.save(job, best=improved)
 
 
-def _validate(model: Any, loader: Any, device: str, ctx: DistContext,
-              target: np.ndarray | None = None) -> tuple[float, float, int]:
-    """MAE, MSE and count of ``model`` on ``loader`` against the true distances, or ``target`` (one per sample)."""
-    pred, truth = predict(model, loader, device)
-    err = pred - (truth if target is None else target)
+def _errors(err: np.ndarray, ctx: DistContext) -> tuple[float, float, int]:
+    """MAE, MSE and count of the validation errors ``err``, over every rank's shard."""
     s_abs, s_sq, n = all_reduce_sum([float(np.abs(err).sum()), float((err**2).sum()), float(err.size)], ctx)
     n = max(int(n), 1)
     return s_abs / n, s_sq / n, n
