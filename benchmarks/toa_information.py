@@ -12,11 +12,14 @@ Per location the recording is simulated (``faithful`` or ``calibrated`` RIR mode
   autocorrelation at lag ``k``, summed to the first negative lag), so that ``n`` neural ranges carry the
   information of ``n hop / τ`` independent ones: each enters with ``σ_n sqrt(τ / hop)``.
 
-The Fisher information of ``θ = (x, y, b, β, Δh)`` is accumulated measurement by measurement from the
-Jacobians at the truth (a pseudo-range: ``(u / d, 1, t, Δh / d)``; a neural range: ``(u₂ / d₂, 0, 0, 0)``),
-with the backends' default priors (``β``: 200 ppm of the speed of sound; ``b``, ``Δh`` nearly flat). The
-table gives ``sqrt(tr C_xy)`` of ``C = I⁻¹`` at the listed times and the first time it falls to 0.05 m (a 2σ
-of about 0.1 m, the acceptance radius), toa alone and fused. Usage::
+The Fisher information of ``θ = (x, y, b, β, Δh, k)`` is accumulated measurement by measurement from the
+Jacobians at the truth (a pseudo-range: ``(u / d, 1, t, Δh / d, 0)``; a neural range read as ``k d₂``:
+``(u₂ / d₂, 0, 0, 0, d₂)`` at ``k = 1``), with the backends' default priors (``β``: 200 ppm of the speed of
+sound; ``b``, ``Δh`` nearly flat). The neural ranges' scale ``k`` is either known (``fused``: a front-end
+calibrated absolutely in this room) or estimated with the fused backends' prior ``N(1, 0.2²)``
+(``calibration: scale``, ``scale_prior_sigma``; ``fused, k``): a model that reads unheard rooms at
+0.7–1.2 × their distance needs it. The table gives ``sqrt(tr C_xy)`` of ``C = I⁻¹`` at the listed times and
+the first time it falls to 0.05 m (a 2σ of about 0.1 m, the acceptance radius), for each. Usage::
 
     python benchmarks/toa_information.py [--mode faithful calibrated] [--locations A B C D] [--snr 10]
 """
@@ -40,6 +43,7 @@ TIMES = (20.0, 30.0, 40.0, 50.0, 60.0, 80.0)
 TARGET = 0.05  # m: sqrt(tr C_xy) at which the 2-sigma circle is about the 0.1 m acceptance radius
 SPEED_OF_SOUND = 343.0
 DRIFT_PRIOR_PPM = 200.0
+SCALE_PRIOR_SIGMA = 0.2  # the smoothers' scale_prior_sigma (calibration: scale)
 
 
 def correlation_time(e: np.ndarray, hop: float) -> float:
@@ -55,15 +59,17 @@ def correlation_time(e: np.ndarray, hop: float) -> float:
 
 
 def bound_track(toa: np.ndarray, neural: np.ndarray | None, source: np.ndarray, dh: float, sigma_toa: float,
-                sigma_neural: float) -> dict[float, float]:
+                sigma_neural: float, scale_prior_sigma: float | None = None) -> dict[float, float]:
     """``sqrt(tr C_xy)`` (m) at each of :data:`TIMES` and at ``"target"`` the first time it is <= TARGET.
 
-    ``toa`` and ``neural`` are rows ``(t, x, y)`` of the sensor positions of each front-end's measurements."""
+    ``toa`` and ``neural`` are rows ``(t, x, y)`` of the sensor positions of each front-end's measurements;
+    ``scale_prior_sigma``: the neural ranges' scale ``k`` is estimated with prior ``N(1, σ²)`` (None: known)."""
     rows = [(t, x, y, True) for t, x, y in toa]
     if neural is not None:
         rows += [(t, x, y, False) for t, x, y in neural]
     rows.sort(key=lambda r: (r[0], r[3]))
-    info = np.diag([0.0, 0.0, 1e-6, 1.0 / (DRIFT_PRIOR_PPM * 1e-6 * SPEED_OF_SOUND) ** 2, 1e-4])
+    scale_info = 1e12 if scale_prior_sigma is None else 1.0 / scale_prior_sigma ** 2
+    info = np.diag([0.0, 0.0, 1e-6, 1.0 / (DRIFT_PRIOR_PPM * 1e-6 * SPEED_OF_SOUND) ** 2, 1e-4, scale_info])
     out: dict[float | str, float] = {}
     marks = list(TIMES)
     target = None
@@ -71,11 +77,11 @@ def bound_track(toa: np.ndarray, neural: np.ndarray | None, source: np.ndarray, 
         u = source - np.array([x, y])
         if is_toa:
             d = float(np.sqrt(u @ u + dh * dh))
-            j = np.array([u[0] / d, u[1] / d, 1.0, t, dh / d])
+            j = np.array([u[0] / d, u[1] / d, 1.0, t, dh / d, 0.0])
             info += np.outer(j, j) / sigma_toa ** 2
         else:
             d2 = float(np.hypot(*u))
-            j = np.array([u[0] / d2, u[1] / d2, 0.0, 0.0, 0.0])
+            j = np.array([u[0] / d2, u[1] / d2, 0.0, 0.0, 0.0, d2])
             info += np.outer(j, j) / sigma_neural ** 2
         due = (marks and t >= marks[0]) or (target is None and is_toa and int(round(t * 10)) % 5 == 0)
         if not due:
@@ -135,7 +141,8 @@ def run_one(job: tuple[str, str, float]) -> dict:
             "neural_mae": float(np.abs(error).mean()), "neural_sd": sigma_n, "tau_s": tau,
             "neural_effective": effective,
             "toa": bound_track(toa[:, :3], None, s, dh, sigma_toa, effective),
-            "fused": bound_track(toa[:, :3], neural[:, :3], s, dh, sigma_toa, effective)}
+            "fused": bound_track(toa[:, :3], neural[:, :3], s, dh, sigma_toa, effective),
+            "fused_k": bound_track(toa[:, :3], neural[:, :3], s, dh, sigma_toa, effective, SCALE_PRIOR_SIGMA)}
 
 
 def main() -> None:
@@ -150,20 +157,21 @@ def main() -> None:
           f"position bound sqrt(tr C_xy), m; target {TARGET} m")
     with ProcessPoolExecutor(args.workers) as pool:
         rows = list(pool.map(run_one, jobs))
-    times = " | ".join(f"{t:g} s toa / fused" for t in TIMES)
+    kinds = ("toa", "fused", "fused_k")
+    times = " | ".join(f"{t:g} s toa / fused / fused, k" for t in TIMES)
     print(f"\n| mode | loc | σ_toa mm | neural MAE m | τ s | neural σ_eff m | {times} "
-          f"| ≤ {TARGET} m at (toa / fused) |")
+          f"| ≤ {TARGET} m at (toa / fused / fused, k) |")
     print("|" + "---|" * (7 + len(TIMES)))
     for r in rows:
-        cells = " | ".join(f"{r['toa'][t]:.3f} / {r['fused'][t]:.3f}" for t in TIMES)
+        cells = " | ".join(" / ".join(f"{r[k][t]:.3f}" for k in kinds) for t in TIMES)
+        reached = " / ".join(f"{r[k]['target']:.1f}" for k in kinds)
         print(f"| {r['mode']} | {r['location']} | {r['sigma_toa_mm']:.2f} | {r['neural_mae']:.2f} | {r['tau_s']:.1f} | "
-              f"{r['neural_effective']:.2f} | {cells} | {r['toa']['target']:.1f} / {r['fused']['target']:.1f} s |")
+              f"{r['neural_effective']:.2f} | {cells} | {reached} s |")
     for mode in args.mode:
         sel = [r for r in rows if r["mode"] == mode]
-        toa_t = np.median([r["toa"]["target"] for r in sel])
-        fused_t = np.median([r["fused"]["target"] for r in sel])
-        print(f"\n{mode}: median time to a {TARGET} m bound, toa alone {toa_t:.1f} s, fused {fused_t:.1f} s "
-              f"(the bound is what an efficient estimator could reach; the backends' times are in benchmarks/toa.py)")
+        medians = ", ".join(f"{k} {np.median([r[k]['target'] for r in sel]):.1f} s" for k in kinds)
+        print(f"\n{mode}: median time to a {TARGET} m bound: {medians} (the bound is what an efficient estimator "
+              f"could reach; the backends' times are in benchmarks/toa.py)")
 
 
 if __name__ == "__main__":
