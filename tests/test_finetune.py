@@ -95,6 +95,16 @@ def test_the_cross_validated_sigma_is_wider_than_the_adapted_networks_own(record
                   > SigmaCalibration.from_dict(own.sigma_calibration).sigma(r))
 
 
+def test_the_start_sigma_keeps_the_start_networks_calibration_and_writes_it(recordings, tmp_path):
+    quick = dataclasses.replace(FAST, steps=10, eval_every=5)
+    own = finetune("shipped", recordings, quick)
+    kept = finetune("shipped", recordings, dataclasses.replace(quick, sigma="start"))
+    torch.testing.assert_close(kept.model.state_dict(), own.model.state_dict())  # the same network, another sigma
+    start = load_start("shipped")[0]["sigma_calibration"]
+    assert kept.sigma_calibration == start != own.sigma_calibration
+    assert load_checkpoint(write_finetuned(kept, tmp_path / "kept.pt"))["sigma_calibration"] == start
+
+
 def test_one_distance_or_a_too_short_recording_is_refused(recordings):
     same = [KnownDistanceRecording(r.file, 1.5, r.audio) for r in recordings[:2]]
     with pytest.raises(UserError) as exc:

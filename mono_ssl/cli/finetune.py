@@ -38,9 +38,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--lr", type=float, default=1e-4, help="Adam learning rate (default 1e-4)")
     parser.add_argument("--layers", default="all", choices=("all", "head"),
                         help="train every layer (default) or only the output convolution, GRU and regressor")
-    parser.add_argument("--sigma", default="cv", choices=("cv", "heldout"),
-                        help="sigma calibration residuals: leave-one-position-out (default; one more fine-tuning "
-                             "per position) or the adapted network's own on held-out windows")
+    parser.add_argument("--sigma", default="cv", choices=("cv", "heldout", "start"),
+                        help="sigma calibration: fitted on leave-one-position-out residuals (default; one more "
+                             "fine-tuning per position), on the adapted network's own held-out windows, or the "
+                             "start network's kept (start: not fitted to the adaptation's own positions)")
     parser.add_argument("--seed", type=int, default=0, help="seed of the window draws (default 0)")
     parser.add_argument("--quiet", action="store_true", help="no progress bar")
 

@@ -22,6 +22,9 @@ heard at known source-microphone distances ``d_k`` in the target room, :func:`fi
    room. ``sigma="cv"`` (the default): leave one position out; for each distinct distance, a network
    fine-tuned as above on the other positions predicts that position's held-out windows, and the pooled
    residuals (one per window of every position) are fitted. It costs one more fine-tuning per position.
+   ``sigma="start"``: the start network's calibration, kept. Positions of one recording, or of one source, cannot
+   tell the adapted network's error at another source position of the room, which can exceed the start's there;
+   the start's sigma, fitted across many rooms, stays an honest bound where the others understate it.
 
 :func:`write_finetuned` writes the result in the project's checkpoint format (loadable with
 ``{"type": "neural", "checkpoint": PATH}``), the start checkpoint's training record and licence kept, its
@@ -49,7 +52,7 @@ FS = 16000
 HEAD_PREFIXES = ("output_conv.", "gru.", "regressor.")
 LAYER_CHOICES = ("all", "head")
 #: Where the sigma calibration's residuals come from (module docstring, step 4).
-SIGMA_CHOICES = ("cv", "heldout")
+SIGMA_CHOICES = ("cv", "heldout", "start")
 
 
 @dataclass(frozen=True)
@@ -68,7 +71,7 @@ class FinetuneSettings:
     holdout: float = 0.25
     seed: int = 0
     #: The sigma calibration's residuals (:data:`SIGMA_CHOICES`) and its floor (m).
-    sigma: Literal["cv", "heldout"] = "cv"
+    sigma: Literal["cv", "heldout", "start"] = "cv"
     sigma_min: float = 0.02
     #: The early stop: held-out check every ``eval_every`` steps, on ``eval_windows`` windows per recording.
     eval_every: int = 25
@@ -250,9 +253,14 @@ def finetune(start: str | Path, recordings: Sequence[Any], settings: FinetuneSet
                    f"sigma fold {k + 1}/{len(distinct)}", progress)
             out = np.concatenate([np.arange(i * w, (i + 1) * w) for i in range(len(recordings)) if i not in keep])
             pred[out] = _predict(fold, x_held[out])
-    else:
+    elif settings.sigma == "heldout":
         pred, truth = _predict(model, x_held), y_held.double().numpy()
-    calibration = fit_sigma_calibration(pred, truth, min_sigma=settings.sigma_min).to_dict()
+    if settings.sigma == "start":
+        if not ckpt.get("sigma_calibration"):
+            raise UserError(f"sigma 'start' keeps the start network's sigma calibration; {start_path} has none")
+        calibration = dict(ckpt["sigma_calibration"])
+    else:
+        calibration = fit_sigma_calibration(pred, truth, min_sigma=settings.sigma_min).to_dict()
     adaptation = {
         "start": str(start), "start_file": start_path, "date": utc_now(),
         "recordings": [{"file": r.file, "distance_m": float(r.distance), "seconds": len(r.audio) / FS}
