@@ -28,7 +28,7 @@ LAYERS = [
                     "mono_ssl.bags", "mono_ssl.datasets")),
     ("runtime", ("mono_ssl.pipeline",)),
     ("applications", ("mono_ssl.scene", "mono_ssl.comparison", "mono_ssl.scoring", "mono_ssl.plots",
-                      "mono_ssl.training", "mono_ssl.evaluation")),
+                      "mono_ssl.training", "mono_ssl.evaluation", "mono_ssl.source_fix")),
     ("interface", ("mono_ssl.cli", "mono_ssl.__main__")),
 ]
 FACE = "mono_ssl"

@@ -11,6 +11,9 @@ no metadata, a bad row, a missing WAV, fewer than 2 distinct distances) is one l
 Or ``--audio REC.wav --poses POSES.csv --source X Y``: one recording of the robot moving in the room, its poses
 (as ``mono-ssl localize`` reads them, the first sample at ``--start-time`` on their clock) and the known source;
 ``--positions`` pieces of ``--seconds`` evenly spaced along the path are the known-distance recordings.
+``--source toa`` finds the source from the same recording first, by the chirp's arrival time
+(:func:`mono_ssl.source_fix.locate_source`: refused unless its 2σ radius is within 5 cm), so that a lap teaches
+the network its room with nothing measured by hand.
 """
 
 from __future__ import annotations
@@ -24,8 +27,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     path = parser.add_argument_group("or one recording along a path, with its poses and the known source")
     path.add_argument("--audio", default=None, metavar="REC.wav", help="the recording (channel 0)")
     path.add_argument("--poses", default=None, metavar="POSES.csv", help="robot poses: CSV time,x,y,theta or TUM")
-    path.add_argument("--source", nargs=2, type=float, default=None, metavar=("X", "Y"),
-                      help="the source's position in the poses' frame, m")
+    path.add_argument("--source", nargs="+", default=None, metavar="X Y | toa",
+                      help="the source's position in the poses' frame, m; or toa: found from the recording by "
+                           "the chirp's arrival time")
     path.add_argument("--start-time", type=float, default=0.0, help="time of the first sample on the poses' clock, s")
     path.add_argument("--positions", type=int, default=5, help="pieces of the path to adapt on (default 5)")
     path.add_argument("--seconds", type=float, default=3.0, help="length of each piece, s (default 3)")
@@ -89,8 +93,32 @@ def _recordings(args: argparse.Namespace) -> list:
 
     from mono_ssl.io import read_poses, read_wav
 
+    source = None if args.source == ["toa"] else _source_xy(args.source)
     audio, fs = read_wav(args.audio)
     trajectory = read_poses(args.poses)
-    return recordings_along_a_path(audio, fs, trajectory.times, trajectory.poses, tuple(args.source),
+    if source is None:
+        from mono_ssl.source_fix import locate_source
+
+        fix = locate_source(audio, fs, trajectory.times, trajectory.poses, start_time=args.start_time)
+        source = fix.position
+        print(f"source located by the chirp's arrival time at ({source[0]:.3f}, {source[1]:.3f}) m, 2-sigma "
+              f"{fix.radius_2sigma:.3f} m, from {fix.measurements} pseudo-ranges (loudspeaker clock "
+              f"{fix.drift_ppm:+.1f} ppm)")
+    return recordings_along_a_path(audio, fs, trajectory.times, trajectory.poses, source,
                                    positions=args.positions, seconds=args.seconds, start_time=args.start_time,
                                    name=Path(args.audio).name)
+
+
+def _source_xy(values: list[str]) -> tuple[float, float]:
+    """``--source X Y`` as two finite floats (m); UserError otherwise."""
+    import math
+
+    from mono_ssl.errors import UserError
+
+    try:
+        xy = tuple(float(v) for v in values)
+    except ValueError:
+        xy = ()
+    if len(xy) != 2 or not all(math.isfinite(v) for v in xy):
+        raise UserError(f"--source takes X Y (two numbers, m) or toa; got {' '.join(values)!r}")
+    return xy  # type: ignore[return-value]
