@@ -28,14 +28,14 @@ MAX_RADIUS = 0.05
 
 @dataclass(frozen=True)
 class SourceFix:
-    """The source position (x, y) (m, the poses' frame) found from the pseudo-ranges, its covariance (m²), the
-    2σ radius of that covariance's largest axis (m), the loudspeaker clock's estimated drift (ppm) and the
-    number of pseudo-ranges that went into it."""
+    """The source position (x, y) (m, the poses' frame) found from the pseudo-ranges, its covariance (m², read
+    only), the 2σ radius of that covariance's largest axis (m), how fast the loudspeaker's clock runs against the
+    microphone's (ppm, as ``audio.source_clock_ppm`` of a demo config) and the number of pseudo-ranges used."""
 
     position: tuple[float, float]
     covariance: np.ndarray
     radius_2sigma: float
-    drift_ppm: float
+    source_clock_ppm: float
     measurements: int
 
 
@@ -69,5 +69,7 @@ def locate_source(audio: np.ndarray, fs: int, pose_times: np.ndarray, poses: np.
         raise UserError(f"the chirp's arrival time did not locate the source from {count} pseudo-ranges: {reason}; "
                         f"record a longer, curved path or give the source's position as --source X Y")
     clock = est.info.get("clock", {})
-    return SourceFix((float(est.position[0]), float(est.position[1])), np.array(est.covariance), radius,
+    covariance = np.array(est.covariance, dtype=float)
+    covariance.setflags(write=False)
+    return SourceFix((float(est.position[0]), float(est.position[1])), covariance, radius,
                      float(clock.get("source_clock_ppm", float("nan"))), count)

@@ -37,7 +37,8 @@ def test_a_curved_path_locates_the_source_to_a_centimetre_and_its_clock(arc):
     assert np.hypot(fix.position[0] - SOURCE[0], fix.position[1] - SOURCE[1]) < 0.01
     assert fix.radius_2sigma <= 0.05
     assert fix.radius_2sigma == pytest.approx(2 * np.sqrt(np.linalg.eigvalsh(fix.covariance)[-1]))
-    assert fix.drift_ppm == pytest.approx(SKEW_PPM, abs=1.0)
+    assert fix.source_clock_ppm == pytest.approx(SKEW_PPM, abs=1.0)
+    assert not fix.covariance.flags.writeable
     assert fix.measurements == pytest.approx(10 * 100, abs=3)
 
 

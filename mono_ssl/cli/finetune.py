@@ -103,7 +103,7 @@ def _recordings(args: argparse.Namespace) -> list:
         source = fix.position
         print(f"source located by the chirp's arrival time at ({source[0]:.3f}, {source[1]:.3f}) m, 2-sigma "
               f"{fix.radius_2sigma:.3f} m, from {fix.measurements} pseudo-ranges (loudspeaker clock "
-              f"{fix.drift_ppm:+.1f} ppm)")
+              f"{fix.source_clock_ppm:+.1f} ppm)")
     return recordings_along_a_path(audio, fs, trajectory.times, trajectory.poses, source,
                                    positions=args.positions, seconds=args.seconds, start_time=args.start_time,
                                    name=Path(args.audio).name)
