@@ -62,10 +62,10 @@ def locate_source(audio: np.ndarray, fs: int, pose_times: np.ndarray, poses: np.
                         "or not the known chirp): give the source's position as --source X Y")
     est = backend.estimate(0)
     radius = 2.0 * float(np.sqrt(max(np.linalg.eigvalsh(est.covariance)[-1], 0.0)))
-    if not est.info.get("initialised", False) or not radius <= max_radius:
-        reason = ("the path never fixed it (a stationary robot, a straight line or too short an arc)"
-                  if not est.info.get("initialised", False) else
-                  f"its 2-sigma radius is {radius:.3f} m, over {max_radius:g} m")
+    initialised = bool(est.info.get("initialised", False))
+    if not initialised or not radius <= max_radius:
+        reason = (f"its 2-sigma radius is {radius:.3f} m, over {max_radius:g} m" if initialised else
+                  "the path never fixed it (a stationary robot, a straight line or too short an arc)")
         raise UserError(f"the chirp's arrival time did not locate the source from {count} pseudo-ranges: {reason}; "
                         f"record a longer, curved path or give the source's position as --source X Y")
     clock = est.info.get("clock", {})

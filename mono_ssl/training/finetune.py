@@ -237,29 +237,30 @@ def finetune(start: str | Path, recordings: Sequence[Any], settings: FinetuneSet
         raise UserError(f"fine-tuning needs recordings at 2 or more distinct distances; all "
                         f"{len(recordings)} are at {distinct[0]:g} m")
     ckpt, start_path = load_start(start)
+    if settings.sigma == "start" and not ckpt.get("sigma_calibration"):
+        raise UserError(f"sigma 'start' keeps the start network's sigma calibration; {start_path} has none")
     n = int(round(settings.window * FS))
     train_parts, held_parts = _split(recordings, settings)
     w = settings.eval_windows
     x_held, y_held = _heldout_windows(held_parts, distances, n, w)
     model = network_from_checkpoint(ckpt, start_path).cpu()
     history, best = _adapt(model, train_parts, distances, x_held, y_held, settings, "fine-tuning", progress)
-    if settings.sigma == "cv":  # each position predicted by a network fine-tuned without it
-        pred, truth = np.zeros(len(y_held)), y_held.double().numpy()
-        for k, d in enumerate(distinct):
-            fold = network_from_checkpoint(ckpt, start_path).cpu()
-            keep = [i for i in range(len(recordings)) if distances[i] != d]
-            rows = np.concatenate([np.arange(i * w, (i + 1) * w) for i in keep])
-            _adapt(fold, [train_parts[i] for i in keep], distances[keep], x_held[rows], y_held[rows], settings,
-                   f"sigma fold {k + 1}/{len(distinct)}", progress)
-            out = np.concatenate([np.arange(i * w, (i + 1) * w) for i in range(len(recordings)) if i not in keep])
-            pred[out] = _predict(fold, x_held[out])
-    elif settings.sigma == "heldout":
-        pred, truth = _predict(model, x_held), y_held.double().numpy()
     if settings.sigma == "start":
-        if not ckpt.get("sigma_calibration"):
-            raise UserError(f"sigma 'start' keeps the start network's sigma calibration; {start_path} has none")
         calibration = dict(ckpt["sigma_calibration"])
     else:
+        if settings.sigma == "cv":  # each position predicted by a network fine-tuned without it
+            pred, truth = np.zeros(len(y_held)), y_held.double().numpy()
+            for k, d in enumerate(distinct):
+                fold = network_from_checkpoint(ckpt, start_path).cpu()
+                keep = [i for i in range(len(recordings)) if distances[i] != d]
+                rows = np.concatenate([np.arange(i * w, (i + 1) * w) for i in keep])
+                _adapt(fold, [train_parts[i] for i in keep], distances[keep], x_held[rows], y_held[rows], settings,
+                       f"sigma fold {k + 1}/{len(distinct)}", progress)
+                out = np.concatenate([np.arange(i * w, (i + 1) * w) for i in range(len(recordings))
+                                      if i not in keep])
+                pred[out] = _predict(fold, x_held[out])
+        else:
+            pred, truth = _predict(model, x_held), y_held.double().numpy()
         calibration = fit_sigma_calibration(pred, truth, min_sigma=settings.sigma_min).to_dict()
     adaptation = {
         "start": str(start), "start_file": start_path, "date": utc_now(),
