@@ -56,14 +56,14 @@ Gaussian filter, and :class:`ClockFit` handles both:
   pseudo-range) ends 0.1-3 m off, while the joint least-squares fit of the same measurements is exact.
 
 So until the clock is *settled*, a landmark also keeps its measurements since the first pseudo-range in a
-:class:`ClockFit` and, every quarter of their number (at least :data:`MIN_FIT_INTERVAL`), replaces the
-filter's mean and covariance by the Laplace approximation of their joint posterior (the prior the filter
-had at the first pseudo-range times every buffered measurement, maximised by Levenberg-Marquardt). It
-settles, drops the buffer and leaves the filter alone once the second-order term of the latest
-pseudo-range under the fit's covariance is below :data:`SETTLE_NONLINEARITY` of its noise variance: from
-then on the linearisation error is negligible and the filter is the optimal estimator it was meant to be
-(settling at a looser bound, a fit position sigma of 5 cm, left the final NEES at 8-12 at A, C and D
-instead of 2-3; 2 mm noise).
+:class:`ClockFit` and, every quarter of their number (at least :data:`MIN_FIT_INTERVAL`, at most
+:data:`MAX_FIT_INTERVAL`), replaces the filter's mean and covariance by the Laplace approximation of their
+joint posterior (the prior the filter had at the first pseudo-range times every buffered measurement,
+maximised by Levenberg-Marquardt). It settles, drops the buffer and leaves the filter alone once the
+second-order term of the latest pseudo-range under the fit's covariance is below
+:data:`SETTLE_NONLINEARITY` of its noise variance: from then on the linearisation error is negligible and
+the filter is the optimal estimator it was meant to be (settling at a looser bound, a fit position sigma of
+5 cm, left the final NEES at 8-12 at A, C and D instead of 2-3; 2 mm noise).
 Between fits the filter's own update (with the second-order term, not iterated: iterating makes the
 filter more confident between fits, see :func:`second_order_variance`) keeps the estimate current. The
 innovation gate (``gate``) applies to a landmark with a clock only once it has settled: before, its
@@ -158,6 +158,9 @@ MIN_SPREAD = 0.05
 SETTLE_NONLINEARITY = 0.01
 #: Fewest new measurements between two clock fits; the interval is a quarter of the buffer once that is larger.
 MIN_FIT_INTERVAL = 16
+#: Most new measurements between two clock fits: the clock settles only at a fit, so a long interval delays it
+#: (a quarter of the buffer is 10-17 s of one lap at 40-70 s, where the fits settle).
+MAX_FIT_INTERVAL = 32
 #: Most measurements a clock fit buffers: past this it settles whatever its covariance.
 MAX_FIT_MEASUREMENTS = 4096
 #: Levenberg-Marquardt iterations per start of a clock fit; the fit that settles the clock continues to
@@ -628,7 +631,7 @@ class ClockFit:
         self.fits += 1
         self.last = c
         n_buffered = len(self.zs)
-        self.next_fit = n_buffered + max(MIN_FIT_INTERVAL, n_buffered // 4)
+        self.next_fit = n_buffered + min(max(MIN_FIT_INTERVAL, n_buffered // 4), MAX_FIT_INTERVAL)
         return self._uncentre(c), cov, settled
 
 

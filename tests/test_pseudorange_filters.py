@@ -480,23 +480,24 @@ def test_pseudorange_making_the_state_non_finite_is_refused(name, paper_circle):
     np.testing.assert_allclose(final.position, reference.position, rtol=0, atol=1e-12)
 
 
-@pytest.mark.parametrize(("name", "source"), [("ekf", (2.5, 2.5)), ("ukf", (2.0, 2.0))])
-def test_a_clock_fit_started_from_the_pseudoranges_alone_leaves_the_priors_valley(name, source, monkeypatch):
-    # Half a lap of the paper's circle leaves a long flat valley of the clock fit's cost; from the filter's
-    # mean and the paper's (1, 1) prior, these two runs stay 0.67 m (ekf, B) and 0.42 m (ukf, D) off at 500
-    # pseudo-ranges. The third start, the smoothers' initialiser on the buffered pseudo-ranges, is in the
-    # right place by then.
+@pytest.mark.parametrize("name", FILTERS)
+def test_a_clock_fit_started_from_the_pseudoranges_alone_leaves_the_priors_valley(name, monkeypatch):
+    # Part of a lap of the paper's circle leaves a long flat valley of the clock fit's cost; from the filter's
+    # mean and the paper's (1, 1) prior, these runs are 0.63 m (ekf) and 0.59 m (ukf) off at Location A after
+    # 300 pseudo-ranges. The third start, the smoothers' initialiser on the buffered pseudo-ranges, is in the
+    # right place by then (0.04 m).
     import backends.ekf as ekf
     from mono_ssl.trajectories import circle
 
+    source = LOCATIONS["A"]
     ms = make_pseudoranges(circle(), source, 60.0, noise=0.002, seed=3)
 
-    def error_at_500(global_start_min: int) -> float:
+    def error_at_300(global_start_min: int) -> float:
         monkeypatch.setattr(ekf, "GLOBAL_START_MIN", global_start_min)
         backend = build_backend({"type": name})
-        for m in ms[:500]:
+        for m in ms[:300]:
             est = backend.update(m)
         return est.error_to(source)
 
-    assert error_at_500(ekf.GLOBAL_START_MIN) < 0.07
-    assert error_at_500(10**9) > 0.3  # without that start
+    assert error_at_300(ekf.GLOBAL_START_MIN) < 0.07
+    assert error_at_300(10**9) > 0.3  # without that start
