@@ -12,6 +12,7 @@ import pytest
 import soundfile as sf
 from synthetic import synthetic_rir  # noqa: E402
 
+from mono_ssl import build_frontend
 from mono_ssl.cli import main
 from mono_ssl.datasets.real_rirs import FS, load_rir_set, play, source_period
 from mono_ssl.errors import UserError
@@ -139,7 +140,7 @@ def test_evaluate_refuses_both_or_neither_data_source(small_set, capsys):
     assert capsys.readouterr().err == 2 * message
     assert main(["evaluate", "--rirs", str(small_set), "--model", "hall-9"]) == 1
     assert capsys.readouterr().err == ("mono-ssl evaluate: error: --model must be one of shipped, paper-room, "
-                                       "distilled; got 'hall-9'\n")
+                                       "distilled, distilled-wide; got 'hall-9'\n")
 
 
 @pytest.mark.data
@@ -152,6 +153,27 @@ def test_the_shared_measured_rirs_are_three_rooms_and_play():
     audio = play(rirs[0].rir, 0.2, 30.0, seed=0)
     assert audio.shape == (3200,) and np.max(np.abs(audio)) < 0.06
 
+
+
+@pytest.mark.data
+@pytest.mark.skipif(not (REAL_RIRS / "metadata.csv").is_file(), reason=f"no measured RIRs in {REAL_RIRS}")
+def test_the_distilled_wide_model_reads_the_measured_rooms_within_half_a_metre_with_an_honest_sigma():
+    # `mono-ssl evaluate --rirs` with its defaults (20 segments per RIR, 30 dB, seed 0): MAE 0.479 m, every error
+    # within 2 sigma; the distilled model, which heard only Sim4's rooms, 0.539 m.
+    from frontends.models import model_path
+    from mono_ssl.datasets.real_rirs import predict_rirs
+
+    rirs = load_rir_set(REAL_RIRS)
+    maes = {}
+    for name in ("distilled", "distilled-wide"):
+        result = predict_rirs(build_frontend({"type": "neural", "model": name}), rirs, seed=0, one_period=None,
+                              progress=False)
+        total = grouped_errors(result.pred, result.truth, result.sigma, result.room)[-1]
+        assert total.name == "all" and total.n == 240
+        maes[name] = total.mae
+    assert model_path("distilled-wide").name == "distilled_wide.pt"
+    assert maes["distilled-wide"] <= 0.5 < maes["distilled"]
+    assert total.coverage_2sigma >= 0.8 and total.mae < total.constant_mae
 
 def test_direct_sound_spans_1_ms_before_to_2_ms_after_the_onset():
     from mono_ssl.datasets.real_rirs import direct_sound

@@ -76,18 +76,21 @@ def test_onnxruntime_and_torchscript_runners_give_the_eager_ranges_on_room_audio
     np.testing.assert_allclose(batch, expected[:8], rtol=0, atol=RUNNER_TOLERANCE)
 
 
-def test_the_distilled_model_follows_its_teachers_mean_with_a_calibrated_sigma(sim1_test):
-    # Trained toward the mean of the shipped and paper-room models (configs/train/distilled.yaml), it reads these
-    # segments 0.086 m from that mean, where either teacher is 0.375 m from it; its sigma covers 96 % within 2σ.
+@pytest.mark.parametrize(("student", "to_mean_bound"), [("distilled", 0.15), ("distilled-wide", 0.2)])
+def test_a_distilled_model_follows_its_teachers_mean_with_a_calibrated_sigma(sim1_test, student, to_mean_bound):
+    # Trained toward the mean of the shipped and paper-room models (configs/train/distilled.yaml, and from there
+    # on the directional rooms, configs/train/distilled_wide.yaml), they read these segments 0.086 m and 0.134 m
+    # from that mean, where either teacher is 0.375 m from it; their sigma covers 96 % and 100 % within 2σ (the
+    # wide one's is calibrated on rooms up to halls, where its errors are larger: 98 % within 1σ here).
     audio, truth = sim1_test
     ranges = {}
-    for name in ("shipped", "paper-room", "distilled"):
+    for name in ("shipped", "paper-room", student):
         fe = build_frontend({"type": "neural", "model": name})
         assert fe.sigma_calibrated
         ranges[name] = fe.estimate_batch(audio, 16000)
     pred = {name: np.array([e.range for e in est]) for name, est in ranges.items()}
     mean = 0.5 * (pred["shipped"] + pred["paper-room"])
-    assert np.abs(pred["distilled"] - mean).mean() < 0.15
+    assert np.abs(pred[student] - mean).mean() < to_mean_bound
     assert np.abs(pred["shipped"] - mean).mean() > 0.3
-    sigma = np.array([e.sigma for e in ranges["distilled"]])
-    assert np.mean(np.abs(pred["distilled"] - truth) <= 2 * sigma) >= COVERAGE_2SIGMA_MIN
+    sigma = np.array([e.sigma for e in ranges[student]])
+    assert np.mean(np.abs(pred[student] - truth) <= 2 * sigma) >= COVERAGE_2SIGMA_MIN

@@ -169,3 +169,19 @@ def test_shipped_description_carries_the_budget(tmp_path):
     assert info["sessions"] == 2 and info["machines"] == [machine_description()]
     assert info["segments_seen"] == 2 * cfg["epoch_samples"] and info["wall_hours"] > 0
     assert "resume" not in load_checkpoint(pt) and "optimizer" not in load_checkpoint(pt)
+
+
+def test_a_model_started_from_shipped_weights_records_their_budget_too():
+    from frontends.models import model_path
+    from mono_ssl.training import model_lineage
+
+    def segments(name: str) -> int:
+        return json.loads(model_path(name).with_suffix(".json").read_text())["training"]["segments_seen"]
+
+    chain = model_lineage("distilled-wide")
+    assert [c["model"] for c in chain] == ["distilled-wide", "distilled", "shipped"]
+    assert [c["segments_seen"] for c in chain] == [segments(n) for n in ("distilled-wide", "distilled", "shipped")]
+    assert model_lineage("paper-room") == [{"model": "paper-room", "segments_seen": None, "minutes": None}]
+    assert model_lineage(None) == model_lineage("runs/x/last.pt") == []
+    wide = json.loads(model_path("distilled-wide").with_suffix(".json").read_text())["training"]
+    assert wide["cumulative_segments_seen"] == wide["segments_seen"] + segments("distilled") + segments("shipped")

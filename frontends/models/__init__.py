@@ -6,14 +6,18 @@
   the project's (``paper_room.json``); MIT licence, © 2025 JiangWAV: see ``paper_room.LICENSE``;
 * ``distilled`` -- ``distilled.pt``: the paper's network trained toward the mean of the two models above
   (``configs/train/distilled.yaml``, ``distilled.json``), so derived from the paper-room weights' outputs too:
-  see ``distilled.LICENSE``.
+  see ``distilled.LICENSE``;
+* ``distilled-wide`` -- ``distilled_wide.pt``: the distilled model distilled further toward the same mean on
+  the directional data set's rooms, offices to halls (``configs/train/distilled_wide.yaml``,
+  ``distilled_wide.json``); see ``distilled_wide.LICENSE``.
 """
 
 from pathlib import Path
 
 MODELS_DIR = Path(__file__).resolve().parent
 #: Model name -> checkpoint file in this folder.
-NAMED_MODELS = {"shipped": "filter_attention.pt", "paper-room": "paper_room.pt", "distilled": "distilled.pt"}
+NAMED_MODELS = {"shipped": "filter_attention.pt", "paper-room": "paper_room.pt", "distilled": "distilled.pt",
+                "distilled-wide": "distilled_wide.pt"}
 
 
 def model_path(name: str) -> Path:

@@ -37,7 +37,7 @@ from .finetune import FinetuneResult, FinetuneSettings, finetune, write_finetune
 from .loop import TrainResult, apply_omp_wait_policy, train
 from .networks import MODEL_CLASS_NAMES, NetworkCost, build_network, model_class, network_cost, predict
 from .schema import TRAIN_PARAMS, load_train_config, parse_train_config
-from .shipping import ship_external_model, ship_model, strip_for_shipping
+from .shipping import model_lineage, ship_external_model, ship_model, strip_for_shipping
 
 __all__ = [
     "MODEL_CLASS_NAMES",
@@ -64,6 +64,7 @@ __all__ = [
     "make_dataset",
     "make_loader",
     "model_class",
+    "model_lineage",
     "network_cost",
     "network_from_checkpoint",
     "parse_train_config",

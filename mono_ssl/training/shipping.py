@@ -45,13 +45,33 @@ def _publish(dst: Path) -> None:
     os.chmod(dst, 0o644)  # a package file, readable by everyone (the temporary file was private)
 
 
+def model_lineage(init: Any) -> list[dict[str, Any]]:
+    """The shipped models a run started from, nearest first (``init`` a name of
+    :data:`frontends.models.NAMED_MODELS`), each with its training segments and minutes as its description
+    records them (None for weights trained elsewhere); empty for random weights or a checkpoint file."""
+    import json
+
+    from frontends.models import NAMED_MODELS, model_path
+
+    chain: list[dict[str, Any]] = []
+    while isinstance(init, str) and init in NAMED_MODELS and init not in [c["model"] for c in chain]:
+        description = model_path(init).with_suffix(".json")
+        info = json.loads(description.read_text()) if description.is_file() else {}
+        training = info.get("training") or {}
+        chain.append({"model": init, "segments_seen": training.get("segments_seen"),
+                      "minutes": training.get("minutes")})
+        init = (info.get("train_config") or {}).get("init")
+    return chain
+
+
 def ship_model(src: str | Path, dst: str | Path, notes: str = "") -> tuple[Path, Path]:
     """Write the package model ``dst`` (``.pt``, weights only) and its description ``dst`` with ``.json``.
 
     The description holds the config that trained it, the sigma calibration, the measured validation and test
     metrics (with their sample counts), the training budget (epochs, segments seen, minutes, and over all
-    resumed sessions the wall-clock hours and the machines), the date and the machine, and ``notes``
-    (caveats of the figures). ``src`` should have been through
+    resumed sessions the wall-clock hours and the machines; for a run started from a shipped model, that
+    model's budget and its own starts' too, and the segments of them all), the date and the machine, and
+    ``notes`` (caveats of the figures). ``src`` should have been through
     :func:`~mono_ssl.training.calibration.finalize`.
     """
     dst = Path(dst).with_suffix(".pt")
@@ -89,6 +109,11 @@ def ship_model(src: str | Path, dst: str | Path, notes: str = "") -> tuple[Path,
         "versions": ckpt.get("versions"),
         "notes": notes or cfg.get("notes", ""),
     }
+    chain = model_lineage(cfg.get("init"))
+    if chain:  # the budget of the weights it started from, added up where each one records it
+        info["training"]["started_from"] = chain
+        known = [c["segments_seen"] for c in chain if c["segments_seen"] is not None]
+        info["training"]["cumulative_segments_seen"] = info["training"]["segments_seen"] + sum(known)
     strip_for_shipping(src, dst)
     _publish(dst)
     return dst, write_json(dst.with_suffix(".json"), info)
