@@ -154,7 +154,6 @@ def test_the_shared_measured_rirs_are_three_rooms_and_play():
     assert audio.shape == (3200,) and np.max(np.abs(audio)) < 0.06
 
 
-
 @pytest.mark.data
 @pytest.mark.skipif(not (REAL_RIRS / "metadata.csv").is_file(), reason=f"no measured RIRs in {REAL_RIRS}")
 def test_the_distilled_wide_model_reads_the_measured_rooms_within_half_a_metre_with_an_honest_sigma():
@@ -174,6 +173,7 @@ def test_the_distilled_wide_model_reads_the_measured_rooms_within_half_a_metre_w
     assert model_path("distilled-wide").name == "distilled_wide.pt"
     assert maes["distilled-wide"] <= 0.5 < maes["distilled"]
     assert total.coverage_2sigma >= 0.8 and total.mae < total.constant_mae
+
 
 def test_direct_sound_spans_1_ms_before_to_2_ms_after_the_onset():
     from mono_ssl.datasets.real_rirs import direct_sound
