@@ -10,11 +10,14 @@ isam2 and for the EKF), and the final NEES. Usage::
 
     python benchmarks/toa.py [--scenario faithful calibrated ism zero_db] [--locations A B C D]
                              [--snr 10] [--laps 1] [--workers 2] [--csv out/toa.csv] [--neural-scales 3 5 10]
+                             [--height-known]
 
 ``--neural-scales`` also runs the demo's two fused backends with the neural ranges' sigma scaled by each given
 factor instead of the demo's (``fused-ekf-x5``, ...), and prints their median time to 0.1 m per scenario beside
 toa alone: how much the neural ranges' weight decides what fusion gains. Those runs are not counted among the
-toa-fed backends of the summary.
+toa-fed backends of the summary. ``--height-known`` gives every toa-fed backend the true source-microphone
+height difference (``height_difference``) instead of estimating it: what knowing the loudspeaker's height is
+worth.
 
 Backends (labels as in ``configs/demo.yaml``): toa-{ekf,ukf,isam2,batch} take pseudo-ranges only,
 fused-{ekf,isam2} take neural ranges and pseudo-ranges, isam2-scale the neural ranges only.
@@ -46,9 +49,9 @@ TOA_BACKENDS = ("toa-ekf", "toa-ukf", "toa-isam2", "toa-batch", "fused-ekf", "fu
 RADIUS = 0.1
 
 
-def run_one(job: tuple[str, str, float, float, int, tuple[float, ...]]) -> list[dict[str, Any]]:
+def run_one(job: tuple[str, str, float, float, int, tuple[float, ...], bool]) -> list[dict[str, Any]]:
     """One recording of ``scenario`` at ``location``; a row per backend."""
-    scenario, location, snr, laps, periods, neural_scales = job
+    scenario, location, snr, laps, periods, neural_scales, height_known = job
     import torch
 
     from mono_ssl import scene as scenes
@@ -89,13 +92,16 @@ def run_one(job: tuple[str, str, float, float, int, tuple[float, ...]]) -> list[
             label = f"{name}-x{factor:g}"
             backend_cfgs[label] = plan["backends"][name]
             routes[label] = {**dict(routes[name]), "neural": float(factor)}
+    true_dh = source["height"] - plan["microphone"]["height"]
+    if height_known:
+        backend_cfgs = {k: dict(v, height_difference=abs(true_dh)) if k != "isam2-scale" else v
+                        for k, v in backend_cfgs.items()}
     backends = scenes.build_backends(backend_cfgs)
     t0 = float(recording.trajectory.times[0])
     result = localize_recording(frontends, backends, recording.audio, recording.fs, recording.trajectory.times,
                                 recording.trajectory.poses, sensor_offset=plan["microphone"]["offset"],
                                 start_time=t0, routes=routes, every=plan["every"])
     scores = scenes.score_traces(result, source["position"], RADIUS, start_time=t0)
-    true_dh = source["height"] - plan["microphone"]["height"]
     rows = []
     for name, s in scores.items():
         clock = s.get("clock") or {}
@@ -126,19 +132,21 @@ def main() -> None:
     parser.add_argument("--csv", default=None, help="also write every row here")
     parser.add_argument("--neural-scales", type=float, nargs="*", default=[],
                         help="also run the fused backends with the neural sigma scaled by each of these")
+    parser.add_argument("--height-known", action="store_true",
+                        help="give the toa-fed backends the true height difference instead of estimating it")
     args = parser.parse_args()
     from frontends.toa import ToaFrontend
 
     periods = args.periods or ToaFrontend.params["periods"].default
-    jobs = [(sc, loc, args.snr, args.laps, periods, tuple(args.neural_scales)) for sc in args.scenario
-            for loc in args.locations]
+    jobs = [(sc, loc, args.snr, args.laps, periods, tuple(args.neural_scales), args.height_known)
+            for sc in args.scenario for loc in args.locations]
     tic = time.perf_counter()
     with ProcessPoolExecutor(args.workers) as pool:
         rows = [row for rows in pool.map(run_one, jobs) for row in rows]
     elapsed = time.perf_counter() - tic
     print(f"# toa benchmark: {len(jobs)} recordings, {args.laps:g} lap(s), toa averaging {periods} periods; "
-          f"{elapsed:.0f} s on {args.workers} worker(s), {platform.processor() or platform.machine()}, "
-          f"{os.cpu_count()} CPUs\n")
+          f"{'height difference known; ' if args.height_known else ''}{elapsed:.0f} s on {args.workers} "
+          f"worker(s), {platform.processor() or platform.machine()}, {os.cpu_count()} CPUs\n")
     print("| scenario | loc | skew (ppm) | backend | final error (m) | within 0.1 m from (s) | final NEES | "
           "drift est. (ppm) | Δh est. (m) |")
     print("|---|---|---|---|---|---|---|---|---|")

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import csv
+import dataclasses
 import json
 
 import numpy as np
@@ -140,10 +141,43 @@ def test_response_cache_gives_the_same_segments_and_stops_growing_when_full():
             b, info_b = cached.item(i)
             np.testing.assert_array_equal(a, b)
             assert info_a == info_b
-    assert sorted(cached._responses) == [0, 1, 2]
+    assert sorted(cached._responses) == [(0, False), (1, False), (2, False)]
     assert plain._responses == {}
     with pytest.raises(ConfigError, match="cache_mb must be a number of MiB >= 0, got -1"):
         DistanceDataset("sim1", cache_mb=-1)
+
+
+def test_the_omnidirectional_view_is_the_same_segment_from_an_omnidirectional_loudspeaker():
+    # The directional data set with its directivity switched off draws every other quantity from its own
+    # stream, so it gives exactly the omnidirectional view; a facing loudspeaker (gain > 1) changes the audio.
+    spec = load_dataset_spec("directional")
+    omni_spec = dataclasses.replace(spec, augment=dataclasses.replace(spec.augment, directivity=None,
+                                                                      directivity_hz=None))
+    paired = DistanceDataset(spec, "val", teacher_view="omnidirectional")
+    viewed = DistanceDataset(spec, "val", view="omnidirectional")
+    omni = DistanceDataset(omni_spec, "val")
+    gains = []
+    for i in range(4):
+        audio, distance, heard = paired[i]
+        plain, info = paired.item(i)
+        np.testing.assert_array_equal(audio.numpy(), plain)
+        np.testing.assert_array_equal(heard.numpy(), omni.item(i)[0])
+        np.testing.assert_array_equal(heard.numpy(), viewed.item(i)[0])
+        assert float(distance) == pytest.approx(info["distance"]) and audio.shape == heard.shape
+        gains.append(info["direct_gain"])
+        if info["direct_gain"] != 1.0:
+            assert np.max(np.abs(audio.numpy() - heard.numpy())) > 0.05 * np.max(np.abs(heard.numpy()))
+    assert any(g > 1.0 for g in gains)
+    assert viewed.item(0)[1]["direct_gain"] == 1.0 and len(DistanceDataset(spec, "val")[0]) == 2
+
+
+def test_views_need_a_directional_data_set():
+    with pytest.raises(ConfigError, match=r"^teacher_view='omnidirectional' needs a data set whose loudspeakers are "
+                                          r"directional \(augment: directivity\); 'sim1' has only omnidirectional "
+                                          r"ones, so the view would be the same audio$"):
+        DistanceDataset("sim1", teacher_view="omnidirectional")
+    with pytest.raises(ConfigError, match=r"^view must be one of None, 'omnidirectional', got 'cardioid'$"):
+        DistanceDataset("directional", view="cardioid")
 
 
 @pytest.mark.parametrize(

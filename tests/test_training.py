@@ -21,6 +21,7 @@ from frontends.checkpoint import load_checkpoint
 from mono_ssl.cli import main
 from mono_ssl.config import parse_config_text
 from mono_ssl.errors import ConfigError
+from mono_ssl.sim import DistanceDataset
 from mono_ssl.training import (
     EpochSubsetSampler,
     SyntheticDistanceDataset,
@@ -99,6 +100,34 @@ def test_distillation_trains_toward_the_teachers_mean(tiny_run, tmp_path):
     assert 0.0 < row["train_loss"] < 10 * row["target_mse"]
     with pytest.raises(ConfigError, match="key 'teachers' of the training config must be a non-empty list"):
         parse_train_config({**cfg, "teachers": "shipped"})
+
+
+def test_teachers_can_hear_an_omnidirectional_loudspeaker_while_the_student_hears_a_directional_one(
+        tiny_run, tmp_path):
+    # One teacher (the tiny run's network), the student starting from it at lr 1e-12: its validation target is
+    # the teacher's reading of each validation segment from an omnidirectional loudspeaker, not of the
+    # directional audio the student hears.
+    cfg, out, _ = tiny_run
+    teacher = str(out / "best.pt")
+    distil = dict(cfg, init=teacher, teachers=[teacher], teachers_hear="omnidirectional", dataset="directional",
+                  calibrate_t60=None, lr=1e-12, epochs=1, epoch_samples=8, batch_size=4, val_samples=8,
+                  eval_batch_size=8, data_cache_mb=0)
+    result = train(distil, tmp_path / "student", progress=False, log=lambda msg: None, finalize_after=False)
+    net = build_network(cfg["model"], cfg["model_args"])
+    net.load_state_dict(load_checkpoint(teacher)["state_dict"])
+    val = DistanceDataset("directional", "val", cfg["segment_seconds"], 8, calibrate_t60=None,
+                          teacher_view="omnidirectional")
+    audio, _, heard = (torch.stack(x) for x in zip(*(val[i] for i in range(len(val)))))
+    with torch.no_grad():
+        student, on_omni, on_directional = (m.eval()(x).reshape(len(val), -1).mean(dim=1)
+                                            for m, x in ((result.model, audio), (net, heard), (net, audio)))
+    row = result.history[0]
+    assert row["target_mae"] == pytest.approx(float(torch.mean(torch.abs(student - on_omni))), rel=1e-4)
+    assert row["target_mae"] != pytest.approx(float(torch.mean(torch.abs(student - on_directional))), rel=0.05)
+    with pytest.raises(ConfigError, match=r"^the training config: teachers_hear 'omnidirectional' needs teachers"):
+        parse_train_config({**cfg, "teachers_hear": "omnidirectional"})
+    with pytest.raises(ConfigError, match="the synthetic data set has no loudspeaker directivity"):
+        train(dict(distil, dataset="synthetic"), tmp_path / "synthetic", progress=False, log=lambda msg: None)
 
 
 def test_checkpoints_hold_what_resume_and_rebuild_need(tiny_run):

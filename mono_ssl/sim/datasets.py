@@ -30,6 +30,8 @@ from .fram import HIGHPASS_HZ, as_rng, direct_delay_samples, direct_path, draw_i
 from .signals import chirp, periodic_response, set_rms_dbfs
 
 SPLITS = ("train", "val", "test")
+#: Views of a directional data set's sample: as drawn (None) or from an omnidirectional loudspeaker.
+VIEWS = (None, "omnidirectional")
 _SPLIT_CODE = {name: i for i, name in enumerate(SPLITS)}
 # stream tags: each random quantity has its own seed stream so changing one never shifts another
 _ROOM, _SAMPLE, _CROP, _MIC_SPLIT, _ROOM_SPLIT, _DRAW = range(6)
@@ -407,11 +409,27 @@ class DistanceDataset(Dataset):
     sweep phase, the loudspeaker's directivity and the device response, so a cached response holds them)
     or per segment (the background noise, drawn with the crop), each from its own seed stream: a spec
     without them gives exactly the samples it gave before they existed.
+
+    ``teacher_view="omnidirectional"`` (a spec with ``augment: directivity`` only) makes ``__getitem__``
+    return ``(audio, distance, omni)``: ``omni`` is the same segment (images, crop, level, device response,
+    noise and SNR) from an omnidirectional loudspeaker (direct-path gain 1 at every frequency), for
+    distillation whose teachers hear what they were trained on while the student hears the directional
+    loudspeaker (:func:`mono_ssl.training.loop.train`, ``teachers_hear``). ``view`` makes that
+    omnidirectional segment the data set's own ``audio``.
     """
 
     def __init__(self, spec: DatasetSpec | str | Path, split: str = "train", segment_seconds: float | None = None,
-                 length: int | None = None, calibrate_t60: bool | str | None = None, cache_mb: float = 0.0) -> None:
+                 length: int | None = None, calibrate_t60: bool | str | None = None, cache_mb: float = 0.0,
+                 teacher_view: str | None = None, view: str | None = None) -> None:
         self.spec = spec if isinstance(spec, DatasetSpec) else load_dataset_spec(spec)
+        for key, value in (("teacher_view", teacher_view), ("view", view)):
+            if value not in VIEWS:
+                raise ConfigError(f"{key} must be one of {', '.join(map(repr, VIEWS))}, got {value!r}")
+            if value is not None and self.spec.augment.directivity is None:
+                raise ConfigError(f"{key}={value!r} needs a data set whose loudspeakers are directional (augment: "
+                                  f"directivity); {self.spec.name!r} has only omnidirectional ones, so the view "
+                                  f"would be the same audio")
+        self.teacher_view, self.view = teacher_view, view
         if split not in SPLITS:
             raise ConfigError(f"split must be one of {', '.join(SPLITS)}; got {split!r}")
         self.split = split
@@ -439,7 +457,7 @@ class DistanceDataset(Dataset):
             raise ConfigError(f"cache_mb must be a number of MiB >= 0, got {cache_mb!r}")
         # One cached response is a float64 period of the chirp; the cache stops growing when full.
         self._cache_limit = int(cache_mb * 2**20) // (8 * len(self._chirp))
-        self._responses: dict[int, np.ndarray] = {}
+        self._responses: dict[tuple[int, bool], np.ndarray] = {}
 
     def __len__(self) -> int:
         return self.n_split if self.length is None else self.length
@@ -547,11 +565,36 @@ class DistanceDataset(Dataset):
         """Sample ``index`` as float32 numpy audio and a dict of its ground truth (JSON-friendly values)."""
         sample = self.sample_id(index)
         info = self.geometry(sample)
-        period = self._responses.get(sample)
+        if self.view is not None:
+            info = _omnidirectional(info)
+        audio, extra = self._segment(index, self._period(sample, info, self.view is not None))
+        info.pop("_rng")
+        info.pop("_response_rng", None)
+        info.update(extra)
+        info.update(index=int(index), sample=sample,
+                    direct_delay=float(direct_delay_samples(info["source_xyz"], info["mic_xyz"], self.spec.fs)[0]))
+        for key in ("room_dim", "mic_xyz", "source_xyz"):
+            info[key] = [float(v) for v in info[key]]
+        return audio, info
+
+    def omnidirectional_item(self, index: int) -> np.ndarray:
+        """The segment :meth:`item` gives for ``index``, from an omnidirectional loudspeaker (float32)."""
+        sample = self.sample_id(index)
+        return self._segment(index, self._period(sample, _omnidirectional(self.geometry(sample)), True))[0]
+
+    def _period(self, sample: int, info: dict[str, Any], omni: bool) -> np.ndarray:
+        """One period of the steady-state response of ``sample`` (``info`` its geometry), cached."""
+        key = (sample, omni)
+        period = self._responses.get(key)
         if period is None:
             period = self.response(info)
             if len(self._responses) < self._cache_limit:
-                self._responses[sample] = period
+                self._responses[key] = period
+        return period
+
+    def _segment(self, index: int, period: np.ndarray) -> tuple[np.ndarray, dict[str, Any]]:
+        """The crop of ``period`` for ``index`` at its level, with its noise: float32 audio and what was drawn
+        (which depends on the index and epoch alone, so two views of one sample get the same draws)."""
         crop = np.random.default_rng([self.spec.seed, _CROP, _SPLIT_CODE[self.split], self.epoch, index])
         offset = int(crop.integers(len(period)))
         level = float(crop.uniform(*self.spec.level_dbfs))
@@ -566,19 +609,22 @@ class DistanceDataset(Dataset):
                 snr_db = float(rng.uniform(*a.noise_snr_db))
                 rms = float(np.sqrt(np.mean(audio**2)))
                 audio = audio + augment.noise(rng, noise_kind, len(audio), self.spec.fs) * rms / 10 ** (snr_db / 20)
-        audio = audio.astype(np.float32)
-        info.pop("_rng")
-        info.pop("_response_rng", None)
-        info.update(noise=noise_kind, snr_db=snr_db)
-        info.update(index=int(index), sample=sample, offset=offset, level_dbfs=level,
-                    direct_delay=float(direct_delay_samples(info["source_xyz"], info["mic_xyz"], self.spec.fs)[0]))
-        for key in ("room_dim", "mic_xyz", "source_xyz"):
-            info[key] = [float(v) for v in info[key]]
-        return audio, info
+        return audio.astype(np.float32), {"noise": noise_kind, "snr_db": snr_db, "offset": offset,
+                                          "level_dbfs": level}
 
-    def __getitem__(self, index: int) -> tuple[torch.Tensor, torch.Tensor]:
+    def __getitem__(self, index: int) -> tuple[torch.Tensor, ...]:
         audio, info = self.item(int(index))
-        return torch.from_numpy(audio), torch.tensor(info["distance"], dtype=torch.float32)
+        distance = torch.tensor(info["distance"], dtype=torch.float32)
+        if self.teacher_view is None:
+            return torch.from_numpy(audio), distance
+        return torch.from_numpy(audio), distance, torch.from_numpy(self.omnidirectional_item(int(index)))
+
+
+def _omnidirectional(info: dict[str, Any]) -> dict[str, Any]:
+    """A sample's geometry (:meth:`DistanceDataset.geometry`) with its loudspeaker omnidirectional."""
+    out = dict(info, direct_gain=1.0)
+    out.pop("directivity_hz", None)
+    return out
 
 
 def describe(spec: DatasetSpec) -> dict[str, Any]:

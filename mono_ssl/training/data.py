@@ -59,9 +59,14 @@ class SyntheticDistanceDataset:
 
 
 def make_dataset(name: str, split: str, segment_seconds: float, length: int | None,
-                 calibrate_t60: Any, seed: int = 0, cache_mb: float = 0.0) -> Any:
-    """The torch Dataset of split ``split`` of data set ``name`` (``synthetic`` or a mono_ssl.sim data set)."""
+                 calibrate_t60: Any, seed: int = 0, cache_mb: float = 0.0, teacher_view: str | None = None,
+                 view: str | None = None) -> Any:
+    """The torch Dataset of split ``split`` of data set ``name`` (``synthetic`` or a mono_ssl.sim data set);
+    ``teacher_view``, ``view``: as :class:`mono_ssl.sim.DistanceDataset` (a simulated data set only)."""
     if name == "synthetic":
+        if teacher_view is not None or view is not None:
+            raise ConfigError("the synthetic data set has no loudspeaker directivity: teachers_hear "
+                              "'omnidirectional' needs a simulated data set with directional loudspeakers")
         return SyntheticDistanceDataset(split, segment_seconds, length, seed)
     try:
         from mono_ssl import sim
@@ -69,7 +74,7 @@ def make_dataset(name: str, split: str, segment_seconds: float, length: int | No
         raise UserError(f"the simulator (mono_ssl.sim) is not available: {exc}") from None
     spec = sim.load_dataset_spec(name)
     return sim.DistanceDataset(spec, split=split, segment_seconds=segment_seconds, length=length,
-                               calibrate_t60=calibrate_t60, cache_mb=cache_mb)
+                               calibrate_t60=calibrate_t60, cache_mb=cache_mb, teacher_view=teacher_view, view=view)
 
 
 class EpochIndexed:

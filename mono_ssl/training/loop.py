@@ -85,7 +85,7 @@ def train(config: Mapping[str, Any], out_dir: str | Path, *, resume: bool = Fals
     run = _Run.create(cfg, job.device)
     data = _Data.build(cfg, job.ctx, job.device)
     if job.teachers is not None:
-        data.val_teachers = job.teachers.on_loader(data.val_loader, job.device)
+        data.val_teachers = job.teachers.on_loader(data.val_teacher_loader or data.val_loader, job.device)
     if resume:
         run.restore(job, data.batches_per_epoch)
     elif cfg["init"] is not None:
@@ -182,14 +182,16 @@ class _Data:
     train_loader: Any
     val_loader: Any
     batches_per_epoch: int
+    val_teacher_loader: Any = None  # the validation samples as the teachers hear them, where not the same audio
     val_teachers: np.ndarray | None = None  # the teachers' predictions of the validation samples (distillation)
 
     @classmethod
     def build(cls, cfg: Mapping[str, Any], ctx: DistContext, device: str) -> _Data:
         from torch.utils.data import Subset
 
+        view = None if cfg["teachers_hear"] == "same" else cfg["teachers_hear"]
         train_set = make_dataset(cfg["dataset"], "train", cfg["segment_seconds"], None, cfg["calibrate_t60"],
-                                 cfg["seed"], cfg["data_cache_mb"])
+                                 cfg["seed"], cfg["data_cache_mb"], teacher_view=view)
         val_set = make_dataset(cfg["dataset"], "val", cfg["segment_seconds"], cfg["val_samples"],
                                cfg["calibrate_t60"], cfg["seed"], cfg["data_cache_mb"])
         per_rank_batch = cfg["batch_size"] // ctx.world
@@ -201,10 +203,19 @@ class _Data:
         train_loader = make_loader(EpochIndexed(train_set), per_rank_batch, sampler=sampler,
                                    num_workers=cfg["num_workers"], prefetch_factor=cfg["prefetch_factor"],
                                    drop_last=True, pin_memory=pin)
-        val_loader = make_loader(Subset(val_set, range(ctx.rank, len(val_set), ctx.world)), cfg["eval_batch_size"],
+        shard = range(ctx.rank, len(val_set), ctx.world)
+        val_loader = make_loader(Subset(val_set, shard), cfg["eval_batch_size"],
                                  num_workers=min(cfg["num_workers"], 1), prefetch_factor=cfg["prefetch_factor"],
                                  pin_memory=pin)
-        return cls(train_set, val_set, sampler, train_loader, val_loader, len(sampler) // per_rank_batch)
+        teacher_loader = None
+        if view is not None:  # the same validation segments (same indices), as the teachers hear them
+            teacher_set = make_dataset(cfg["dataset"], "val", cfg["segment_seconds"], cfg["val_samples"],
+                                       cfg["calibrate_t60"], cfg["seed"], 0.0, view=view)
+            teacher_loader = make_loader(Subset(teacher_set, shard), cfg["eval_batch_size"],
+                                         num_workers=min(cfg["num_workers"], 1),
+                                         prefetch_factor=cfg["prefetch_factor"], pin_memory=pin)
+        return cls(train_set, val_set, sampler, train_loader, val_loader, len(sampler) // per_rank_batch,
+                   teacher_loader)
 
     def start_epoch(self, position: DataPosition) -> None:
         """Point the sampler at ``position``: its epoch, after the batches already trained."""
@@ -345,10 +356,10 @@ def _train_batches(job: _Job, run: _Run, data: _Data, net: Any, step_net: Any) -
     loss_fn = torch.nn.MSELoss()
     bar = _progress(data.batches_per_epoch, f"epoch {pos.epoch}/{cfg['epochs']}", job.progress and job.ctx.is_main)
     bar.update(pos.batch)
-    for audio, dist in data.train_loader:
+    for audio, dist, *heard in data.train_loader:  # heard: the teachers' audio, where it is not the student's
         audio = audio.to(job.device, non_blocking=True)
         target = (dist.to(job.device, non_blocking=True).reshape(-1) if job.teachers is None
-                  else job.teachers.target(audio))
+                  else job.teachers.target(heard[0].to(job.device, non_blocking=True) if heard else audio))
         run.optimizer.zero_grad(set_to_none=True)
         loss = loss_fn(step_net(audio).reshape(audio.shape[0], -1).mean(dim=1), target)
         if not torch.isfinite(loss):

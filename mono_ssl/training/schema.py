@@ -7,6 +7,7 @@ from pathlib import Path
 from typing import Any
 
 from mono_ssl.config import Param, load_config, non_negative, parse_params, plain, positive
+from mono_ssl.errors import ConfigError
 
 
 def _calibrate_ok(value: Any) -> bool:
@@ -28,6 +29,11 @@ TRAIN_PARAMS: dict[str, Param] = {
                                    "null: the true distances", nullable=True,
                       check=lambda v: isinstance(v, list) and v and all(isinstance(x, str) for x in v),
                       check_doc="a non-empty list of model names or checkpoint paths"),
+    "teachers_hear": Param("same", "str", "distillation: what the teachers hear of each segment: the same audio "
+                                          "as the student, or the same segment from an omnidirectional loudspeaker "
+                                          "(a data set with directional loudspeakers: the student learns to read "
+                                          "their audio as the teachers read an omnidirectional one)",
+                           choices=("same", "omnidirectional")),
     "dataset": Param("sim1", "str", "data set name for mono_ssl.sim.load_dataset_spec (sim1..sim4, wide, a "
                                     "YAML path), or synthetic"),
     "calibrate_t60": Param(False, "any", "RIR mode: false (faithful FRAM-RIR), true (T60-calibrated), mix, or "
@@ -83,6 +89,9 @@ def parse_train_config(config: Mapping[str, Any]) -> dict[str, Any]:
     """Validate a training config (every key read, defaults filled in)."""
     cfg = parse_params(TRAIN_PARAMS, config, owner="the training config", ignore=())
     cfg["model_args"] = plain(cfg["model_args"])
+    if cfg["teachers_hear"] != "same" and not cfg["teachers"]:
+        raise ConfigError(f"the training config: teachers_hear {cfg['teachers_hear']!r} needs teachers (a list of "
+                          f"models to distil from)")
     return cfg
 
 
