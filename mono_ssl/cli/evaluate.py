@@ -17,12 +17,14 @@ from __future__ import annotations
 
 import argparse
 
+from frontends.models import NAMED_MODELS
+
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--checkpoint", default=None,
                         help="a checkpoint written by mono-ssl train, or the paper authors' released file")
     parser.add_argument("--model", default=None, help="a model shipped in frontends/models/ instead of --checkpoint: "
-                                                      "shipped (the default), paper-room or distilled")
+                                                      f"{', '.join(NAMED_MODELS)} (shipped the default)")
     parser.add_argument("--frontend", default=None, metavar="CONFIG",
                         help="instead of --checkpoint/--model: a front-end config, inline YAML (e.g. "
                              "'{type: ensemble}') or a YAML file")

@@ -20,6 +20,8 @@ from __future__ import annotations
 
 import argparse
 
+from frontends.models import NAMED_MODELS
+
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--recordings", default=None, metavar="DIR",
@@ -36,7 +38,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--checkpoint", default=None, help="start checkpoint (a mono-ssl checkpoint or the paper "
                                                            "authors' release)")
     parser.add_argument("--model", default=None, help="a model shipped in frontends/models/ instead of --checkpoint: "
-                                                      "shipped (the default), paper-room or distilled")
+                                                      f"{', '.join(NAMED_MODELS)} (shipped the default)")
     parser.add_argument("--out", required=True, metavar="OUT.pt", help="the adapted checkpoint to write")
     parser.add_argument("--steps", type=int, default=200, help="fine-tuning steps (default 200)")
     parser.add_argument("--lr", type=float, default=1e-4, help="Adam learning rate (default 1e-4)")
