@@ -11,11 +11,12 @@ pipeline:
   hop: 0.1                      # s
   chunk: null                   # s; null: the hop
 frontends:                      # each runs on every segment (every: k, on every k-th)
-  # distance from reverberation: the distilled-wide model (one network trained toward the mean of the
-  # project's and the paper authors' models on rooms from offices to halls), the lowest error on measured RIRs
-  # of three rooms none of them heard (0.48 m), with a sigma that covered it (100 % within 2 sigma); a range
-  # every 0.8 s: its errors change slowly, so more often says little more, at the network's full cost
-  neural: {type: neural, model: distilled-wide, every: 8}
+  # distance from reverberation: the distilled-omni model (one network trained toward the mean of the
+  # project's and the paper authors' models on rooms from offices to halls, reading a loudspeaker that faces
+  # the microphone as they read an omnidirectional one), the lowest error on measured RIRs of three rooms none
+  # of them heard (0.39 m), with a sigma that covered it (100 % within 2 sigma); a range every 0.8 s: its
+  # errors change slowly, so more often says little more, at the network's full cost
+  neural: {type: neural, model: distilled-omni, every: 8}
   toa: {type: toa}              # the chirp's arrival time (the source must play the known chirp)
 backends:                       # swap the estimator here: one line per backend; `frontends:` routes it
   ekf: {type: ekf, frontends: [neural], sigma_scale: {neural: 3}}   # the paper's EKF on neural ranges (their

@@ -199,7 +199,8 @@ class NeuralFrontend(_CheckpointFrontend):
     ``checkpoint: null`` loads a named model of ``frontends/models/`` (``model``: ``shipped``, the default,
     ``frontends/models/filter_attention.pt``; ``paper-room``, the paper authors' weights; ``distilled``, one
     network trained toward the mean of the two; ``distilled-wide``, that network distilled further on rooms from
-    offices to halls); a ``checkpoint``
+    offices to halls; ``distilled-omni``, that one taught to read a directional loudspeaker as its teachers read
+    an omnidirectional one); a ``checkpoint``
     may be a mono-ssl checkpoint or the authors' released file (converted on loading, no sigma calibration);
     ``runner`` chooses what runs batches of up to :data:`SMALL_BATCH` segments: the folded inference
     network (:mod:`frontends.fused`, the same outputs) as one onnxruntime graph (:mod:`frontends.onnxrt`,
@@ -216,8 +217,10 @@ class NeuralFrontend(_CheckpointFrontend):
                                          "file); null: the named model", nullable=True),
         "model": Param(None, "str", "a model shipped in frontends/models/ (with checkpoint null): shipped (the "
                                     "project's, the default), paper-room (the paper authors' weights), "
-                                    "distilled (one network trained toward the two models' mean) or "
-                                    "distilled-wide (that one distilled further on rooms from offices to halls)",
+                                    "distilled (one network trained toward the two models' mean), "
+                                    "distilled-wide (that one distilled further on rooms from offices to halls) "
+                                    "or distilled-omni (that one reading a directional loudspeaker as its "
+                                    "teachers read an omnidirectional one)",
                        choices=tuple(NAMED_MODELS), nullable=True),
         **_COMMON_PARAMS,
         "runner": Param("auto", "str", "what runs batches of up to 4 segments (the online case): onnxruntime "

@@ -140,7 +140,7 @@ def test_evaluate_refuses_both_or_neither_data_source(small_set, capsys):
     assert capsys.readouterr().err == 2 * message
     assert main(["evaluate", "--rirs", str(small_set), "--model", "hall-9"]) == 1
     assert capsys.readouterr().err == ("mono-ssl evaluate: error: --model must be one of shipped, paper-room, "
-                                       "distilled, distilled-wide; got 'hall-9'\n")
+                                       "distilled, distilled-wide, distilled-omni; got 'hall-9'\n")
 
 
 @pytest.mark.data
@@ -156,23 +156,27 @@ def test_the_shared_measured_rirs_are_three_rooms_and_play():
 
 @pytest.mark.data
 @pytest.mark.skipif(not (REAL_RIRS / "metadata.csv").is_file(), reason=f"no measured RIRs in {REAL_RIRS}")
-def test_the_distilled_wide_model_reads_the_measured_rooms_within_half_a_metre_with_an_honest_sigma():
-    # `mono-ssl evaluate --rirs` with its defaults (20 segments per RIR, 30 dB, seed 0): MAE 0.479 m, every error
-    # within 2 sigma; the distilled model, which heard only Sim4's rooms, 0.539 m.
+def test_the_distilled_models_of_the_robots_rooms_read_the_measured_rooms_within_half_a_metre_with_an_honest_sigma():
+    # `mono-ssl evaluate --rirs` with its defaults (20 segments per RIR, 30 dB, seed 0): distilled-omni 0.388 m and
+    # distilled-wide 0.479 m, every error within 2 sigma; the distilled model, which heard only Sim4's rooms,
+    # 0.539 m. Reading a facing loudspeaker as its teachers read an omnidirectional one takes the meeting room
+    # (direct sound 4.3 dB stronger than its omnidirectional twin's) from 0.75 to 0.80 x its distance.
     from frontends.models import model_path
     from mono_ssl.datasets.real_rirs import predict_rirs
 
     rirs = load_rir_set(REAL_RIRS)
-    maes = {}
-    for name in ("distilled", "distilled-wide"):
+    totals, rooms = {}, {}
+    for name in ("distilled", "distilled-wide", "distilled-omni"):
         result = predict_rirs(build_frontend({"type": "neural", "model": name}), rirs, seed=0, one_period=None,
                               progress=False)
-        total = grouped_errors(result.pred, result.truth, result.sigma, result.room)[-1]
+        *by_room, total = grouped_errors(result.pred, result.truth, result.sigma, result.room)
         assert total.name == "all" and total.n == 240
-        maes[name] = total.mae
-    assert model_path("distilled-wide").name == "distilled_wide.pt"
-    assert maes["distilled-wide"] <= 0.5 < maes["distilled"]
-    assert total.coverage_2sigma >= 0.8 and total.mae < total.constant_mae
+        totals[name], rooms[name] = total, {g.name: g for g in by_room}
+    assert model_path("distilled-omni").name == "distilled_omni.pt"
+    assert totals["distilled-omni"].mae <= 0.42 < totals["distilled-wide"].mae <= 0.5 < totals["distilled"].mae
+    assert rooms["distilled-omni"]["meeting"].mae < rooms["distilled-wide"]["meeting"].mae - 0.1
+    for name in ("distilled-wide", "distilled-omni"):
+        assert totals[name].coverage_2sigma >= 0.8 and totals[name].mae < totals[name].constant_mae
 
 
 def test_direct_sound_spans_1_ms_before_to_2_ms_after_the_onset():

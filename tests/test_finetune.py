@@ -153,7 +153,7 @@ def test_the_command_writes_an_adapted_checkpoint(tmp_path, capsys, recordings):
      "fine-tuning needs recordings at 2 or more distinct distances; all 2 are at 2 m"),
     ([("p0.wav", "1.0"), ("p1.wav", "2.0")], ["--checkpoint", "a.pt"], "give --checkpoint or --model, not both"),
     ([("p0.wav", "1.0"), ("p1.wav", "2.0")], ["--model", "hall"],
-     "--model must be one of shipped, paper-room, distilled, distilled-wide; got 'hall'"),
+     "--model must be one of shipped, paper-room, distilled, distilled-wide, distilled-omni; got 'hall'"),
 ])
 def test_bad_input_is_one_line_naming_the_problem(tmp_path, capsys, recordings, rows, extra, message):
     folder = tmp_path / "rec"

@@ -94,3 +94,27 @@ def test_a_distilled_model_follows_its_teachers_mean_with_a_calibrated_sigma(sim
     assert np.abs(pred["shipped"] - mean).mean() > 0.3
     sigma = np.array([e.sigma for e in ranges[student]])
     assert np.mean(np.abs(pred[student] - truth) <= 2 * sigma) >= COVERAGE_2SIGMA_MIN
+
+
+def test_the_omni_distilled_model_reads_a_facing_loudspeaker_as_its_teachers_read_an_omnidirectional_one():
+    # 48 segments of the directional data set's validation rooms, 45 of them from a loudspeaker facing the
+    # microphone, each also heard from an omnidirectional one (teacher_view). The teachers' mean reads the facing
+    # loudspeaker at 0.82 x its reading of the omnidirectional one (0.59 m apart on average), distilled-wide
+    # (distilled toward that mean on the directional audio) at 0.81 x; distilled-omni at 1.00 x (0.18 m apart).
+    data = DistanceDataset("directional", "val", teacher_view="omnidirectional")
+    items = [data[i] for i in range(48)]
+    facing = np.array([data.item(i)[1]["direct_gain"] > 1.0 for i in range(48)])
+    heard = {"directional": [a.numpy() for a, _, _ in items], "omnidirectional": [o.numpy() for _, _, o in items]}
+    reads = {}
+    for name in ("shipped", "paper-room", "distilled-wide", "distilled-omni"):
+        fe = build_frontend({"type": "neural", "model": name})
+        for view, audio in heard.items():
+            reads[name, view] = np.array([e.range for e in fe.estimate_batch(audio, 16000)])
+    mean = {view: 0.5 * (reads["shipped", view] + reads["paper-room", view]) for view in heard}
+    target = mean["omnidirectional"]
+    assert facing.sum() >= 40
+    assert np.median(mean["directional"][facing] / target[facing]) < 0.9
+    assert np.median(reads["distilled-wide", "directional"][facing] / target[facing]) < 0.9
+    assert 0.95 < np.median(reads["distilled-omni", "directional"][facing] / target[facing]) < 1.05
+    gap = {name: np.abs(reads[name, "directional"] - target).mean() for name in ("distilled-wide", "distilled-omni")}
+    assert gap["distilled-omni"] < 0.5 * gap["distilled-wide"]

@@ -9,7 +9,10 @@
   see ``distilled.LICENSE``;
 * ``distilled-wide`` -- ``distilled_wide.pt``: the distilled model distilled further toward the same mean on
   the directional data set's rooms, offices to halls (``configs/train/distilled_wide.yaml``,
-  ``distilled_wide.json``); see ``distilled_wide.LICENSE``.
+  ``distilled_wide.json``); see ``distilled_wide.LICENSE``;
+* ``distilled-omni`` -- ``distilled_omni.pt``: distilled-wide distilled further with the teachers hearing each
+  segment from an omnidirectional loudspeaker and the student from the data set's directional one
+  (``configs/train/distilled_omni.yaml``, ``distilled_omni.json``); see ``distilled_omni.LICENSE``.
 """
 
 from pathlib import Path
@@ -17,7 +20,7 @@ from pathlib import Path
 MODELS_DIR = Path(__file__).resolve().parent
 #: Model name -> checkpoint file in this folder.
 NAMED_MODELS = {"shipped": "filter_attention.pt", "paper-room": "paper_room.pt", "distilled": "distilled.pt",
-                "distilled-wide": "distilled_wide.pt"}
+                "distilled-wide": "distilled_wide.pt", "distilled-omni": "distilled_omni.pt"}
 
 
 def model_path(name: str) -> Path:

@@ -20,8 +20,8 @@ TRAIN_PARAMS: dict[str, Param] = {
                    choices=("filter_attention", "seldnet")),
     "model_args": Param({}, "mapping", "constructor arguments of the network (empty: the paper's sizes)"),
     "init": Param(None, "str", "start from the weights of this checkpoint file or shipped model name (shipped, "
-                               "paper-room, distilled, distilled-wide); null: random weights. Ignored when "
-                               "resuming", nullable=True),
+                               "paper-room, distilled, distilled-wide, distilled-omni); null: random weights. "
+                               "Ignored when resuming", nullable=True),
     "teachers": Param(None, "any", "distillation: train toward the mean of these models' segment predictions "
                                    "(shipped model names or checkpoint files, e.g. [shipped, paper-room]) instead "
                                    "of the true distances; validation and the best checkpoint then follow that "
