@@ -185,3 +185,6 @@ def test_a_model_started_from_shipped_weights_records_their_budget_too():
     assert model_lineage(None) == model_lineage("runs/x/last.pt") == []
     wide = json.loads(model_path("distilled-wide").with_suffix(".json").read_text())["training"]
     assert wide["cumulative_segments_seen"] == wide["segments_seen"] + segments("distilled") + segments("shipped")
+    omni = json.loads(model_path("distilled-omni").with_suffix(".json").read_text())["training"]
+    assert [c["model"] for c in omni["started_from"]] == ["distilled-wide", "distilled", "shipped"]
+    assert omni["cumulative_segments_seen"] == omni["segments_seen"] + wide["cumulative_segments_seen"]
