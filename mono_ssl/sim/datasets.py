@@ -563,15 +563,10 @@ class DistanceDataset(Dataset):
 
     def item(self, index: int) -> tuple[np.ndarray, dict[str, Any]]:
         """Sample ``index`` as float32 numpy audio and a dict of its ground truth (JSON-friendly values)."""
-        sample = self.sample_id(index)
-        info = self.geometry(sample)
-        if self.view is not None:
-            info = _omnidirectional(info)
-        audio, extra = self._segment(index, self._period(sample, info, self.view is not None))
+        audio, info = self._render(index, self.view is not None)
         info.pop("_rng")
         info.pop("_response_rng", None)
-        info.update(extra)
-        info.update(index=int(index), sample=sample,
+        info.update(index=int(index),
                     direct_delay=float(direct_delay_samples(info["source_xyz"], info["mic_xyz"], self.spec.fs)[0]))
         for key in ("room_dim", "mic_xyz", "source_xyz"):
             info[key] = [float(v) for v in info[key]]
@@ -579,8 +574,18 @@ class DistanceDataset(Dataset):
 
     def omnidirectional_item(self, index: int) -> np.ndarray:
         """The segment :meth:`item` gives for ``index``, from an omnidirectional loudspeaker (float32)."""
+        return self._render(index, True)[0]
+
+    def _render(self, index: int, omni: bool) -> tuple[np.ndarray, dict[str, Any]]:
+        """The segment of ``index`` (from an omnidirectional loudspeaker if ``omni``) and its sample's geometry
+        with what the segment drew (the geometry's generators included, consumed)."""
         sample = self.sample_id(index)
-        return self._segment(index, self._period(sample, _omnidirectional(self.geometry(sample)), True))[0]
+        info = self.geometry(sample)
+        if omni:
+            info = _omnidirectional(info)
+        audio, extra = self._segment(index, self._period(sample, info, omni))
+        info.update(extra, sample=sample)
+        return audio, info
 
     def _period(self, sample: int, info: dict[str, Any], omni: bool) -> np.ndarray:
         """One period of the steady-state response of ``sample`` (``info`` its geometry), cached."""

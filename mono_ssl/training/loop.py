@@ -203,18 +203,18 @@ class _Data:
         train_loader = make_loader(EpochIndexed(train_set), per_rank_batch, sampler=sampler,
                                    num_workers=cfg["num_workers"], prefetch_factor=cfg["prefetch_factor"],
                                    drop_last=True, pin_memory=pin)
-        shard = range(ctx.rank, len(val_set), ctx.world)
-        val_loader = make_loader(Subset(val_set, shard), cfg["eval_batch_size"],
-                                 num_workers=min(cfg["num_workers"], 1), prefetch_factor=cfg["prefetch_factor"],
-                                 pin_memory=pin)
+
+        def val_loader(dataset: Any) -> Any:  # this rank's shard of the validation segments
+            return make_loader(Subset(dataset, range(ctx.rank, len(dataset), ctx.world)), cfg["eval_batch_size"],
+                               num_workers=min(cfg["num_workers"], 1), prefetch_factor=cfg["prefetch_factor"],
+                               pin_memory=pin)
+
         teacher_loader = None
         if view is not None:  # the same validation segments (same indices), as the teachers hear them
-            teacher_set = make_dataset(cfg["dataset"], "val", cfg["segment_seconds"], cfg["val_samples"],
-                                       cfg["calibrate_t60"], cfg["seed"], 0.0, view=view)
-            teacher_loader = make_loader(Subset(teacher_set, shard), cfg["eval_batch_size"],
-                                         num_workers=min(cfg["num_workers"], 1),
-                                         prefetch_factor=cfg["prefetch_factor"], pin_memory=pin)
-        return cls(train_set, val_set, sampler, train_loader, val_loader, len(sampler) // per_rank_batch,
+            teacher_loader = val_loader(make_dataset(cfg["dataset"], "val", cfg["segment_seconds"],
+                                                     cfg["val_samples"], cfg["calibrate_t60"], cfg["seed"], 0.0,
+                                                     view=view))
+        return cls(train_set, val_set, sampler, train_loader, val_loader(val_set), len(sampler) // per_rank_batch,
                    teacher_loader)
 
     def start_epoch(self, position: DataPosition) -> None:
